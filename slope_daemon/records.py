@@ -1,0 +1,72 @@
+"""The values that flow through the pipeline: input kinds, estimate status and the estimate itself.
+
+SI units inside: seconds, m/s, m/s^2, radians. Degrees and percent appear only at the edges
+(:attr:`Estimate.slope_deg`, :attr:`Estimate.grade_pct`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+
+class Kind(enum.IntEnum):
+    """Which physical input a decoded sample is."""
+
+    SPEED = 0  # vehicle speed over ground, m/s
+    ACCEL = 1  # longitudinal specific force (gravity included), m/s^2
+
+
+class Status(enum.IntEnum):
+    """Trust level of an estimate. The integer is the wire value of ROAD_SLOPE.SlopeStatus."""
+
+    INIT = 0  # not converged yet (start-up, after a reset): do not use
+    VALID = 1  # converged, inputs fresh and plausible
+    DEGRADED = 2  # usable with care: an input is missing/stuck/rejected, sigma is inflated
+    INPUT_TIMEOUT = 3  # an input stopped arriving: estimate is held, do not use
+    FAULT = 4  # bus-off, controller restart or internal fault: do not use
+
+    @property
+    def word(self) -> str:
+        """The lowercase word used in CSV and logs (``init``, ``valid``, ``input_timeout``, ...)."""
+        return self.name.lower()
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One published estimate.
+
+    ``t`` is in the time base of the input frames (kernel timestamps live, the log's own timestamps in
+    replay), seconds. ``speed_mps`` and ``accel_mps2`` are the latest decoded inputs (NaN when none yet).
+    """
+
+    t: float
+    slope_rad: float
+    sigma_rad: float
+    status: Status
+    speed_mps: float
+    accel_mps2: float
+    reason: str = ""  # why not VALID, one short lowercase phrase ("" when VALID)
+
+    @property
+    def slope_deg(self) -> float:
+        return math.degrees(self.slope_rad)
+
+    @property
+    def sigma_deg(self) -> float:
+        return math.degrees(self.sigma_rad)
+
+    @property
+    def grade_pct(self) -> float:
+        """Grade in percent, ``100 * tan(slope)``."""
+        return 100.0 * math.tan(self.slope_rad)
+
+
+CSV_COLUMNS = ("t", "slope_deg", "grade_pct", "sigma_deg", "status", "speed_mps", "accel_mps2")
+
+
+def csv_row(e: Estimate) -> str:
+    """One CSV line (no newline) with :data:`CSV_COLUMNS`, as replay and ``--listen-only`` write it."""
+    return (f"{e.t:.6f},{e.slope_deg:.4f},{e.grade_pct:.4f},{e.sigma_deg:.4f},{e.status.word},"
+            f"{e.speed_mps:.4f},{e.accel_mps2:.4f}")
