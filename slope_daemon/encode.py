@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import can
@@ -27,12 +26,12 @@ import cantools
 from cantools.database.can import Database, Message
 from cantools.database.errors import Error as CantoolsError
 
+from slope_daemon import _resources
 from slope_daemon.errors import ConfigError, DbcError
 from slope_daemon.records import Estimate, Status
 
 OUTPUT_MESSAGE = "ROAD_SLOPE"
 DEFAULT_FRAME_ID = 0x3F0
-DBC_NAME = "slope_daemon.dbc"
 
 SLOPE_SCALE_DEG = 0.01
 GRADE_SCALE_PCT = 0.01
@@ -81,11 +80,11 @@ def crc8_j1850(data: bytes) -> int:
 
 
 def shipped_dbc_path() -> Path:
-    """The DBC shipped with the package (wheel: ``slope_daemon/dbc``; source tree: ``<repo>/dbc``)."""
-    packaged = resources.files("slope_daemon").joinpath("dbc").joinpath(DBC_NAME)
-    if packaged.is_file():
-        return Path(str(packaged))
-    return Path(__file__).resolve().parents[1] / "dbc" / DBC_NAME
+    """The output DBC shipped with the package (wheel: ``slope_daemon/dbc``; source tree: ``<repo>/dbc``)."""
+    try:
+        return _resources.dbc_path(_resources.OUTPUT_DBC)
+    except FileNotFoundError as exc:
+        raise DbcError(str(exc)) from exc
 
 
 def load_output_db(path: Path | None = None) -> Database:
