@@ -1,0 +1,122 @@
+"""Build frozen dataclasses from TOML tables, validating every key once.
+
+A field's type hint says what the key accepts; ``field(metadata={"min": a, "max": b, "choices": (...)})``
+bounds it. Every failure is a :class:`~slope_daemon.errors.ConfigError` whose one-line message names the
+source file and the dotted key, e.g. ``can0.toml: [speed] scale: expected a number, got 'fast'``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+from .errors import ConfigError
+
+T = TypeVar("T")
+
+_MISSING = dataclasses.MISSING
+
+
+def _type_name(tp: Any) -> str:
+    return {bool: "true/false", int: "an integer", float: "a number", str: "a string"}.get(tp, str(tp))
+
+
+def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        members = typing.get_args(tp)
+        if value is None and type(None) in members:
+            return None
+        errors = []
+        for member in members:
+            if member is type(None):
+                continue
+            try:
+                return _convert(value, member, where, meta)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        names = " or ".join(_type_name(m) for m in members if m is not type(None))
+        raise ConfigError(f"{where}: expected {names}, got {value!r}")
+    if origin is tuple:
+        (item_tp, _ellipsis) = typing.get_args(tp)
+        if isinstance(value, (str, int, float)) and not isinstance(value, bool) and item_tp is str:
+            value = [value]  # a single string where a list is allowed
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        items = tuple(_convert(v, item_tp, f"{where}[{i}]", meta) for i, v in enumerate(value))
+        if meta.get("nonempty") and not items:
+            raise ConfigError(f"{where}: must not be empty")
+        return items
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a table, got {value!r}")
+        return build(tp, value, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return _bounded(value, where, meta)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be a finite number, got {value!r}")
+        return _bounded(float(value), where, meta)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        choices = meta.get("choices")
+        if choices is not None and value not in choices:
+            raise ConfigError(f"{where}: {value!r} is not one of {', '.join(choices)}")
+        if meta.get("nonempty") and not value.strip():
+            raise ConfigError(f"{where}: must not be empty")
+        return value
+    raise TypeError(f"unsupported config field type {tp!r}")  # a bug in a dataclass, not user input
+
+
+def _bounded(value: int | float, where: str, meta: Mapping[str, Any]) -> int | float:
+    lo, hi = meta.get("min"), meta.get("max")
+    if lo is not None and value < lo:
+        raise ConfigError(f"{where}: {value!r} is below the minimum {lo}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where}: {value!r} is above the maximum {hi}")
+    if meta.get("positive") and value <= 0:
+        raise ConfigError(f"{where}: must be greater than 0, got {value!r}")
+    return value
+
+
+def build(cls: type[T], table: Mapping[str, Any], where: str) -> T:
+    """Instantiate dataclass ``cls`` from ``table``; ``where`` is the prefix of error messages."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: expected a table, got {table!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(fields))})")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        key_where = f"{where} {name}"
+        if name in table:
+            kwargs[name] = _convert(table[name], hints[name], key_where, f.metadata)
+        elif f.default is _MISSING and f.default_factory is _MISSING:
+            raise ConfigError(f"{key_where}: missing required key")
+    return cls(**kwargs)
+
+
+def merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep-merge two TOML documents; ``top`` wins key by key, tables merge recursively."""
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out

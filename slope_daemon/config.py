@@ -1,0 +1,216 @@
+"""Configuration: TOML -> frozen dataclasses, validated once at load.
+
+Layers, lowest first: built-in defaults (the example vehicle of ``dbc/example_vehicle.dbc``), a vehicle
+preset (``--preset`` or ``preset = "..."`` in the file), the config file, the command line. One rule: a
+higher layer wins key by key (CLI > file > preset > default). Every layer is validated on its own, so an
+error names the file (or ``command line``) and the key it came from.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import _resources
+from ._schema import build, merge
+from .errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on 3.10 only
+    import tomli as tomllib
+
+PROFILES = ("paper", "paper-fixed", "default")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str = field(default="socketcan", metadata={"nonempty": True})  # python-can interface type
+    channel: str = field(default="can0", metadata={"nonempty": True})  # --iface overrides
+    fd: bool = False  # CAN FD frames expected on the inputs
+    bitrate: int | None = field(default=None, metadata={"min": 10_000, "max": 8_000_000})  # bit/s
+
+
+@dataclass(frozen=True)
+class ValidRule:
+    """A sample is valid only when ``signal`` (same message) decodes to ``equals`` (raw value)."""
+
+    signal: str = field(default="", metadata={"nonempty": True})
+    equals: int = 0
+
+
+@dataclass(frozen=True)
+class InputConfig:
+    message: str | int = ""  # DBC message name, or frame id as an integer
+    signal: str | None = None  # one signal ...
+    signals: tuple[str, ...] = ()  # ... or several, averaged (e.g. four wheel speeds)
+    unit: str | None = None  # overrides the DBC unit string
+    scale: float = 1.0  # multiplier after unit conversion (-1 flips a sign)
+    valid: ValidRule | None = None
+    invalid_values: tuple[int, ...] = ()  # raw values meaning "not available"
+    sna: bool = True  # raw all-bits-set (unsigned) / extreme raw values (signed) mean "not available"
+    min: float | None = None  # physical plausibility limits in SI units (m/s or m/s^2)
+    max: float | None = None
+    period_ms: float | None = field(default=None, metadata={"positive": True, "max": 10_000})  # expected
+    timeout_periods: float = field(default=10.0, metadata={"min": 2, "max": 1000})
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        return self.signals if self.signals else ((self.signal,) if self.signal else ())
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    message: str = field(default="ROAD_SLOPE", metadata={"nonempty": True})  # in dbc/slope_daemon.dbc
+    frame_id: int | None = field(default=None, metadata={"min": 0, "max": 0x1FFFFFFF})  # overrides the DBC
+    period_ms: float = field(default=10.0, metadata={"min": 1, "max": 1000})
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    profile: str = field(default="default", metadata={"choices": PROFILES})
+    period_s: float = field(default=0.01, metadata={"min": 1e-4, "max": 1.0})  # the paper's fixed T
+    alpha: float = field(default=0.2, metadata={"positive": True, "max": 1.0})  # paper eq. 5 low-pass
+    window: int = field(default=100, metadata={"min": 2, "max": 100_000})  # paper eq. 8 N, samples
+    gain: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # paper eq. 9 p
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    accel_offset_mps2: float = field(default=0.0, metadata={"min": -5.0, "max": 5.0})  # mounting offset
+    pitch_gain_rad_per_mps2: float = field(default=0.0, metadata={"min": -0.1, "max": 0.1})
+    pitch_freq_hz: float = field(default=0.0, metadata={"min": 0.0, "max": 20.0})  # 0 = static pitch
+    pitch_damping: float = field(default=0.0, metadata={"min": 0.0, "max": 5.0})
+
+
+@dataclass(frozen=True)
+class DbcConfig:
+    files: tuple[str, ...] = ()  # vehicle DBC files; our output DBC is always loaded too
+
+
+@dataclass(frozen=True)
+class Config:
+    bus: BusConfig
+    speed: InputConfig
+    accel: InputConfig
+    output: OutputConfig
+    filter: FilterConfig
+    calibration: CalibrationConfig
+    dbc_files: tuple[Path, ...]  # resolved; the shipped example DBC when none is configured
+    source: str = "<defaults>"  # the config file, for messages
+    preset: str | None = None
+
+
+_TABLES: dict[str, type] = {
+    "bus": BusConfig, "speed": InputConfig, "accel": InputConfig, "output": OutputConfig,
+    "filter": FilterConfig, "calibration": CalibrationConfig, "dbc": DbcConfig,
+}
+_TOP_KEYS = (*_TABLES, "preset")
+
+DEFAULTS: dict[str, Any] = {
+    "speed": {"message": "WheelSpeeds", "signal": "VehicleSpeed", "min": -30.0, "max": 120.0},
+    "accel": {"message": "Accelerometer", "signal": "LongAccel", "min": -25.0, "max": 25.0},
+}
+
+
+def _read_toml(path: Path, name: str) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            doc: dict[str, Any] = tomllib.load(fh)
+            return doc
+    except FileNotFoundError:
+        raise ConfigError(f"{name}: no such config file") from None
+    except OSError as exc:
+        raise ConfigError(f"{name}: cannot read config file: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{name}: invalid TOML: {exc}") from exc
+
+
+def _check_layer(doc: Mapping[str, Any], name: str) -> None:
+    """Validate one layer on its own so that errors name the layer's file."""
+    for key in doc:
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"{name}: unknown table or key {key!r} (known: {', '.join(_TOP_KEYS)})")
+    if "preset" in doc and not isinstance(doc["preset"], str):
+        raise ConfigError(f"{name}: preset: expected a string, got {doc['preset']!r}")
+    for table, cls in _TABLES.items():
+        if table in doc:
+            build(cls, doc[table], f"{name}: [{table}]")
+            if table in ("speed", "accel"):
+                _check_input(doc[table], f"{name}: [{table}]")
+
+
+def _check_input(table: Mapping[str, Any], where: str) -> None:
+    if "signal" in table and "signals" in table:
+        raise ConfigError(f"{where}: give either 'signal' or 'signals', not both")
+    if table.get("scale") == 0:
+        raise ConfigError(f"{where} scale: must not be 0")
+
+
+def _resolve_dbc_paths(doc: dict[str, Any], base: Path) -> None:
+    files = doc.get("dbc", {}).get("files")
+    if isinstance(files, str):
+        files = [files]
+    if isinstance(files, list):
+        doc["dbc"] = dict(doc["dbc"], files=[str((base / f).resolve()) if isinstance(f, str) else f
+                                             for f in files])
+
+
+def load_preset(name: str) -> dict[str, Any]:
+    path = _resources.preset_dir() / f"{name}.toml"
+    if not path.is_file():
+        known = ", ".join(_resources.preset_names()) or "none"
+        raise ConfigError(f"--preset: unknown preset {name!r} (known: {known})")
+    doc = _read_toml(path, f"preset {name}")
+    _check_layer(doc, f"preset {name}")
+    return doc
+
+
+def load_config(path: Path | None = None, *, preset: str | None = None,
+                overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Config:
+    """Load and validate the configuration (CLI ``overrides`` > ``path`` > preset > defaults)."""
+    file_doc: dict[str, Any] = {}
+    source = "<defaults>"
+    if path is not None:
+        source = str(path)
+        file_doc = _read_toml(path, source)
+        _check_layer(file_doc, source)
+        _resolve_dbc_paths(file_doc, path.resolve().parent)
+    cli_doc: dict[str, Any] = {k: dict(v) for k, v in (overrides or {}).items() if v}
+    _check_layer(cli_doc, "command line")
+    _resolve_dbc_paths(cli_doc, Path.cwd())
+
+    preset_name = preset or file_doc.get("preset")
+    doc: dict[str, Any] = merge({}, DEFAULTS)
+    if preset_name:
+        preset_doc = load_preset(preset_name)
+        if "speed" in preset_doc or "accel" in preset_doc:  # a preset replaces the example inputs whole
+            doc = {k: v for k, v in doc.items() if k not in preset_doc}
+        doc = merge(doc, preset_doc)
+    for layer in (file_doc, cli_doc):
+        for kind in ("speed", "accel"):  # a new input message drops the lower layer's signal choice
+            if kind in layer and "message" in layer[kind] and kind in doc:
+                doc[kind] = {k: v for k, v in doc[kind].items() if k in ("min", "max")}
+        doc = merge(doc, layer)
+    doc.pop("preset", None)
+    return _finish(doc, source, preset_name)
+
+
+def _finish(doc: Mapping[str, Any], source: str, preset: str | None) -> Config:
+    tables: dict[str, Any] = {name: build(cls, doc.get(name, {}), f"{source}: [{name}]") for name, cls in _TABLES.items()}
+    for kind in ("speed", "accel"):
+        inp: InputConfig = tables[kind]
+        if inp.message == "":
+            raise ConfigError(f"{source}: [{kind}] message: missing required key")
+        if not inp.signal_names:
+            raise ConfigError(f"{source}: [{kind}] signal: missing required key ('signal' or 'signals')")
+        if inp.min is not None and inp.max is not None and inp.min >= inp.max:
+            raise ConfigError(f"{source}: [{kind}] min: must be below max ({inp.min} >= {inp.max})")
+    cal: CalibrationConfig = tables["calibration"]
+    dbc: DbcConfig = tables["dbc"]
+    files = tuple(Path(f) for f in dbc.files) or (_resources.dbc_path(_resources.EXAMPLE_DBC),)
+    return Config(bus=tables["bus"], speed=tables["speed"], accel=tables["accel"], output=tables["output"],
+                  filter=tables["filter"], calibration=cal, dbc_files=files, source=source, preset=preset)

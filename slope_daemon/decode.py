@@ -1,0 +1,177 @@
+"""CAN frame -> SI sample: the first step of the pipeline.
+
+Messages and signals are resolved once at start-up; per frame we only extract bits. A frame that cannot
+give a trustworthy sample is *dropped and counted by reason*, never raised: wrong length, remote frame,
+CAN FD where classic is expected (or the reverse), validity flag set, signal-not-available raw value,
+implausible physical value. Bit extraction is written here (``int.from_bytes`` plus shift and mask, both
+byte orders, signed) because cantools' general decoder costs several microseconds a frame; tests check it
+against cantools and against an independent bit-by-bit decoder.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from cantools.database.can import Message, Signal
+
+from .config import Config, InputConfig
+from .dbc import VehicleDbc, cycle_time_s, find_signal
+from .errors import ConfigError
+from .records import Kind
+from .units import accel_factor, speed_factor
+
+
+@dataclass(frozen=True, slots=True)
+class BitField:
+    """Where a signal's raw value sits in the payload, and how to make it physical."""
+
+    name: str
+    shift: int  # right shift of the payload integer (in the field's byte order)
+    mask: int
+    big_endian: bool
+    signed: bool
+    length: int
+    scale: float
+    offset: float
+    min_bytes: int  # payload bytes needed to contain the field
+
+    @classmethod
+    def from_signal(cls, sig: Signal, frame_bytes: int) -> BitField:
+        n = sig.length
+        if sig.byte_order == "little_endian":
+            shift = sig.start
+            last_bit = sig.start + n - 1
+            min_bytes = last_bit // 8 + 1
+        else:  # Motorola: start is the MSB in DBC sawtooth numbering
+            msb_linear = (sig.start // 8) * 8 + (7 - sig.start % 8)
+            shift = frame_bytes * 8 - (msb_linear + n)
+            min_bytes = (msb_linear + n - 1) // 8 + 1
+        if shift < 0:
+            raise ValueError(f"signal {sig.name} does not fit in {frame_bytes} bytes")
+        return cls(sig.name, shift, (1 << n) - 1, sig.byte_order != "little_endian", bool(sig.is_signed), n,
+                   float(sig.scale), float(sig.offset), min_bytes)
+
+    def raw(self, data: bytes | bytearray) -> int:
+        word = int.from_bytes(data, "big" if self.big_endian else "little")
+        value = (word >> self.shift) & self.mask
+        if self.signed and value >> (self.length - 1):
+            value -= self.mask + 1
+        return value
+
+    def is_sna(self, raw: int) -> bool:
+        """Signal-not-available patterns: all bits set; the extreme raw values of a signed or offset field."""
+        if self.signed:
+            top = self.mask >> 1
+            return raw == top or raw == -top - 1
+        return raw == self.mask or (raw == 0 and self.offset != 0.0)
+
+    def physical(self, raw: int) -> float:
+        return raw * self.scale + self.offset
+
+
+class InputDecoder:
+    """Decodes one configured input (one or more averaged signals of one message) to SI units."""
+
+    def __init__(self, kind: Kind, cfg: InputConfig, msg: Message, where: str) -> None:
+        self.kind = kind
+        self.message = msg
+        nbytes = msg.length
+        sigs = [find_signal(msg, name, f"{where} signal") for name in cfg.signal_names]
+        for s in sigs:
+            if s.is_float:
+                raise ConfigError(f"{where} signal: {s.name} is an IEEE float signal, not supported")
+        self.fields = tuple(BitField.from_signal(s, nbytes) for s in sigs)
+        unit = cfg.unit if cfg.unit is not None else (sigs[0].unit or "")
+        unit_where = f"{where} unit" if cfg.unit is not None else f"{where} (DBC unit of {sigs[0].name})"
+        to_si = (speed_factor if kind is Kind.SPEED else accel_factor)(unit, where=unit_where)
+        self.gain = to_si * cfg.scale  # physical DBC value -> SI value
+        self.valid_field = (BitField.from_signal(find_signal(msg, cfg.valid.signal, f"{where} valid.signal"),
+                                                 nbytes) if cfg.valid else None)
+        self.valid_equals = cfg.valid.equals if cfg.valid else 0
+        self.invalid_raw = frozenset(cfg.invalid_values)
+        self.sna = cfg.sna
+        self.lo = -math.inf if cfg.min is None else cfg.min
+        self.hi = math.inf if cfg.max is None else cfg.max
+        self.dbc_period_s = cfg.period_ms / 1000.0 if cfg.period_ms else cycle_time_s(msg)
+        self.unit = unit
+
+    def decode(self, data: bytes | bytearray, drops: Counter[str]) -> float:
+        """SI value of the input, or NaN (with ``drops[reason] += 1``) when the frame gives none."""
+        vf = self.valid_field
+        if vf is not None and vf.raw(data) != self.valid_equals:
+            drops["flagged invalid"] += 1
+            return math.nan
+        total = 0.0
+        count = 0
+        for f in self.fields:
+            raw = f.raw(data)
+            if (self.sna and f.is_sna(raw)) or raw in self.invalid_raw:
+                continue
+            total += raw * f.scale + f.offset
+            count += 1
+        if count == 0:
+            drops["not available"] += 1
+            return math.nan
+        value = total / count * self.gain
+        if not self.lo <= value <= self.hi:  # NaN fails this too
+            drops["implausible"] += 1
+            return math.nan
+        return value
+
+
+class Decoder:
+    """Routes frames by (arbitration id, extended flag) to the input decoders of that message."""
+
+    def __init__(self, inputs: Sequence[InputDecoder], fd: bool) -> None:
+        self.inputs = tuple(inputs)
+        self.fd = fd
+        self.drops: Counter[str] = Counter()
+        routes: dict[tuple[int, bool], list[InputDecoder]] = {}
+        for dec in inputs:
+            m = dec.message
+            routes.setdefault((m.frame_id, bool(m.is_extended_frame)), []).append(dec)
+        self._routes = {key: tuple(v) for key, v in routes.items()}
+        self._lengths = {key: v[0].message.length for key, v in routes.items()}
+        self._is_fd = {key: bool(v[0].message.is_fd) or fd for key, v in routes.items()}
+
+    @property
+    def keys(self) -> list[tuple[int, bool]]:
+        """(arbitration id, is_extended) of every input message, for kernel filters."""
+        return list(self._routes)
+
+    def route(self, arbitration_id: int, is_extended: bool) -> tuple[InputDecoder, ...] | None:
+        return self._routes.get((arbitration_id, is_extended))
+
+    def check_frame(self, key: tuple[int, bool], data: bytes | bytearray, is_remote: bool,
+                    is_fd: bool) -> bool:
+        """Frame-level checks shared by all inputs of a message; counts the reason when it fails."""
+        if is_remote:
+            self.drops["remote frame"] += 1
+            return False
+        if is_fd != self._is_fd[key]:
+            self.drops["fd frame" if is_fd else "classic frame where fd expected"] += 1
+            return False
+        if len(data) != self._lengths[key]:
+            self.drops["wrong dlc"] += 1
+            return False
+        return True
+
+    def period_s(self, kind: Kind) -> float | None:
+        """Expected period of ``kind`` from the config or the DBC cycle time (None: learn it)."""
+        for dec in self.inputs:
+            if dec.kind is kind:
+                return dec.dbc_period_s
+        return None
+
+
+def build_decoder(cfg: Config, vehicle: VehicleDbc) -> Decoder:
+    """Resolve the configured inputs in the vehicle DBC once; errors name the config key."""
+    decoders = []
+    for kind, inp, table in ((Kind.SPEED, cfg.speed, "speed"), (Kind.ACCEL, cfg.accel, "accel")):
+        where = f"{cfg.source}: [{table}]"
+        msg = vehicle.find_message(inp.message, f"{where} message")
+        decoders.append(InputDecoder(kind, inp, msg, where))
+    return Decoder(decoders, cfg.bus.fd)

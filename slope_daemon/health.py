@@ -1,0 +1,92 @@
+"""Input health: expected periods, timeouts and stuck signals. Pure: time comes in as arguments.
+
+A period is taken from the config or the DBC cycle time, else learned from the traffic. An input is
+*timed out* when the frame that reports it can leave at most ``timeout_periods`` periods after the last
+good sample: ``age + output_period > timeout_periods * period`` (so at 10 ms and 10 periods the
+``input_timeout`` status is on the bus within 100 ms of the inputs stopping).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .records import Kind
+
+
+class InputMonitor:
+    """Freshness and period of one input."""
+
+    def __init__(self, kind: Kind, period_s: float | None, timeout_periods: float) -> None:
+        self.kind = kind
+        self.fixed_period = period_s is not None
+        self.period_s = period_s if period_s is not None else 0.1  # until learned
+        self.timeout_periods = timeout_periods
+        self.last_t = -math.inf  # last good sample, frame time base
+        self.last_value = math.nan
+        self.samples = 0
+        self.missing = 0  # frames that came but gave no sample
+
+    def on_sample(self, t: float, value: float) -> None:
+        if not self.fixed_period and self.samples > 0:
+            dt = t - self.last_t
+            if 0.0 < dt < 3.0 * self.period_s or self.samples == 1:  # ignore gaps from lost frames
+                gain = 0.5 if self.samples < 8 else 0.02
+                self.period_s += gain * (min(dt, 1.0) - self.period_s)
+        self.last_t = t
+        self.last_value = value
+        self.samples += 1
+
+    def timed_out(self, t: float, output_period_s: float) -> bool:
+        return (t - self.last_t) + output_period_s > self.timeout_periods * self.period_s
+
+    def rebase(self, delta_s: float) -> None:
+        """Shift the time references after the frame clock jumped by ``delta_s``."""
+        self.last_t += delta_s
+
+
+class StuckDetector:
+    """Flags an input that stays exactly constant while the other input says the car is accelerating.
+
+    Acceleration is stuck when it repeats the same value while the speed changes by more than
+    ``dv_mps``; speed is stuck when it repeats the same non-zero value while the integrated
+    motion acceleration (accelerometer minus the gravity of the estimated slope) exceeds ``dv_mps``.
+    """
+
+    def __init__(self, dv_mps: float = 1.5, min_repeats: int = 50) -> None:
+        self.dv_mps = dv_mps
+        self.min_repeats = min_repeats
+        self._accel_value = math.nan
+        self._accel_repeats = 0
+        self._speed_at_accel_start = math.nan
+        self._speed_value = math.nan
+        self._speed_repeats = 0
+        self._dv_integral = 0.0
+        self._last_accel_t = math.nan
+        self._last_speed = math.nan
+        self.accel_stuck = False
+        self.speed_stuck = False
+
+    def on_accel(self, t: float, accel_mps2: float, gravity_mps2: float) -> None:
+        if accel_mps2 == self._accel_value:
+            self._accel_repeats += 1
+        else:
+            self._accel_value = accel_mps2
+            self._accel_repeats = 0
+            self._speed_at_accel_start = self._last_speed
+        self.accel_stuck = (self._accel_repeats >= self.min_repeats
+                            and abs(self._last_speed - self._speed_at_accel_start) > self.dv_mps)
+        dt = t - self._last_accel_t
+        if 0.0 < dt < 0.5:
+            self._dv_integral += (accel_mps2 - gravity_mps2) * dt
+        self._last_accel_t = t
+        self.speed_stuck = self._speed_repeats >= 10 and abs(self._dv_integral) > self.dv_mps
+
+    def on_speed(self, speed_mps: float) -> None:
+        self._last_speed = speed_mps
+        if speed_mps == self._speed_value and speed_mps != 0.0:
+            self._speed_repeats += 1
+        else:
+            self._speed_value = speed_mps
+            self._speed_repeats = 0
+            self._dv_integral = 0.0
+            self.speed_stuck = False

@@ -1,0 +1,190 @@
+"""The one path from CAN frames to estimates, shared by the live service and offline replay.
+
+``on_message`` decodes a frame, feeds the estimator and returns an estimate when an update-driven
+publish is due; ``on_timer`` returns one when the timer slot is due. The caller decides where frames
+come from and where estimates go. Status precedence: fault > input timeout > stuck input > estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from .decode import Decoder
+from .health import InputMonitor, StuckDetector
+from .records import Estimate, Kind, Status
+from .schedule import PublishSchedule
+from .units import G_MPS2
+
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_BUSOFF = 0x040  # SocketCAN error class bits, in the error frame's arbitration id
+CAN_ERR_RESTARTED = 0x100
+BACKWARD_JUMP_S = 0.2  # frame time going back more than this is a clock jump, not jitter
+
+
+class Estimator(Protocol):
+    profile: str
+
+    def on_speed(self, t_s: float, speed_mps: float) -> None: ...
+    def on_accel(self, t_s: float, accel_mps2: float) -> bool: ...
+    def on_missing(self, t_s: float, kind: Kind) -> None: ...
+    def estimate(self, t_s: float) -> Estimate: ...
+    def reset(self) -> None: ...
+
+
+@dataclass
+class PipelineStats:
+    frames_in: int = 0  # frames offered to on_message (after the caller's channel filter)
+    samples: Counter[str] = field(default_factory=Counter)  # good samples by input
+    published: int = 0
+    stale_unpublished: int = 0  # backlog frames processed but not published (stall catch-up)
+    time_jumps: int = 0
+    error_frames: int = 0
+    bus_off: int = 0
+    restarts: int = 0
+
+    def as_dict(self, drops: Counter[str]) -> dict[str, Any]:
+        return {"frames_in": self.frames_in, "samples": dict(self.samples), "dropped": dict(drops),
+                "published": self.published, "stale_unpublished": self.stale_unpublished,
+                "time_jumps": self.time_jumps, "error_frames": self.error_frames, "bus_off": self.bus_off,
+                "restarts": self.restarts}
+
+
+class Pipeline:
+    def __init__(self, decoder: Decoder, estimator: Estimator, output_period_s: float,
+                 timeout_periods: tuple[float, float] = (10.0, 10.0)) -> None:
+        self.decoder = decoder
+        self.estimator = estimator
+        self.output_period_s = output_period_s
+        self.speed = InputMonitor(Kind.SPEED, decoder.period_s(Kind.SPEED), timeout_periods[0])
+        self.accel = InputMonitor(Kind.ACCEL, decoder.period_s(Kind.ACCEL), timeout_periods[1])
+        self.stuck = StuckDetector()
+        self.schedule = PublishSchedule(output_period_s)
+        self.stats = PipelineStats()
+        self.fault: str | None = None
+        self._t_start = math.nan  # first time seen, for "never arrived" timeouts
+        self._t_last = -math.inf  # latest frame time seen
+        self._gravity_mps2 = 0.0  # gravity component of the last estimate, for the stuck-speed check
+
+    @property
+    def input_filters(self) -> list[dict[str, Any]]:
+        """python-can ``can_filters`` for exactly the input IDs (the kernel's single-ID fast path)."""
+        out = []
+        for can_id, ext in self.decoder.keys:
+            mask = (0x1FFFFFFF if ext else 0x7FF) | CAN_EFF_FLAG | CAN_RTR_FLAG
+            out.append({"can_id": can_id | (CAN_EFF_FLAG if ext else 0), "can_mask": mask, "extended": ext})
+        return out
+
+    def set_fault(self, reason: str | None) -> None:
+        self.fault = reason
+
+    def _see_time(self, t: float) -> None:
+        if math.isnan(self._t_start):
+            self._t_start = t
+        if t < self._t_last - BACKWARD_JUMP_S:  # clock went back: keep ages, shift references
+            delta = t - self._t_last
+            self.speed.rebase(delta)
+            self.accel.rebase(delta)
+            self.schedule.rebase(delta)
+            self._t_start += delta
+            self.stats.time_jumps += 1
+        if t > self._t_last or t < self._t_last - BACKWARD_JUMP_S:
+            self._t_last = t
+
+    def on_message(self, msg: Any, now_s: float | None = None) -> Estimate | None:
+        """Process one frame (a python-can Message). ``now_s``: the caller's present time in the frame
+        time base; a frame older than one output period is processed but not published (backlog)."""
+        self.stats.frames_in += 1
+        if msg.is_error_frame:
+            self._on_error_frame(msg.arbitration_id)
+            return None
+        key = (msg.arbitration_id, msg.is_extended_id)
+        decoders = self.decoder.route(*key)
+        if decoders is None:
+            return None
+        t = msg.timestamp
+        if not math.isfinite(t):
+            self.decoder.drops["bad timestamp"] += 1
+            return None
+        self._see_time(t)
+        data = msg.data
+        if not self.decoder.check_frame(key, data, msg.is_remote_frame, msg.is_fd):
+            for dec in decoders:
+                self.estimator.on_missing(t, dec.kind)
+            return None
+        publish = False
+        for dec in decoders:
+            value = dec.decode(data, self.decoder.drops)
+            if value != value:  # NaN: dropped and counted by the decoder
+                self.estimator.on_missing(t, dec.kind)
+                (self.speed if dec.kind is Kind.SPEED else self.accel).missing += 1
+            elif dec.kind is Kind.ACCEL:
+                self.accel.on_sample(t, value)
+                self.stuck.on_accel(t, value, self._gravity_mps2)
+                self.stats.samples["accel"] += 1
+                if self.estimator.on_accel(t, value):
+                    publish = self.schedule.on_update(t, self.accel.period_s) or publish
+            else:
+                self.speed.on_sample(t, value)
+                self.stuck.on_speed(value)
+                self.stats.samples["speed"] += 1
+                self.estimator.on_speed(t, value)
+        if not publish:
+            return None
+        if now_s is not None and now_s - t > self.output_period_s:
+            self.stats.stale_unpublished += 1
+            return None
+        return self._publish(t)
+
+    def _on_error_frame(self, err_class: int) -> None:
+        self.stats.error_frames += 1
+        if err_class & CAN_ERR_BUSOFF:
+            self.stats.bus_off += 1
+            self.fault = "bus off"
+        if err_class & CAN_ERR_RESTARTED:
+            self.stats.restarts += 1
+            if self.fault == "bus off":
+                self.fault = None
+
+    def next_deadline(self) -> float:
+        """When ``on_timer`` is next due (frame time base); ``-inf``: due at once."""
+        return self.schedule.next_deadline()
+
+    def on_timer(self, t_s: float) -> Estimate | None:
+        self._see_time(t_s)
+        if not self.schedule.on_timer(t_s):
+            return None
+        return self._publish(t_s)
+
+    def _publish(self, t: float) -> Estimate:
+        self.stats.published += 1
+        return self.current(t)
+
+    def current(self, t: float) -> Estimate:
+        """The estimate at ``t`` with the pipeline's status rules applied."""
+        est = self.estimator.estimate(t)
+        self._gravity_mps2 = G_MPS2 * math.sin(est.slope_rad)
+        reason = self._override(t)
+        if reason is None:
+            return est
+        status, why = reason
+        return Estimate(t, est.slope_rad, est.sigma_rad, status, self.speed.last_value,
+                        self.accel.last_value, why)
+
+    def _override(self, t: float) -> tuple[Status, str] | None:
+        if self.fault is not None:
+            return Status.FAULT, self.fault
+        started = t - self._t_start if math.isfinite(self._t_start) else 0.0
+        for mon, name in ((self.accel, "accel"), (self.speed, "speed")):
+            if mon.timed_out(t, self.output_period_s):
+                if mon.samples == 0 and started + self.output_period_s <= mon.timeout_periods * mon.period_s:
+                    continue  # still starting up: the estimator says INIT
+                return Status.INPUT_TIMEOUT, f"no {name}"
+        if self.stuck.accel_stuck:
+            return Status.DEGRADED, "accel stuck"
+        if self.stuck.speed_stuck:
+            return Status.DEGRADED, "speed stuck"
+        return None
