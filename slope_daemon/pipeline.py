@@ -12,7 +12,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from .decode import Decoder
+from .config import Config
+from .dbc import VehicleDbc, load_vehicle
+from .decode import Decoder, build_decoder
+from .estimator import make_estimator
 from .health import InputMonitor, StuckDetector
 from .records import Estimate, Kind, Status
 from .schedule import PublishSchedule
@@ -188,3 +191,13 @@ class Pipeline:
         if self.stuck.speed_stuck:
             return Status.DEGRADED, "speed stuck"
         return None
+
+
+def build_pipeline(cfg: Config, vehicle: VehicleDbc | None = None) -> Pipeline:
+    """Resolve the configuration once (DBC files, signals, units) and assemble the pipeline."""
+    if vehicle is None:
+        vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
+    decoder = build_decoder(cfg, vehicle)
+    estimator = make_estimator(cfg.filter, cfg.calibration)
+    return Pipeline(decoder, estimator, cfg.output.period_ms / 1000.0,
+                    (cfg.speed.timeout_periods, cfg.accel.timeout_periods))

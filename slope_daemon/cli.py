@@ -1,0 +1,166 @@
+"""Command line: ``slope-daemon [run] --iface can0`` and the offline tools.
+
+Every error a user can cause ends in one line ``slope-daemon: <what, naming file and key>`` and the exit
+code of its :mod:`~slope_daemon.errors` class; a traceback means a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from ._logsetup import setup_logging
+from .config import PROFILES, Config, load_config
+from .errors import EXIT_BUG, SlopeError
+
+COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate", "tune", "bench",
+            "benchmark")
+
+
+def _config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="TOML config file")
+    p.add_argument("--dbc", type=Path, action="append", help="vehicle DBC file (repeatable; replaces the "
+                   "config's list)")
+    p.add_argument("--preset", help="vehicle preset (see README)")
+    p.add_argument("--profile", choices=PROFILES, help="estimator profile (default: the config's)")
+
+
+def load(args: argparse.Namespace, **extra: dict[str, Any]) -> Config:
+    """The config with this command line's overrides (CLI > file > preset > default)."""
+    overrides: dict[str, dict[str, Any]] = {k: dict(v) for k, v in extra.items()}
+    if args.profile:
+        overrides.setdefault("filter", {})["profile"] = args.profile
+    if args.dbc:
+        overrides["dbc"] = {"files": [str(p) for p in args.dbc]}
+    return load_config(args.config, preset=args.preset, overrides=overrides)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .service import run_service
+
+    bus: dict[str, Any] = {}
+    if args.iface:
+        bus["channel"] = args.iface
+    if args.bustype:
+        bus["interface"] = args.bustype
+    cfg = load(args, bus=bus)
+    code: int = run_service(cfg, listen_only=args.listen_only, allow_id_collision=args.allow_id_collision,
+                       config_loader=lambda: load(args, bus=bus))
+    return code
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from .replay import run_replay
+
+    cfg = load(args)
+    out_path: Path = args.out
+    try:
+        with out_path.open("w", encoding="utf-8") as out:
+            result = run_replay(cfg, args.log, out, channel=args.channel)
+    except OSError as exc:
+        raise SlopeError(f"{out_path}: cannot write: {exc.strerror}") from exc
+    print(result.summary(), file=sys.stderr)
+    if args.truth:
+        from .metrics import run_evaluate
+
+        print(run_evaluate(out_path, args.truth))
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .sim import run_simulate
+
+    run_simulate(args.scenario, args.seed, args.log, args.truth, args.channel)
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from .metrics import run_evaluate
+
+    print(run_evaluate(args.estimates, args.truth))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .service import run_demo
+
+    code: int = run_demo(iface=args.iface, seed=args.seed, profile=args.profile or "default")
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="slope-daemon", description="Road-slope estimator for CAN gateways")
+    parser.add_argument("--version", action="version", version=f"slope-daemon {__version__}")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="the live daemon (default command)")
+    _config_args(p)
+    p.add_argument("--iface", help="CAN channel, e.g. can0 (overrides [bus] channel)")
+    p.add_argument("--bustype", help="python-can interface type (overrides [bus] interface)")
+    p.add_argument("--listen-only", action="store_true", help="never transmit; print estimates as CSV")
+    p.add_argument("--allow-id-collision", action="store_true",
+                   help="start even if the output ID collides with a vehicle or input message")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("replay", help="run a CAN log through the daemon's pipeline, write estimates CSV")
+    p.add_argument("log", type=Path)
+    _config_args(p)
+    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=Path, required=True, help="estimates CSV to write")
+    p.add_argument("--truth", type=Path, help="truth CSV: also print the metrics")
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("simulate", help="write a simulated drive (candump log + truth CSV)")
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--log", type=Path, required=True)
+    p.add_argument("--truth", type=Path, required=True)
+    p.add_argument("--channel", default="can0")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("evaluate", help="metrics of an estimates CSV against a truth CSV")
+    p.add_argument("estimates", type=Path)
+    p.add_argument("truth", type=Path)
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("demo", help="the live service on a virtual bus fed by the simulator")
+    p.add_argument("--iface", help="use this real interface (e.g. vcan0) instead of python-can's virtual bus")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--profile", choices=PROFILES)
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version") \
+            and not argv[0].startswith("--log-level"):
+        argv.insert(0, "run")
+    elif argv[:1] == ["--log-level"] and len(argv) > 2 and argv[2] not in COMMANDS:
+        argv.insert(2, "run")
+    args = build_parser().parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        code: int = args.func(args)
+        return code
+    except SlopeError as exc:
+        print(f"slope-daemon: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception:
+        import logging
+
+        logging.getLogger("slope_daemon").exception("internal error (a bug, please report it)")
+        return EXIT_BUG
+
+
+if __name__ == "__main__":
+    sys.exit(main())

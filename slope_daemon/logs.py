@@ -1,0 +1,159 @@
+"""Reading CAN logs: candump ``.log``, SavvyCAN/GVRET CSV, and everything else python-can reads.
+
+The format is sniffed from the content first (a file's extension is often wrong) and from the
+extension second. candump and GVRET text is parsed here line by line so that a damaged line (a
+truncated last line, logger garbage) is skipped and counted instead of ending the replay; other formats go
+through ``can.LogReader``, where an error mid-file ends the read and is reported. Memory is constant: frames
+are yielded one at a time.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from .errors import LogError
+
+_CANDUMP = re.compile(r"^\s*\((\d+(?:\.\d+)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})(#{1,2})(\S*)\s*(?:[TR])?\s*$")
+_GVRET_HEADER = "time stamp,id,extended"
+_FD_LENGTHS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64})
+
+
+@dataclass
+class ReadStats:
+    frames: int = 0
+    skipped_lines: int = 0
+    first_bad_line: int | None = None
+    error: str | None = None  # what ended a python-can read early
+    channels: set[str] = field(default_factory=set)
+
+    def summary(self) -> str:
+        parts = [f"{self.frames} frames"]
+        if self.skipped_lines:
+            parts.append(f"{self.skipped_lines} unreadable lines skipped "
+                         f"(first at line {self.first_bad_line})")
+        if self.error:
+            parts.append(f"read stopped early: {self.error}")
+        return ", ".join(parts)
+
+
+def _bad(stats: ReadStats, lineno: int) -> None:
+    stats.skipped_lines += 1
+    if stats.first_bad_line is None:
+        stats.first_bad_line = lineno
+
+
+def _parse_candump(line: str) -> can.Message | None:
+    m = _CANDUMP.match(line)
+    if m is None:
+        return None
+    ts, channel, ident, sep, payload = m.groups()
+    is_fd = sep == "##"
+    flags = 0
+    if is_fd:
+        if not payload:
+            return None
+        flags = int(payload[0], 16)
+        payload = payload[1:]
+    remote = payload.startswith("R")
+    if remote:
+        payload = ""
+    if len(payload) % 2:
+        return None
+    data = bytes.fromhex(payload)
+    if len(data) > (64 if is_fd else 8) or (is_fd and len(data) not in _FD_LENGTHS):
+        return None
+    can_id = int(ident, 16)
+    is_error = len(ident) == 8 and bool(can_id & 0x20000000)
+    return can.Message(timestamp=float(ts), arbitration_id=can_id & 0x1FFFFFFF,
+                       is_extended_id=len(ident) == 8, is_remote_frame=remote, is_error_frame=is_error,
+                       is_fd=is_fd,
+                       bitrate_switch=bool(flags & 1), error_state_indicator=bool(flags & 2),
+                       data=data, channel=channel, check=False)
+
+
+def _parse_gvret(line: str) -> can.Message | None:
+    cols = line.strip().split(",")
+    if len(cols) < 6:
+        return None
+    try:
+        ts_us = int(cols[0])
+        can_id = int(cols[1], 16)
+        ext = cols[2].strip().lower() in ("true", "1")
+        bus = cols[3].strip()
+        n = int(cols[4])
+        if not 0 <= n <= 8 or len(cols) < 5 + n:
+            return None
+        data = bytes(int(b, 16) for b in cols[5:5 + n])
+    except ValueError:
+        return None
+    return can.Message(timestamp=ts_us / 1e6, arbitration_id=can_id, is_extended_id=ext, data=data,
+                       channel=f"can{bus}" if bus.isdigit() else bus, check=False)
+
+
+def sniff(path: Path) -> str:
+    """'candump', 'gvret' or 'python-can' (left to ``can.LogReader`` by extension)."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(4096)
+    except FileNotFoundError:
+        raise LogError(f"{path}: no such log file") from None
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read log file: {exc.strerror}") from exc
+    text = head.decode("utf-8", errors="replace").lstrip("\ufeff")
+    first = next((ln for ln in text.splitlines() if ln.strip()), "")
+    if first.lower().replace(" ", "").startswith(_GVRET_HEADER.replace(" ", "")):
+        return "gvret"
+    if _CANDUMP.match(first):
+        return "candump"
+    return "python-can"
+
+
+def read_log(path: Path, stats: ReadStats, channel: str | None = None) -> Iterator[can.Message]:
+    """Frames of ``path`` in file order; ``channel`` keeps only that channel's frames."""
+    kind = sniff(path)
+    if kind == "python-can":
+        yield from _read_python_can(path, stats, channel)
+        return
+    parse = _parse_candump if kind == "candump" else _parse_gvret
+    with path.open("r", encoding="utf-8", errors="replace") as fh:
+        for lineno, line in enumerate(fh, 1):
+            if kind == "gvret" and lineno == 1:
+                continue
+            if not line.strip():
+                continue
+            msg = parse(line)
+            if msg is None:
+                _bad(stats, lineno)
+                continue
+            stats.channels.add(str(msg.channel))
+            if channel is not None and msg.channel != channel:
+                continue
+            stats.frames += 1
+            yield msg
+
+
+def _read_python_can(path: Path, stats: ReadStats, channel: str | None) -> Iterator[can.Message]:
+    try:
+        reader = can.LogReader(str(path))
+    except (ValueError, NotImplementedError) as exc:
+        raise LogError(f"{path}: not a CAN log format this tool reads ({exc})") from exc
+    except Exception as exc:
+        raise LogError(f"{path}: cannot open log: {exc}") from exc
+    try:
+        for msg in reader:
+            stats.channels.add(str(msg.channel))
+            if channel is not None and str(msg.channel) != channel:
+                continue
+            stats.frames += 1
+            yield msg
+    except Exception as exc:  # third-party readers raise many types on damaged input
+        if stats.frames == 0:
+            raise LogError(f"{path}: cannot read log: {exc}") from exc
+        stats.error = f"{type(exc).__name__}: {exc}"
+    finally:
+        reader.stop()

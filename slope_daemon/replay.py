@@ -1,0 +1,77 @@
+"""Offline replay: a CAN log -> the same pipeline as the live daemon -> an estimate CSV.
+
+Between two frames, the timer slots that the live daemon would have served are served here in the log's
+own time, so the CSV holds exactly the frames the daemon would have published. Over a silence longer
+than :data:`MAX_SILENT_ROWS_S` the timer rows stop (after the ``input_timeout`` is on record) and resume
+with the traffic, so that a log with an hour's gap does not write an hour of identical rows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+from .config import Config
+from .errors import LogError
+from .logs import ReadStats, read_log
+from .pipeline import Pipeline, build_pipeline
+from .records import CSV_COLUMNS, Estimate, csv_row
+
+MAX_SILENT_ROWS_S = 1.0
+
+
+@dataclass
+class ReplayResult:
+    rows: int
+    read: ReadStats
+    pipeline: Pipeline
+
+    def summary(self) -> str:
+        p = self.pipeline
+        drops = ", ".join(f"{k} {v}" for k, v in sorted(p.decoder.drops.items())) or "none"
+        return (f"replay: {self.read.summary()}; {p.stats.samples['speed']} speed and "
+                f"{p.stats.samples['accel']} accel samples; dropped: {drops}; {self.rows} estimates")
+
+
+def estimates(pipeline: Pipeline, frames: Iterator[object]) -> Iterator[Estimate]:
+    """Run ``frames`` (python-can Messages in time order) through ``pipeline``, yielding what it publishes."""
+    last_t = -math.inf
+    for msg in frames:
+        t = msg.timestamp  # type: ignore[attr-defined]
+        if math.isfinite(last_t) and t > last_t:
+            stop = min(t, last_t + MAX_SILENT_ROWS_S) if t - last_t > MAX_SILENT_ROWS_S else t
+            while (deadline := pipeline.next_deadline()) < stop:
+                est = pipeline.on_timer(deadline)
+                if est is None:
+                    break
+                yield est
+        est = pipeline.on_message(msg)
+        if est is not None:
+            yield est
+        if math.isfinite(t):
+            last_t = max(last_t, t) if t >= last_t - 0.2 else t
+        if pipeline.next_deadline() == -math.inf and math.isfinite(t):
+            first = pipeline.on_timer(t)  # the first timer slot starts the grid
+            if first is not None:
+                yield first
+
+
+def run_replay(cfg: Config, log_path: Path, out: TextIO, channel: str | None = None,
+               on_estimate: Callable[[Estimate], None] | None = None) -> ReplayResult:
+    """Replay ``log_path`` and write the CSV to ``out``."""
+    pipeline = build_pipeline(cfg)
+    read = ReadStats()
+    out.write(",".join(CSV_COLUMNS) + "\n")
+    rows = 0
+    for est in estimates(pipeline, read_log(log_path, read, channel)):
+        out.write(csv_row(est) + "\n")
+        rows += 1
+        if on_estimate is not None:
+            on_estimate(est)
+    if read.frames == 0:
+        where = f" on channel {channel!r} (channels in the log: {', '.join(sorted(read.channels)) or 'none'})"
+        raise LogError(f"{log_path}: no readable CAN frames{where if channel else ''}")
+    return ReplayResult(rows, read, pipeline)
