@@ -112,7 +112,8 @@ _TOP_KEYS = (*_TABLES, "preset")
 
 DEFAULTS: dict[str, Any] = {
     "speed": {"message": "WheelSpeeds", "signal": "VehicleSpeed", "min": -30.0, "max": 120.0},
-    "accel": {"message": "Accelerometer", "signal": "LongAccel", "min": -25.0, "max": 25.0},
+    "accel": {"message": "Accelerometer", "signal": "LongAccel", "min": -25.0, "max": 25.0,
+              "valid": {"signal": "LongAccelValid", "equals": 1}},
 }
 
 

@@ -1,8 +1,9 @@
 """When to publish: right after an accelerometer update, or on a timer that keeps the period.
 
 When accelerometer samples arrive at about the output period (at most 1.25 periods apart), each update
-is published at once so the frame carries the freshest data; if none arrives within 1.5 periods of the
-last frame, the timer publishes and keeps the period until updates return. Slower inputs are published
+is published at once (but not closer than 0.75 periods to the last frame) so the frame carries the
+freshest data; if none arrives within 1.5 periods of the last frame, the timer publishes and keeps the
+period until updates return. Slower inputs are published
 on the timer alone. Missed timer slots (a stalled process) are skipped, never sent in a burst.
 Pure: time comes in as arguments (frame time base).
 """
@@ -22,7 +23,7 @@ class PublishSchedule:
         """An accelerometer update happened at ``t``: publish it now?"""
         if accel_period_s > 1.25 * self.period_s:
             return False
-        if t - self.last_pub >= 0.5 * self.period_s:
+        if t - self.last_pub >= 0.75 * self.period_s:
             self.last_pub = t
             self._timer_mode = False
             return True

@@ -1,0 +1,50 @@
+"""Input periods, timeouts and stuck detection."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from slope_daemon.health import InputMonitor, StuckDetector
+from slope_daemon.records import Kind
+
+
+def test_period_is_learned_despite_jitter_and_lost_frames() -> None:
+    rng = np.random.default_rng(3)
+    mon = InputMonitor(Kind.ACCEL, None, 10)
+    t = 100.0
+    for _ in range(2000):
+        t += 0.02 * (2 if rng.random() < 0.05 else 1) + rng.normal(0, 0.001)
+        mon.on_sample(t, 0.0)
+    assert abs(mon.period_s - 0.02) < 0.002
+
+
+def test_timeout_frame_leaves_within_ten_periods() -> None:
+    mon = InputMonitor(Kind.ACCEL, 0.01, 10)
+    mon.on_sample(1.0, 0.0)
+    assert not mon.timed_out(1.0 + 0.085, 0.01)
+    assert mon.timed_out(1.0 + 0.0905, 0.01)  # the frame after this one would be later than 100 ms
+
+
+def test_accel_stuck_while_speed_changes() -> None:
+    det = StuckDetector()
+    for k in range(100):
+        det.on_speed(10.0 + 0.05 * k)
+        det.on_accel(k * 0.01, 0.42, 0.0)
+    assert det.accel_stuck
+
+
+def test_constant_accel_at_standstill_is_not_stuck() -> None:
+    det = StuckDetector()
+    for k in range(300):
+        det.on_speed(0.0)
+        det.on_accel(k * 0.01, 0.69, 0.69)
+    assert not det.accel_stuck and not det.speed_stuck
+
+
+def test_speed_stuck_while_accelerating() -> None:
+    det = StuckDetector()
+    for k in range(400):
+        if k % 2 == 0:
+            det.on_speed(12.5)
+        det.on_accel(k * 0.01, 1.0, 0.0)
+    assert det.speed_stuck

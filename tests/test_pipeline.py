@@ -1,0 +1,157 @@
+"""The shared frame -> estimate path: routing, drops, status precedence, cadence, clock jumps."""
+
+from __future__ import annotations
+
+import math
+
+import can
+import cantools
+import pytest
+
+from slope_daemon import _resources
+from slope_daemon.config import load_config
+from slope_daemon.pipeline import Pipeline, build_pipeline
+from slope_daemon.records import Estimate, Kind, Status
+
+P = 0.01
+
+
+class FakeEstimator:
+    """Records what the pipeline feeds it; always converged."""
+
+    profile = "fake"
+
+    def __init__(self) -> None:
+        self.speed: list[tuple[float, float]] = []
+        self.accel: list[tuple[float, float]] = []
+        self.missing: list[Kind] = []
+
+    def on_speed(self, t_s: float, speed_mps: float) -> None:
+        self.speed.append((t_s, speed_mps))
+
+    def on_accel(self, t_s: float, accel_mps2: float) -> bool:
+        self.accel.append((t_s, accel_mps2))
+        return True
+
+    def on_missing(self, t_s: float, kind: Kind) -> None:
+        self.missing.append(kind)
+
+    def estimate(self, t_s: float) -> Estimate:
+        a = self.accel[-1][1] if self.accel else math.nan
+        v = self.speed[-1][1] if self.speed else math.nan
+        return Estimate(t_s, 0.05, 0.002, Status.VALID, v, a)
+
+    def reset(self) -> None:
+        pass
+
+
+@pytest.fixture
+def db() -> cantools.database.can.Database:
+    return cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))
+
+
+@pytest.fixture
+def pipe() -> tuple[Pipeline, FakeEstimator]:
+    real = build_pipeline(load_config())
+    fake = FakeEstimator()
+    p = Pipeline(real.decoder, fake, P)
+    return p, fake
+
+
+def accel_frame(db: cantools.database.can.Database, t: float, a: float, valid: int = 1) -> can.Message:
+    m = db.get_message_by_name("Accelerometer")
+    data = m.encode({"LongAccel": a, "LatAccel": 0, "YawRate": 0, "LongAccelValid": valid, "LatAccelValid": 1,
+                     "YawRateValid": 1, "AccelCounter": 0}, strict=False)
+    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
+
+
+def speed_frame(db: cantools.database.can.Database, t: float, kmh: float) -> can.Message:
+    m = db.get_message_by_name("WheelSpeeds")
+    sig = {s.name: 0 for s in m.signals}
+    sig["VehicleSpeed"] = kmh
+    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False,
+                       data=m.encode(sig, strict=False))
+
+
+def test_kernel_filters_cover_exactly_the_input_ids(pipe: tuple[Pipeline, FakeEstimator]) -> None:
+    p, _ = pipe
+    ids = sorted(f["can_id"] for f in p.input_filters)
+    assert ids == [0x130, 0x1A4]
+    assert all(f["can_mask"] == 0x7FF | 0x80000000 | 0x40000000 for f in p.input_filters)
+
+
+def test_samples_reach_the_estimator_in_si(pipe, db) -> None:  # type: ignore[no-untyped-def]
+    p, fake = pipe
+    p.on_message(speed_frame(db, 1.0, 36.0))
+    p.on_message(accel_frame(db, 1.005, 0.5))
+    assert fake.speed == [(1.0, pytest.approx(10.0))]
+    assert fake.accel == [(1.005, pytest.approx(0.5))]
+
+
+def test_bad_frames_are_dropped_counted_and_reported_missing(pipe, db) -> None:  # type: ignore[no-untyped-def]
+    p, fake = pipe
+    good = accel_frame(db, 1.0, 0.5)
+    p.on_message(accel_frame(db, 1.0, 0.5, valid=0))
+    std = {"arbitration_id": 0x130, "is_extended_id": False}
+    p.on_message(can.Message(timestamp=1.01, data=good.data[:5], **std))
+    p.on_message(can.Message(timestamp=1.02, is_remote_frame=True, dlc=8, **std))
+    p.on_message(can.Message(timestamp=1.03, arbitration_id=0x130, is_extended_id=True, data=good.data))
+    p.on_message(can.Message(timestamp=1.04, is_fd=True, data=good.data, **std))
+    assert fake.accel == []
+    assert p.decoder.drops == {"flagged invalid": 1, "wrong dlc": 1, "remote frame": 1, "fd frame": 1}
+    assert fake.missing.count(Kind.ACCEL) == 4  # the extended alias is simply not ours
+
+
+def test_status_init_then_valid_then_timeout_then_back(pipe, db) -> None:  # type: ignore[no-untyped-def]
+    p, _ = pipe
+    t = 100.0
+    assert p.on_timer(t) is not None  # first slot starts the grid
+    out: list[Estimate] = []
+    for k in range(100):
+        t = 100.0 + k * P
+        if k % 2 == 0:
+            p.on_message(speed_frame(db, t, 30.0))
+        e = p.on_message(accel_frame(db, t + 0.001, 0.2))
+        if e is not None:
+            out.append(e)
+    assert out and all(e.status is Status.VALID for e in out)
+    last = t + 0.001
+    timer = []
+    while (d := p.next_deadline()) < last + 0.2:
+        e = p.on_timer(d)
+        assert e is not None
+        timer.append(e)
+    first_timeout = next(e for e in timer if e.status is Status.INPUT_TIMEOUT)
+    assert first_timeout.t - last <= 0.100
+    assert first_timeout.reason == "no accel"
+    p.on_message(speed_frame(db, last + 0.3, 30.0))
+    back = p.on_message(accel_frame(db, last + 0.301, 0.2))
+    assert back is not None and back.status is Status.VALID
+
+
+def test_bus_off_is_a_fault_until_restarted(pipe, db) -> None:  # type: ignore[no-untyped-def]
+    p, _ = pipe
+    p.on_message(can.Message(timestamp=1.0, arbitration_id=0x040, is_error_frame=True, dlc=8))
+    assert p.current(1.0).status is Status.FAULT
+    p.on_message(can.Message(timestamp=1.1, arbitration_id=0x100, is_error_frame=True, dlc=8))
+    assert p.current(1.1).status is not Status.FAULT
+    assert p.stats.bus_off == 1 and p.stats.restarts == 1
+
+
+def test_backlog_after_a_stall_is_processed_but_not_published(pipe, db) -> None:  # type: ignore[no-untyped-def]
+    p, fake = pipe
+    published = [p.on_message(accel_frame(db, 10.0 + k * P, 0.1), now_s=10.2) for k in range(20)]
+    assert len(fake.accel) == 20
+    assert sum(e is not None for e in published) == 1  # only the freshest, not a burst of stale frames
+    assert p.stats.stale_unpublished == 19
+
+
+def test_clock_jumping_back_keeps_ages(pipe, db) -> None:  # type: ignore[no-untyped-def]
+    p, _ = pipe
+    p.on_message(speed_frame(db, 5000.0, 30.0))
+    p.on_message(accel_frame(db, 5000.001, 0.1))
+    p.on_message(accel_frame(db, 1400.011, 0.1))  # NTP stepped the clock back an hour
+    p.on_message(speed_frame(db, 1400.02, 30.0))
+    assert p.stats.time_jumps == 1
+    assert p.current(1400.021).status is Status.VALID
+    assert math.isfinite(p.next_deadline()) and p.next_deadline() < 1401.0

@@ -1,0 +1,57 @@
+"""The publish cadence: update-driven at about the output period, timer otherwise, no bursts."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+from slope_daemon.schedule import PublishSchedule
+
+P = 0.01
+
+
+def test_first_timer_tick_is_due_at_once() -> None:
+    s = PublishSchedule(P)
+    assert s.next_deadline() == -math.inf
+    assert s.on_timer(5.0)
+    assert math.isclose(s.next_deadline(), 5.0 + P)
+
+
+def test_updates_at_the_period_publish_each_and_the_timer_stays_quiet() -> None:
+    s = PublishSchedule(P)
+    published = [s.on_update(1.0 + k * P, P) for k in range(100)]
+    assert all(published)
+    assert not s.on_timer(1.0 + 99 * P + 0.012)  # before 1.5 periods: the next update is still awaited
+
+
+def test_timer_takes_over_when_updates_stop_and_keeps_the_grid() -> None:
+    s = PublishSchedule(P)
+    s.on_update(1.0, P)
+    times = []
+    t = 1.0
+    while t < 1.2:
+        t = s.next_deadline()
+        assert s.on_timer(t)
+        times.append(t)
+    assert math.isclose(times[0], 1.0 + 1.5 * P)
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert all(math.isclose(g, P) for g in gaps)
+
+
+def test_updates_faster_than_the_period_are_decimated() -> None:
+    s = PublishSchedule(P)
+    published = sum(s.on_update(k * 0.005, 0.005) for k in range(200))
+    assert 95 <= published <= 101
+
+
+def test_slow_inputs_are_published_by_the_timer_alone() -> None:
+    s = PublishSchedule(P)
+    assert not s.on_update(1.0, 0.05)
+
+
+def test_a_stall_skips_missed_slots_instead_of_bursting() -> None:
+    s = PublishSchedule(P)
+    s.on_timer(0.0)
+    assert s.on_timer(0.2)  # 200 ms stall: one frame now ...
+    assert not s.on_timer(0.2 + P / 2)  # ... and not the 19 missed ones
+    assert math.isclose(s.next_deadline(), 0.2 + P)
