@@ -76,6 +76,7 @@ class FilterConfig:
     alpha: float = field(default=0.2, metadata={"positive": True, "max": 1.0})  # paper eq. 5 low-pass
     window: int = field(default=100, metadata={"min": 2, "max": 100_000})  # paper eq. 8 N, samples
     gain: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # paper eq. 9 p
+    speed_delay_s: float = field(default=0.0, metadata={"min": 0.0, "max": 0.5})  # speed signal lag, s (default)
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,8 @@ class CalibrationConfig:
     pitch_gain_rad_per_mps2: float = field(default=0.0, metadata={"min": -0.1, "max": 0.1})
     pitch_freq_hz: float = field(default=0.0, metadata={"min": 0.0, "max": 20.0})  # 0 = static pitch
     pitch_damping: float = field(default=0.0, metadata={"min": 0.0, "max": 5.0})
+    accel_sign: float = field(default=1.0, metadata={"choices": (1.0, -1.0)})  # -1: sensor mounted reversed
+    speed_scale: float = field(default=1.0, metadata={"min": 0.8, "max": 1.2})  # true/reported speed (tyres)
 
 
 @dataclass(frozen=True)
