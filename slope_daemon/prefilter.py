@@ -1,0 +1,147 @@
+"""Input pre-processing: the paper's first-order low-pass (eq. 5) and an O(1) rolling variance (eq. 8).
+
+Both are plain-Python scalar recursions (one float in, one float out): on 3-element state a numpy call costs
+more than the arithmetic, and these run once per sample.
+
+:class:`RollingVariance` is the paper's ``D(.)``: the population variance (``np.var``, ``ddof=0``) of the
+last ``n`` samples, or of all samples so far while fewer than ``n`` have arrived. It keeps a ring buffer and
+updates the mean and the sum of squared deviations with Welford's add/remove recursion, which works on
+differences and so does not lose precision to a large common offset (30 m/s of speed with millimetre-per-
+second noise). Rounding errors of any recursion still random-walk over millions of samples, so every ``n``
+samples the two sums are recomputed exactly from the buffer (two-pass): amortised O(1) per sample, and the
+error is bounded for ever.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+class LowPass:
+    """First-order low-pass, the paper's eq. 5: ``y_k = alpha * x_k + (1 - alpha) * y_{k-1}``.
+
+    ``alpha`` in (0, 1]; 1 passes the input through. The first sample initialises the output (no start-up
+    transient from 0). Non-finite inputs are ignored (the previous output is held).
+    """
+
+    __slots__ = ("_started", "alpha", "y")
+
+    def __init__(self, alpha: float) -> None:
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f"low-pass alpha must be in (0, 1], got {alpha!r}")
+        self.alpha = alpha
+        self.y = 0.0
+        self._started = False
+
+    def step(self, x: float) -> float:
+        """Feed one raw sample, return the filtered value."""
+        if not math.isfinite(x):
+            return self.y
+        if self._started:
+            self.y += self.alpha * (x - self.y)  # y_k = alpha*x_k + (1-alpha)*y_{k-1}
+        else:
+            self.y = x
+            self._started = True
+        return self.y
+
+    def reset(self) -> None:
+        self.y = 0.0
+        self._started = False
+
+
+class RollingVariance:
+    """Population variance of the last ``n`` samples (all samples while fewer than ``n``), O(1) per sample.
+
+    Non-finite samples are ignored. :attr:`var` is 0.0 before two samples have arrived.
+    """
+
+    __slots__ = ("_buf", "_head", "_m2", "_since_sync", "count", "mean", "n")
+
+    def __init__(self, n: int) -> None:
+        if n < 1:
+            raise ValueError(f"rolling-variance window must be >= 1 sample, got {n!r}")
+        self.n = n
+        self._buf = [0.0] * n
+        self.reset()
+
+    def reset(self) -> None:
+        self.count = 0  # samples in the window, <= n
+        self.mean = 0.0  # mean of the window
+        self._m2 = 0.0  # sum of squared deviations from the mean
+        self._head = 0  # ring-buffer slot of the next sample (= of the oldest one once full)
+        self._since_sync = 0
+
+    @property
+    def var(self) -> float:
+        """The window's population variance (``np.var`` of the window)."""
+        return self._m2 / self.count if self.count > 1 else 0.0
+
+    def push(self, x: float) -> float:
+        """Add one sample (dropping the oldest once the window is full) and return the variance."""
+        if not math.isfinite(x):
+            return self.var
+        buf = self._buf
+        head = self._head
+        if self.count < self.n:  # growing window: Welford add
+            self.count += 1
+            d = x - self.mean
+            self.mean += d / self.count
+            self._m2 += d * (x - self.mean)
+        else:  # full window: replace the oldest sample x_o by x in one step
+            x_o = buf[head]
+            mean_o = self.mean
+            self.mean = mean_o + (x - x_o) / self.n
+            self._m2 += (x - x_o) * (x - self.mean + x_o - mean_o)
+        buf[head] = x
+        head += 1
+        self._head = 0 if head == self.n else head
+        self._since_sync += 1
+        if self._since_sync >= self.n:
+            self._resync()
+        elif self._m2 < 0.0:  # rounding can push a near-zero sum below 0
+            self._m2 = 0.0
+        return self.var
+
+    def _resync(self) -> None:
+        """Recompute mean and sum of squares exactly (two-pass) from the window: bounds rounding drift."""
+        window = self._buf if self.count == self.n else self._buf[: self.count]
+        mean = math.fsum(window) / self.count
+        self.mean = mean
+        self._m2 = math.fsum((v - mean) * (v - mean) for v in window)
+        self._since_sync = 0
+
+
+class PitchModel:
+    """Body pitch from longitudinal acceleration: the calibrated suspension model, in radians nose-up.
+
+    ``theta'' + 2*zeta*w*theta' + w^2*theta = w^2 * k * a`` with ``w = 2*pi*freq_hz``: a damped 1-2 Hz mode
+    that settles at ``k * a`` (``k`` = ``pitch_gain_rad_per_mps2``). ``freq_hz = 0`` means a static pitch
+    ``theta = k * a``. Integrated with semi-implicit Euler per step (``w*dt`` ~ 0.1 at 100 Hz), ``dt``
+    clamped to 50 ms so that a gap cannot make it unstable.
+    """
+
+    __slots__ = ("_c", "_rate", "gain", "omega", "theta", "zeta")
+
+    def __init__(self, gain_rad_per_mps2: float, freq_hz: float, damping: float) -> None:
+        self.gain = gain_rad_per_mps2
+        self.omega = 2.0 * math.pi * freq_hz
+        self.zeta = damping
+        self._c = 2.0 * damping * self.omega
+        self.theta = 0.0  # pitch, rad
+        self._rate = 0.0  # pitch rate, rad/s
+
+    def step(self, dt_s: float, accel_mps2: float) -> float:
+        """Advance by ``dt_s`` with the vehicle acceleration ``accel_mps2``; return the pitch (rad)."""
+        if self.omega <= 0.0:
+            self.theta = self.gain * accel_mps2
+            return self.theta
+        dt = 0.05 if dt_s > 0.05 else (dt_s if dt_s > 0.0 else 0.0)
+        w2 = self.omega * self.omega
+        self._rate += dt * (w2 * (self.gain * accel_mps2 - self.theta) - self._c * self._rate)
+        self.theta += dt * self._rate
+        return self.theta
+
+    def reset(self, accel_mps2: float = 0.0) -> None:
+        """Settle at the steady pitch of ``accel_mps2``."""
+        self.theta = self.gain * accel_mps2
+        self._rate = 0.0
