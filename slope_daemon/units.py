@@ -24,6 +24,11 @@ _SPEED: dict[str, float] = {
     "mi/h": 0.44704,
     "kn": 1852.0 / 3600.0,
     "kt": 1852.0 / 3600.0,
+    # Vector/VW-style unit names (MQB DBC files); VW truncates the words ("Secon" for "Second")
+    "unit_kilometerperhour": 1.0 / 3.6,
+    "unit_meterpersecon": 1.0,
+    "unit_meterpersecond": 1.0,
+    "unit_milesperhour": 0.44704,
 }
 
 _ACCEL: dict[str, float] = {
@@ -42,6 +47,12 @@ _ACCEL: dict[str, float] = {
     "percentg": G_MPS2 / 100.0,
     "ft/s^2": 0.3048,
     "ft/s2": 0.3048,
+    # Vector/VW-style unit names (MQB DBC files)
+    "unit_meterperseconsquar": 1.0,
+    "unit_meterpersecondsquared": 1.0,
+    "unit_forceofgravi": G_MPS2,
+    "unit_forceofgravity": G_MPS2,
+    "unit_percentofforceofgravi": G_MPS2 / 100.0,
 }
 
 
