@@ -1,0 +1,113 @@
+"""Shared fixtures: the real-data folder, a config-file writer and small hand-written DBC files."""
+
+from __future__ import annotations
+
+import textwrap
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DATA_DIR = REPO_ROOT.parent / "shared" / "data"
+
+
+def _need(path: Path) -> Path:
+    if not DATA_DIR.is_dir():
+        pytest.skip(f"real-world data folder {DATA_DIR} is absent (see ../shared/data/SOURCES.md)")
+    if not path.exists():
+        pytest.fail(f"{path} is missing although {DATA_DIR} exists")
+    return path
+
+
+@pytest.fixture
+def data_dir() -> Path:
+    """``../shared/data`` beside the repository; the test is skipped when the folder does not exist."""
+    return _need(DATA_DIR)
+
+
+@pytest.fixture
+def dbc_dir() -> Path:
+    return _need(DATA_DIR / "dbc")
+
+
+@pytest.fixture
+def logs_dir() -> Path:
+    return _need(DATA_DIR / "logs")
+
+
+WriteConfig = Callable[..., Path]
+
+
+@pytest.fixture
+def write_config(tmp_path: Path) -> WriteConfig:
+    """``write_config(text, name="slope.toml")`` writes a dedented TOML file into tmp_path, returns its path."""
+
+    def write(text: str, name: str = "slope.toml") -> Path:
+        path = tmp_path / name
+        path.write_text(textwrap.dedent(text), encoding="utf-8")
+        return path
+
+    return write
+
+
+# A small DBC written for these tests: both byte orders, signed and unsigned fields, a negative factor, an
+# offset, a validity bit, a value table, an extended (29-bit) id and a 32-byte CAN FD frame.
+SMALL_DBC = """\
+VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: ECU GW
+
+BO_ 256 Speedo: 8 ECU
+ SG_ SpeedKph : 7|16@0+ (0.01,0) [0|655.35] "km/h" GW
+ SG_ SpeedMph : 23|12@0+ (0.1,0) [0|409.5] "mph" GW
+ SG_ WheelA : 32|12@1+ (0.05,0) [0|204.75] "kph" GW
+ SG_ WheelB : 44|12@1+ (0.05,0) [0|204.75] "kph" GW
+ SG_ Counter : 59|4@0+ (1,0) [0|15] "" GW
+
+BO_ 257 Inertial: 8 ECU
+ SG_ AccelLE : 0|12@1- (0.01,0) [-20.48|20.47] "m/s^2" GW
+ SG_ AccelBE : 23|10@0- (-0.02,0) [-10.24|10.22] "m/s2" GW
+ SG_ AccelG : 29|11@1+ (0.002,-2.046) [-2.046|2.048] "g" GW
+ SG_ AccelStat : 40|2@1+ (1,0) [0|3] "" GW
+ SG_ AccelPct : 47|8@0- (1,0) [-128|127] "% of g" GW
+
+BO_ 2565906608 ExtInertial: 8 ECU
+ SG_ ExtAccel : 0|16@1- (0.001,0) [-32.768|32.767] "m/s^2" GW
+ SG_ ExtSpeed : 16|16@1+ (0.01,0) [0|655.35] "km/h" GW
+
+BO_ 512 FdFrame: 32 ECU
+ SG_ FdSpeed : 64|16@1+ (0.01,0) [0|655.35] "km/h" GW
+ SG_ FdAccel : 200|16@1+ (0.0001,-3.2768) [-3.2768|3.2767] "g" GW
+
+BO_ 513 Odd: 8 ECU
+ SG_ Furlongs : 0|16@1+ (1,0) [0|65535] "furlong/fortnight" GW
+
+CM_ SG_ 257 AccelStat "0 = valid, 1 = init, 2 = fault, 3 = SNA";
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;
+BA_DEF_DEF_ "GenMsgCycleTime" 0;
+BA_ "GenMsgCycleTime" BO_ 256 20;
+BA_ "GenMsgCycleTime" BO_ 257 10;
+VAL_ 257 AccelStat 0 "Valid" 1 "Init" 2 "Fault" 3 "SNA" ;
+"""
+
+
+@pytest.fixture
+def small_dbc(tmp_path: Path) -> Path:
+    """:data:`SMALL_DBC` as a file."""
+    path = tmp_path / "small.dbc"
+    path.write_text(SMALL_DBC, encoding="utf-8")
+    return path
+
+
+@pytest.fixture
+def broken_dbc(tmp_path: Path) -> Path:
+    """:data:`SMALL_DBC` plus a statement cantools rejects (a message comment without its ``BO_``)."""
+    path = tmp_path / "broken.dbc"
+    path.write_text(SMALL_DBC + 'CM_ 145 "a comment for a message this file does not define";\n'
+                    'CM_ SG_ 304 "a signal comment without a signal name";\n', encoding="utf-8")
+    return path
