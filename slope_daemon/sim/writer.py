@@ -1,0 +1,106 @@
+"""Encoding the simulated frames with ``dbc/example_vehicle.dbc`` and writing the candump log and truth CSV.
+
+Packing is vectorised: each signal's physical value is quantised to the DBC's resolution (round to the
+nearest raw step), clipped to the DBC range, replaced by the raw value labelled ``SNA`` in the DBC where the
+sensor said so, and shifted into a 64-bit word per frame in the DBC's byte order (start bit, length, sign
+all read from the DBC). ``tests/test_sim_writer.py`` checks every byte against cantools' own decoder.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import cantools
+import numpy as np
+from numpy.typing import NDArray
+
+from slope_daemon._resources import EXAMPLE_DBC, dbc_path
+from slope_daemon.errors import LogError
+from slope_daemon.sim.sensors import Frames
+
+Frame = tuple[float, int, bytes]  # (timestamp s, arbitration id, data)
+
+TRUTH_COLUMNS = ("t", "slope_deg", "grade_pct", "speed_mps", "accel_mps2", "pitch_deg", "moving",
+                 "dist_m", "specific_force_mps2", "bump")
+
+
+@functools.cache
+def example_db() -> cantools.database.can.Database:
+    """The example vehicle's DBC, loaded strictly once."""
+    db = cantools.database.load_file(str(dbc_path(EXAMPLE_DBC)), strict=True)
+    if not isinstance(db, cantools.database.can.Database):
+        raise TypeError(f"{EXAMPLE_DBC} is not a CAN database")
+    return db
+
+
+def _raw(signal: cantools.database.can.Signal, x: NDArray[np.float64], sna: NDArray[np.bool_] | None
+         ) -> NDArray[np.int64]:
+    """Physical values -> raw integers (quantised, clipped to the DBC range, SNA where flagged)."""
+    raw = np.rint((x - signal.offset) / signal.scale).astype(np.int64)
+    if signal.minimum is not None and signal.maximum is not None:
+        lims = sorted(round((lim - signal.offset) / signal.scale) for lim in (signal.minimum, signal.maximum))
+        raw = np.clip(raw, lims[0], lims[1])
+    if sna is not None and np.any(sna):
+        codes = [int(k) for k, label in (signal.choices or {}).items() if str(label) == "SNA"]
+        if not codes:
+            raise ValueError(f"{signal.name} has no SNA value in {EXAMPLE_DBC}")
+        raw = np.where(sna, codes[0], raw)
+    return raw
+
+
+def pack(frames: Frames) -> NDArray[np.uint8]:
+    """The data bytes of every frame, shape (n, dlc)."""
+    msg = example_db().get_message_by_name(frames.message)
+    n = len(frames.t_s)
+    le = np.zeros(n, dtype=np.uint64)
+    be = np.zeros(n, dtype=np.uint64)
+    for sig in msg.signals:
+        raw = _raw(sig, frames.values[sig.name], frames.sna.get(sig.name))
+        bits = (raw & ((1 << sig.length) - 1)).astype(np.uint64)  # two's complement for signed
+        if sig.byte_order == "little_endian":
+            le |= bits << np.uint64(sig.start)
+        else:
+            msb = 8 * (sig.start // 8) + 7 - sig.start % 8  # position counted from byte 0's MSB
+            be |= bits << np.uint64(64 - msb - sig.length)
+    data = le.astype("<u8").view(np.uint8).reshape(n, 8) | be.astype(">u8").view(np.uint8).reshape(n, 8)
+    return data[:, : msg.length]
+
+
+def to_frames(blocks: Sequence[Frames], start_time_s: float) -> list[Frame]:
+    """All messages' frames merged in timestamp order, timestamps shifted by ``start_time_s``."""
+    db = example_db()
+    ts, ids, datas = [], [], []
+    for b in blocks:
+        ts.append(b.t_s + start_time_s)
+        ids.append(np.full(len(b.t_s), db.get_message_by_name(b.message).frame_id))
+        datas.append(pack(b))
+    t = np.concatenate(ts)
+    order = np.argsort(t, kind="stable")
+    id_all = np.concatenate(ids)[order].tolist()
+    data_all = np.concatenate(datas)[order]
+    t_all = t[order].tolist()
+    return [(ti, fid, row.tobytes()) for ti, fid, row in zip(t_all, id_all, data_all, strict=True)]
+
+
+def write_candump(frames: Sequence[Frame], path: str | Path, channel: str = "can0") -> None:
+    """Write ``(t) channel ID#DATA`` lines, as ``candump -l`` does (readable by ``can.LogReader``)."""
+    lines = [f"({t:.6f}) {channel} {fid:03X}#{data.hex().upper()}\n" for t, fid, data in frames]
+    try:
+        with open(path, "w", encoding="ascii") as f:
+            f.writelines(lines)
+    except OSError as e:
+        raise LogError(f"{path}: cannot write the log ({e.strerror})") from e
+
+
+def write_truth(truth: Mapping[str, NDArray[np.float64]], path: str | Path) -> None:
+    """Write the truth CSV: :data:`TRUTH_COLUMNS` first (those present), then any other columns."""
+    cols = [c for c in TRUTH_COLUMNS if c in truth] + [c for c in truth if c not in TRUTH_COLUMNS]
+    fmts = {"t": "%.6f", "moving": "%d", "bump": "%d"}
+    table = np.column_stack([np.asarray(truth[c], dtype=np.float64) for c in cols])
+    try:
+        np.savetxt(path, table, fmt=[fmts.get(c, "%.6f") for c in cols], delimiter=",",
+                   header=",".join(cols), comments="")
+    except OSError as e:
+        raise LogError(f"{path}: cannot write the truth ({e.strerror})") from e
