@@ -137,7 +137,15 @@ def read_log(path: Path, stats: ReadStats, channel: str | None = None) -> Iterat
             yield msg
 
 
+_MAGIC = {".blf": b"LOGG", ".mf4": b"MDF "}  # binary formats: refuse a wrong file before python-can opens it
+
+
 def _read_python_can(path: Path, stats: ReadStats, channel: str | None) -> Iterator[can.Message]:
+    magic = _MAGIC.get(path.suffix.lower())
+    if magic is not None:
+        with path.open("rb") as fh:
+            if fh.read(len(magic)) != magic:
+                raise LogError(f"{path}: not a {path.suffix.lower()[1:].upper()} file (wrong header)")
     try:
         reader = can.LogReader(str(path))
     except (ValueError, NotImplementedError) as exc:

@@ -42,12 +42,17 @@ def estimates(pipeline: Pipeline, frames: Iterator[object]) -> Iterator[Estimate
     for msg in frames:
         t = msg.timestamp  # type: ignore[attr-defined]
         if math.isfinite(last_t) and t > last_t:
-            stop = min(t, last_t + MAX_SILENT_ROWS_S) if t - last_t > MAX_SILENT_ROWS_S else t
+            silent = t - last_t > MAX_SILENT_ROWS_S
+            stop = last_t + MAX_SILENT_ROWS_S if silent else t
             while (deadline := pipeline.next_deadline()) < stop:
                 est = pipeline.on_timer(deadline)
                 if est is None:
                     break
                 yield est
+            if silent:  # skip the rest of the silence: one row as the traffic resumes
+                est = pipeline.on_timer(t)
+                if est is not None:
+                    yield est
         est = pipeline.on_message(msg)
         if est is not None:
             yield est

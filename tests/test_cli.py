@@ -1,0 +1,91 @@
+"""The command line: user errors end in one line naming file/key and a distinct exit code."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from slope_daemon.cli import main
+from slope_daemon.errors import EXIT_CODES
+from slope_daemon.sim import simulate, write_candump
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("cli") / "drive.log"
+    write_candump(simulate("grade-step", 2).frames[:3000], path, "can0")
+    return path
+
+
+def _err(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip()
+    lines = [ln for ln in err.splitlines() if ln.startswith("slope-daemon:")]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def _cfg(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "car.toml"
+    path.write_text(text)
+    return path
+
+
+def test_exit_codes_are_distinct() -> None:
+    assert len(set(EXIT_CODES.values())) == len(EXIT_CODES)
+    assert not {0, 1, 2} & set(EXIT_CODES.values())
+
+
+@pytest.mark.parametrize(("text", "code", "needle"), [
+    ("[speed\nmessage=1", 3, "invalid TOML"),
+    ("[speed]\nscale = 'fast'", 3, "[speed] scale"),
+    ("[output]\nperiod_ms = -5", 3, "[output] period_ms"),
+    ("[filter]\nprofile = 'best'", 3, "[filter] profile"),
+    ("[spede]\nmessage = 'x'", 3, "'spede'"),
+    ("[dbc]\nfiles = ['nope.dbc']", 4, "nope.dbc"),
+    ("[speed]\nmessage = 'NoSuchMessage'\nsignal = 'X'", 5, "[speed] message"),
+    ("[accel]\nmessage = 'Accelerometer'\nsignal = 'Vertical'", 5, "[accel] signal"),
+    ("[speed]\nunit = 'furlong/fortnight'", 6, "[speed] unit"),
+])
+def test_replay_config_errors(tmp_path: Path, log: Path, capsys: pytest.CaptureFixture[str], text: str,
+                              code: int, needle: str) -> None:
+    cfg = _cfg(tmp_path, text)
+    assert main(["replay", str(log), "--config", str(cfg), "--out", str(tmp_path / "o.csv")]) == code
+    line = _err(capsys)
+    assert needle in line
+    if code in (3, 5, 6):
+        assert "car.toml" in line
+
+
+def test_missing_config_and_log(tmp_path: Path, log: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["replay", str(log), "--config", str(tmp_path / "none.toml"), "--out", "x.csv"]) == 3
+    assert "none.toml" in _err(capsys)
+    assert main(["replay", str(tmp_path / "none.log"), "--out", str(tmp_path / "o.csv")]) == 9
+    assert "none.log" in _err(capsys)
+    junk = tmp_path / "junk.blf"
+    junk.write_bytes(b"\x00garbage" * 10)
+    assert main(["replay", str(junk), "--out", str(tmp_path / "o.csv")]) == 9
+    _err(capsys)
+
+
+def test_replay_writes_csv_and_reports_a_summary(tmp_path: Path, log: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "est.csv"
+    assert main(["replay", str(log), "--profile", "paper", "--out", str(out)]) == 0
+    assert out.read_text().startswith("t,slope_deg,grade_pct,sigma_deg,status,speed_mps,accel_mps2\n")
+    assert "replay: 3000 frames" in capsys.readouterr().err
+
+
+def test_unknown_scenario(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", "--scenario", "moon", "--log", str(tmp_path / "a"),
+                 "--truth", str(tmp_path / "b")]) == 3
+    assert "moon" in _err(capsys)
+
+
+def test_console_script_runs_from_any_directory(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "slope_daemon.cli", "--version"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 0 and proc.stdout.startswith("slope-daemon ")
