@@ -22,7 +22,26 @@ _MISSING = dataclasses.MISSING
 
 
 def _type_name(tp: Any) -> str:
+    if dataclasses.is_dataclass(tp):
+        return "a table"
+    if typing.get_origin(tp) is tuple:
+        return "a list"
     return {bool: "true/false", int: "an integer", float: "a number", str: "a string"}.get(tp, str(tp))
+
+
+def _accepts_type(tp: Any, value: Any) -> bool:
+    """Whether ``value`` has the TOML type that ``tp`` is read from (its range is checked later)."""
+    if dataclasses.is_dataclass(tp):
+        return isinstance(value, Mapping)
+    if typing.get_origin(tp) is tuple:
+        return isinstance(value, list)
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if tp is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return tp is str and isinstance(value, str)
 
 
 def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
@@ -31,19 +50,14 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
         members = typing.get_args(tp)
         if value is None and type(None) in members:
             return None
-        errors = []
-        for member in members:
-            if member is type(None):
-                continue
-            try:
+        for member in members:  # the member of the value's own type reports its specific error
+            if member is not type(None) and _accepts_type(member, value):
                 return _convert(value, member, where, meta)
-            except ConfigError as exc:
-                errors.append(str(exc))
         names = " or ".join(_type_name(m) for m in members if m is not type(None))
         raise ConfigError(f"{where}: expected {names}, got {value!r}")
     if origin is tuple:
         (item_tp, _ellipsis) = typing.get_args(tp)
-        if isinstance(value, (str, int, float)) and not isinstance(value, bool) and item_tp is str:
+        if isinstance(value, str) and item_tp is str:
             value = [value]  # a single string where a list is allowed
         if not isinstance(value, list):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
