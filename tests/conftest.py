@@ -41,7 +41,7 @@ WriteConfig = Callable[..., Path]
 
 @pytest.fixture
 def write_config(tmp_path: Path) -> WriteConfig:
-    """``write_config(text, name="slope.toml")`` writes a dedented TOML file into tmp_path, returns its path."""
+    """``write_config(text, name="slope.toml")``: a dedented TOML file in tmp_path; returns its path."""
 
     def write(text: str, name: str = "slope.toml") -> Path:
         path = tmp_path / name

@@ -1,0 +1,111 @@
+"""_schema.py: TOML tables -> frozen dataclasses, every key type- and range-checked with a one-line error."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import pytest
+
+from slope_daemon._schema import build, merge
+from slope_daemon.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Inner:
+    name: str = field(default="", metadata={"nonempty": True})
+    code: int = 0
+
+
+@dataclass(frozen=True)
+class Sample:
+    ratio: float = field(default=0.5, metadata={"min": 0.0, "max": 1.0})
+    count: int = field(default=3, metadata={"min": 1, "max": 10})
+    period: float = field(default=1.0, metadata={"positive": True})
+    flag: bool = False
+    mode: str = field(default="a", metadata={"choices": ("a", "b")})
+    ref: str | int = field(default="", metadata={"min": 0, "max": 0x7FF})
+    limit: float | None = None
+    names: tuple[str, ...] = ()
+    codes: tuple[int, ...] = ()
+    inner: Inner | None = None
+
+
+@dataclass(frozen=True)
+class Required:
+    must: int
+
+
+def _err(table: dict[str, object], cls: type = Sample) -> str:
+    with pytest.raises(ConfigError) as info:
+        build(cls, table, "f.toml: [t]")
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("f.toml: [t]")
+    return msg
+
+
+def test_defaults_and_values() -> None:
+    assert build(Sample, {}, "w") == Sample()
+    s = build(Sample, {"ratio": 1, "count": 10, "flag": True, "mode": "b", "ref": 0x7FF, "limit": -3,
+                       "names": ["x", "y"], "codes": [1, 2], "inner": {"name": "n", "code": 5}}, "w")
+    assert s.ratio == 1.0 and isinstance(s.ratio, float)
+    assert s.limit == -3.0 and isinstance(s.limit, float)
+    assert s.ref == 0x7FF and s.names == ("x", "y") and s.codes == (1, 2)
+    assert s.inner == Inner("n", 5)
+    assert build(Sample, {"ref": "SomeMessage"}, "w").ref == "SomeMessage"
+    assert build(Sample, {"names": "single"}, "w").names == ("single",)  # one string where a list is allowed
+
+
+@pytest.mark.parametrize(("table", "needle"), [
+    ({"ratio": "x"}, "[t] ratio: expected a number, got 'x'"),
+    ({"ratio": True}, "[t] ratio: expected a number, got True"),
+    ({"ratio": float("nan")}, "[t] ratio: must be a finite number"),
+    ({"ratio": float("inf")}, "[t] ratio: must be a finite number"),
+    ({"ratio": 1.5}, "[t] ratio: 1.5 is above the maximum 1.0"),
+    ({"ratio": -1e308}, "[t] ratio: -1e+308 is below the minimum 0.0"),
+    ({"count": 2.0}, "[t] count: expected an integer, got 2.0"),
+    ({"count": False}, "[t] count: expected an integer, got False"),
+    ({"count": 2**63 - 1}, "[t] count: 9223372036854775807 is above the maximum 10"),
+    ({"count": 0}, "[t] count: 0 is below the minimum 1"),
+    ({"period": 0}, "[t] period: must be greater than 0, got 0.0"),
+    ({"period": -5}, "[t] period: must be greater than 0, got -5.0"),
+    ({"flag": 1}, "[t] flag: expected true/false, got 1"),
+    ({"flag": "true"}, "[t] flag: expected true/false, got 'true'"),
+    ({"mode": "c"}, "[t] mode: 'c' is not one of a, b"),
+    ({"mode": 1}, "[t] mode: expected a string, got 1"),
+    ({"ref": -1}, "[t] ref: -1 is below the minimum 0"),  # the int member's own error, not a generic one
+    ({"ref": 0x800}, "[t] ref: 2048 is above the maximum 2047"),
+    ({"ref": 1.5}, "[t] ref: expected a string or an integer, got 1.5"),
+    ({"ref": [1]}, "[t] ref: expected a string or an integer, got [1]"),
+    ({"limit": "high"}, "[t] limit: expected a number, got 'high'"),
+    ({"names": 5}, "[t] names: expected a list, got 5"),
+    ({"names": ["a", 2]}, "[t] names[1]: expected a string, got 2"),
+    ({"codes": [1, "x"]}, "[t] codes[1]: expected an integer, got 'x'"),
+    ({"codes": 3}, "[t] codes: expected a list, got 3"),
+    ({"inner": 3}, "[t] inner: expected a table, got 3"),
+    ({"inner": {"nme": "x"}}, "[t] inner: unknown key 'nme' (known: code, name)"),
+    ({"inner": {"name": "  "}}, "[t] inner name: must not be empty"),
+    ({"inner": {"code": "7"}}, "[t] inner code: expected an integer, got '7'"),
+    ({"bogus": 1}, "[t]: unknown key 'bogus' (known: codes, count, flag, inner, limit, mode, names, "),
+])
+def test_every_error_is_one_line_naming_the_key(table: dict[str, object], needle: str) -> None:
+    assert needle in _err(table)
+
+
+def test_not_a_table_and_missing_required() -> None:
+    assert "[t]: expected a table, got 5" in _err(5)  # type: ignore[arg-type]
+    assert "[t]: expected a table, got [1, 2]" in _err([1, 2])  # type: ignore[arg-type]
+    assert "[t] must: missing required key" in _err({}, Required)
+
+
+def test_multi_line_value_is_shown_on_one_line() -> None:
+    assert "'a\\nb'" in _err({"mode": "a\nb"})
+
+
+def test_merge_top_wins_key_by_key_and_recursively() -> None:
+    base = {"a": 1, "t": {"x": 1, "y": 2, "deep": {"p": 1}}, "l": [1, 2]}
+    top = {"t": {"y": 3, "deep": {"q": 2}}, "l": [3], "b": 2}
+    out = merge(base, top)
+    assert out == {"a": 1, "b": 2, "t": {"x": 1, "y": 3, "deep": {"p": 1, "q": 2}}, "l": [3]}
+    assert base == {"a": 1, "t": {"x": 1, "y": 2, "deep": {"p": 1}}, "l": [1, 2]}  # inputs untouched
+    assert merge({"t": {"x": 1}}, {"t": 5}) == {"t": 5}
+    assert merge({"t": 5}, {"t": {"x": 1}}) == {"t": {"x": 1}}
