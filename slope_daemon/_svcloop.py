@@ -1,0 +1,273 @@
+"""The live daemon: CAN frames in, ROAD_SLOPE frames out, on python-can (SocketCAN by default).
+
+One thread, one loop: ``recv`` waits at most until the pipeline's next publishing deadline (monotonic
+deadlines, frame timestamps for the data, see :mod:`slope_daemon._frameclock`); every received frame goes to
+:meth:`Pipeline.on_message`, which says when an update-driven publish is due; the timer publishes otherwise.
+The pipeline decides *what* is due; this module drives it and keeps the process alive:
+
+- transmit queue full (ENOBUFS): the frame is dropped and counted, never retried or waited for;
+- interface down, removed or absent: logged once, reported in the systemd status, retried every second;
+- SIGTERM/SIGINT: stop within 0.1 s (``STOPPING=1``), exit 0; SIGHUP: rebuild config and DBC, keep the old
+  ones when the new are invalid;
+- anything else raised in the loop is a bug: it propagates (:func:`slope_daemon.service.serve` logs it
+  and returns exit code 1).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, TextIO
+
+import can
+
+from ._busio import BusFactory, BusOptions, is_link_error, is_queue_full, open_bus
+from ._frameclock import FrameClock
+from ._svcstatus import StatusReporter
+from .encode import Encoder
+from .errors import SlopeError
+from .pipeline import PipelineStats
+from .records import Estimate, csv_row
+from .sdnotify import SdNotifier
+
+log = logging.getLogger(__name__)
+
+MAX_WAIT_S = 0.1  # longest single wait: bounds the stop latency and the housekeeping jitter
+DRAIN_MAX = 256  # frames read before a due timer publish, at most
+
+
+class PipelineLike(Protocol):
+    """What the service needs of :class:`slope_daemon.pipeline.Pipeline`."""
+
+    stats: PipelineStats
+
+    @property
+    def input_filters(self) -> list[dict[str, Any]]: ...
+    def on_message(self, msg: Any, now_s: float | None = None) -> Estimate | None: ...
+    def on_timer(self, t_s: float) -> Estimate | None: ...
+    def next_deadline(self) -> float: ...
+    def set_fault(self, reason: str | None) -> None: ...
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """Everything a (re)load builds: the pipeline, the encoder and where to talk."""
+
+    pipeline: PipelineLike
+    encoder: Encoder
+    bus: BusOptions
+
+
+@dataclass
+class ServiceStats:
+    frames_in: int = 0
+    frames_out: int = 0  # sent (or printed with --listen-only)
+    tx_dropped: int = 0  # transmit queue full (ENOBUFS)
+    tx_errors: int = 0  # other send failures
+    bus_opens: int = 0
+    bus_losses: int = 0
+    reloads: int = 0
+    reload_failures: int = 0
+
+
+class Service:
+    """Run with :meth:`run` (blocks); :meth:`stop` and :meth:`request_reload` may be called from other
+    threads and from signal handlers. ``build`` is called once at start (its errors propagate) and again on
+    each reload. ``on_publish`` sees every published estimate (the demo prints from it)."""
+
+    def __init__(self, build: Callable[[], Runtime], *, notifier: SdNotifier | None = None,
+                 out: TextIO | None = None, bus_factory: BusFactory = open_bus, retry_s: float = 1.0,
+                 on_publish: Callable[[Estimate], None] | None = None) -> None:
+        self._build = build
+        self.notifier = notifier if notifier is not None else SdNotifier({})
+        self._out = out
+        self._bus_factory = bus_factory
+        self.retry_s = retry_s
+        self._on_publish = on_publish
+        self._stop = threading.Event()
+        self._reload = threading.Event()
+        self.stats = ServiceStats()
+        self.clock = FrameClock()
+        self.bus: can.BusABC | None = None
+        self.runtime: Runtime | None = None
+        self.last: Estimate | None = None
+        self.bus_problem: str | None = None  # why the bus is not open, while it is not
+        self._next_open = 0.0
+        self._lost_at = 0.0
+        self._tx_error_logged: set[str] = set()
+        self._status = StatusReporter(self)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def request_reload(self) -> None:
+        self._reload.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def run(self) -> None:
+        self.runtime = self._build()
+        self._open_bus(time.monotonic())
+        self.notifier.ready(self._status.text())
+        clean = False
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if self._reload.is_set():
+                    self._do_reload()
+                self._status.tick(now)
+                if self.bus is None:
+                    if now >= self._next_open:
+                        self._open_bus(now)
+                    if self.bus is None:
+                        self._stop.wait(min(MAX_WAIT_S * 5, max(0.0, self._next_open - now)))
+                        continue
+                self._step(self.bus, self.runtime)
+            clean = True
+        finally:
+            self._close_bus()
+            if clean:
+                self.notifier.stopping(f"stopped; {self._status.counts()}")
+            self.notifier.close()
+
+    # -- one turn of the loop ---------------------------------------------------------------------------
+
+    def _step(self, bus: can.BusABC, rt: Runtime) -> None:
+        pipeline = rt.pipeline
+        if pipeline.next_deadline() <= self.clock.now():
+            # Frames already waiting go first (a backlog after a stall must not look older than the timer
+            # slot, and the timer frame should carry the newest data); bounded, so a flood cannot starve it.
+            for _ in range(DRAIN_MAX):
+                if not self._receive(bus, pipeline, rt, 0.0):
+                    break
+            if self.bus is not bus:
+                return
+            est = pipeline.on_timer(self.clock.now())
+            if est is not None:
+                self._publish(est, bus, rt)
+                if self.bus is not bus:
+                    return
+        wait = self.clock.to_monotonic(pipeline.next_deadline()) - time.monotonic()
+        wait = min(max(wait, 0.0), MAX_WAIT_S, max(0.0, self._status.next_tick - time.monotonic()))
+        self._receive(bus, pipeline, rt, wait)
+
+    def _receive(self, bus: can.BusABC, pipeline: PipelineLike, rt: Runtime, wait_s: float) -> bool:
+        """Wait up to ``wait_s`` for one frame and process it; False when none came (or the bus broke)."""
+        try:
+            msg = bus.recv(wait_s)
+        except (can.CanError, OSError) as exc:
+            self._lose_bus(f"receive failed: {exc}")
+            return False
+        if msg is None:
+            return False
+        received = time.monotonic()
+        self.stats.frames_in += 1
+        if not msg.is_error_frame:
+            self.clock.on_frame(msg.timestamp, received)
+        est = pipeline.on_message(msg, received + self.clock.offset_s)
+        if est is not None:
+            self._publish(est, bus, rt)
+        return self.bus is not None
+
+    def _publish(self, est: Estimate, bus: can.BusABC, rt: Runtime) -> None:
+        self.last = est
+        if self._on_publish is not None:
+            self._on_publish(est)
+        if rt.bus.listen_only:
+            out = self._out if self._out is not None else sys.stdout
+            out.write(csv_row(est) + "\n")
+            out.flush()
+            self.stats.frames_out += 1
+            return
+        frame = rt.encoder.encode(est)
+        try:
+            bus.send(frame, timeout=0.0)
+        except (can.CanError, OSError) as exc:
+            if is_queue_full(exc):
+                self.stats.tx_dropped += 1
+            elif is_link_error(exc):
+                self._lose_bus(f"send failed: {exc}")
+            else:
+                self.stats.tx_errors += 1
+                kind = type(exc).__name__ + str(getattr(exc, "error_code", ""))
+                if kind not in self._tx_error_logged:  # once per kind of error
+                    self._tx_error_logged.add(kind)
+                    log.warning("%s: send failed (counted, further ones not logged): %s",
+                                rt.bus.channel, exc)
+            return
+        self.stats.frames_out += 1
+
+    # -- bus life cycle ---------------------------------------------------------------------------------
+
+    def _open_bus(self, now: float) -> None:
+        assert self.runtime is not None
+        opts = self.runtime.bus
+        try:
+            self.bus = self._bus_factory(opts, self.runtime.pipeline.input_filters)
+        except (can.CanError, OSError) as exc:
+            self._next_open = now + self.retry_s
+            problem = f"{opts.channel} not available ({exc}); retrying every {self.retry_s:g} s"
+            if self.bus_problem is None:
+                log.warning("%s", problem)
+                self._lost_at = now
+                self._status.next_tick = 0.0  # report at once
+            self.bus_problem = problem
+            return
+        self.stats.bus_opens += 1
+        if self.bus_problem is not None:
+            log.info("%s: bus open again after %.1f s", opts.channel, now - self._lost_at)
+            self._status.next_tick = 0.0
+        self.bus_problem = None
+
+    def _lose_bus(self, why: str) -> None:
+        now = time.monotonic()
+        channel = self.runtime.bus.channel if self.runtime is not None else "?"
+        self.stats.bus_losses += 1
+        self._close_bus()
+        self.bus_problem = f"{channel} lost ({why}); retrying every {self.retry_s:g} s"
+        self._status.next_tick = 0.0
+        self._lost_at = now
+        self._next_open = now + self.retry_s
+        log.warning("%s", self.bus_problem)
+
+    def _close_bus(self) -> None:
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except (can.CanError, OSError) as exc:
+                log.warning("closing the bus failed: %s", exc)
+
+    def _do_reload(self) -> None:
+        self._reload.clear()
+        old = self.runtime
+        assert old is not None
+        self.notifier.notify("RELOADING=1", f"MONOTONIC_USEC={time.monotonic_ns() // 1000}")
+        try:
+            new = self._build()
+        except SlopeError as exc:
+            self.stats.reload_failures += 1
+            log.error("reload failed, keeping the running configuration: %s", exc)
+            self.notifier.ready(f"reload failed, running the old configuration: {exc}")
+            return
+        new.encoder.counter = old.encoder.counter  # consumers must not see the alive counter jump
+        self.runtime = new
+        self.stats.reloads += 1
+        if self.bus is not None:
+            if new.bus != old.bus:
+                self._close_bus()
+                self._next_open = 0.0
+            else:
+                self.bus.set_filters(new.pipeline.input_filters)  # type: ignore[arg-type]
+        log.info("configuration reloaded")
+        self.notifier.ready(self._status.text())
+
+
+
+

@@ -1,0 +1,119 @@
+"""The live daemon's entry points: ``slope-daemon [run]`` and ``slope-daemon demo``.
+
+The loop itself is :class:`Service` (in :mod:`slope_daemon._svcloop`); this module builds what it runs from
+the configuration, checks the output ID, installs the signal handlers and turns the outcome into an exit
+code. ``run_demo`` lives in :mod:`slope_daemon._demo`.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from types import FrameType
+from typing import Any
+
+from ._busio import BusFactory, BusOptions, open_bus
+from ._svcloop import PipelineLike, Runtime, Service, ServiceStats
+from .config import Config
+from .dbc import VehicleDbc, load_vehicle
+from .encode import Encoder
+from .errors import EXIT_BUG, EXIT_OK, IdCollisionError, SlopeError
+from .pipeline import Pipeline, build_pipeline
+from .sdnotify import SdNotifier
+
+__all__ = ["BusOptions", "PipelineLike", "Runtime", "Service", "ServiceStats", "build_runtime",
+           "check_output_id", "run_demo", "run_service", "serve", "signals_stop"]
+
+log = logging.getLogger(__name__)
+
+
+def check_output_id(encoder: Encoder, vehicle: VehicleDbc, input_keys: list[tuple[int, bool]]) -> None:
+    """:class:`IdCollisionError` when our output frame would impersonate a vehicle message or an input."""
+    ours = (encoder.frame_id, encoder.is_extended_id)
+    shown = f"0x{encoder.frame_id:X}"
+    for path, db in vehicle.databases:
+        for msg in db.messages:
+            if (msg.frame_id, bool(msg.is_extended_frame)) == ours:
+                raise IdCollisionError(f"[output] frame_id: output ID {shown} collides with {msg.name} in "
+                                       f"{path} (use another frame_id, or --allow-id-collision)")
+    if ours in input_keys:
+        raise IdCollisionError(f"[output] frame_id: output ID {shown} is also an input ID (use another "
+                               f"frame_id, or --allow-id-collision)")
+
+
+def build_runtime(cfg: Config, *, listen_only: bool = False, allow_id_collision: bool = False) -> Runtime:
+    """Resolve ``cfg`` into what :class:`Service` runs (DBC files, signals, encoder, bus options)."""
+    vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
+    pipeline: Pipeline = build_pipeline(cfg, vehicle)
+    encoder = Encoder(message=cfg.output.message, frame_id=cfg.output.frame_id)
+    if not allow_id_collision:
+        check_output_id(encoder, vehicle, pipeline.decoder.keys)
+    bus = BusOptions(interface=cfg.bus.interface, channel=cfg.bus.channel, fd=cfg.bus.fd,
+                     bitrate=cfg.bus.bitrate, listen_only=listen_only)
+    return Runtime(pipeline, encoder, bus)
+
+
+@contextmanager
+def signals_stop(svc: Service) -> Iterator[None]:
+    """While inside: SIGTERM/SIGINT stop ``svc``, SIGHUP reloads it (main thread only; else a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_stop(signum: int, frame: FrameType | None) -> None:
+        svc.stop()
+
+    def on_hup(signum: int, frame: FrameType | None) -> None:
+        svc.request_reload()
+
+    old = {sig: signal.signal(sig, handler) for sig, handler in
+           ((signal.SIGTERM, on_stop), (signal.SIGINT, on_stop), (signal.SIGHUP, on_hup))}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def serve(svc: Service) -> int:
+    """Run ``svc`` under the signal handlers: 0 after a stop, 1 (logged) after an internal error.
+    A :class:`SlopeError` at start-up (bad config, DBC, bus type) propagates to the CLI."""
+    with signals_stop(svc):
+        try:
+            svc.run()
+        except SlopeError:
+            raise
+        except Exception as exc:
+            log.critical("internal error, exiting: %s: %s", type(exc).__name__, exc, exc_info=True)
+            return EXIT_BUG
+    return EXIT_OK
+
+
+def run_service(cfg: Config, *, listen_only: bool = False, allow_id_collision: bool = False,
+                config_loader: Callable[[], Config] | None = None, notifier: SdNotifier | None = None,
+                bus_factory: BusFactory = open_bus) -> int:
+    """``slope-daemon run``: serve until SIGTERM/SIGINT; exit code. ``config_loader`` re-reads the
+    configuration on SIGHUP (the same command-line overrides); without it SIGHUP rebuilds from ``cfg``."""
+    first = build_runtime(cfg, listen_only=listen_only, allow_id_collision=allow_id_collision)
+    builds = 0
+
+    def build() -> Runtime:
+        nonlocal builds
+        builds += 1
+        if builds == 1:
+            return first
+        new_cfg = config_loader() if config_loader is not None else cfg
+        return build_runtime(new_cfg, listen_only=listen_only, allow_id_collision=allow_id_collision)
+
+    svc = Service(build, notifier=notifier if notifier is not None else SdNotifier(), bus_factory=bus_factory)
+    return serve(svc)
+
+
+def run_demo(*args: Any, **kwargs: Any) -> int:
+    """``slope-daemon demo``; see :func:`slope_daemon._demo.run_demo`."""
+    from ._demo import run_demo as demo
+
+    return demo(*args, **kwargs)
