@@ -27,8 +27,8 @@ time (``dt`` from the timestamps, clamped) and updates with what arrived:
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
   speed and acceleration are pseudo-measurements and the slope is the averaged gravity component;
-* time going back more than ``BACK_RESET_S`` resets; a gap over ``GAP_S`` re-initialises speed and
-  acceleration and inflates the slope covariance.
+* time going back more than ``BACK_RESET_S`` or jumping forward more than ``GAP_S`` resets the filter
+  (INIT until it has re-converged); smaller reorderings (jitter between the two messages) count as dt = 0.
 """
 
 from __future__ import annotations
@@ -162,6 +162,7 @@ class PaperEstimator(Estimator):
 BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
 GAP_S = 1.0  # a gap longer than this re-initialises speed and acceleration
 V_ZERO_MPS = 0.05  # a speed reading below this is "0": below the wheel-speed sensors' threshold
+A_STILL_MPS2 = 0.05  # ... and the estimated acceleration below this (a car pulling away is not standing)
 STANDSTILL_S = 0.3  # speed must read 0 this long before a quiet accelerometer means standstill
 SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing"
 ACCEL_STALE_S = 0.05
@@ -178,6 +179,7 @@ class DefaultEstimator(Estimator):
     r_accel0 = 0.05**2  # initial accelerometer noise variance, m^2/s^4 (then estimated on line)
     r_zupt_v = 0.01**2  # standstill pseudo-measurements: speed 0, m^2/s^2 ...
     r_zupt_a = 0.01**2  # ... and acceleration 0, m^2/s^4
+    init_accel_var = 1.0  # vehicle acceleration variance at start-up (and after a gap), m^2/s^4
     gate = 16.0  # chi-square gate, 1 dof (4 sigma)
     max_rejects = 30  # consecutive rejected accelerometer samples before the gate re-opens
     quiet_var = 0.05**2  # accelerometer variance over the quiet window that allows standstill, m^2/s^4
@@ -221,6 +223,7 @@ class DefaultEstimator(Estimator):
         self.v_in = math.nan
         self.a_in = math.nan
         self.have_speed = False
+        self.have_accel = False
         self.rejects = 0
         self.valid_once = False
         self.standstill = False
@@ -238,18 +241,9 @@ class DefaultEstimator(Estimator):
                 return False
             return True  # out of order by jitter: treat as simultaneous
         kf = self.kf
-        if dt > GAP_S:  # a gap: speed and acceleration unknown, the road may have changed
-            P = kf.P
-            P[0, :] = 0.0
-            P[:, 0] = 0.0
-            P[1, :] = 0.0
-            P[:, 1] = 0.0
-            P[0, 0] = 1.0
-            P[1, 1] = 4.0
-            P[2, 2] += min(self.q_slope_per_m * 30.0 * dt, 0.04)
-            kf.x[1] = 0.0
-            self.have_speed = False
-            self.t = t
+        if dt > GAP_S:  # a gap: speed, acceleration and the road under the car are unknown again
+            self.reset()
+            self.t = self.t_start = t
             return True
         v = kf.x.item(0)
         q_s = self.q_slope_per_m * (v if v > 0.0 else -v) + self.q_slope_floor
@@ -316,10 +310,16 @@ class DefaultEstimator(Estimator):
         kf = self.kf
         x = kf.x
         s = x.item(2)
-        z = self.accel_sign * accel_mps2 - self.offset - G_MPS2 * self.pitch.theta * math.sqrt(1.0 - s * s)
+        c2 = 1.0 - s * s  # cos^2(slope); remove offset and pitch: f = a + g sin(i + theta) + offset
+        g_cos = G_MPS2 * math.sqrt(c2) if c2 > 0.0 else 0.0
+        z = self.accel_sign * accel_mps2 - self.offset - g_cos * self.pitch.theta
         var = self.quiet.push(z)
+        if not self.have_accel:  # first sample: a + g*s = z is known, the split is not
+            self._init_accel(z)
+            return True
         zero = self.t_zero
-        self.standstill = zero == zero and t_s - zero >= STANDSTILL_S and var < self.quiet_var
+        self.standstill = (zero == zero and t_s - zero >= STANDSTILL_S and var < self.quiet_var
+                           and abs(x.item(1)) < A_STILL_MPS2)
         if self.standstill:
             kf.update_state(0, 0.0, self.r_zupt_v)  # standing: v = 0 ...
             kf.update_state(1, 0.0, self.r_zupt_a)  # ... and a = 0
@@ -336,6 +336,18 @@ class DefaultEstimator(Estimator):
         if not (abs(x.item(2)) < 0.9 and abs(x.item(0)) < 1e3 and math.isfinite(kf.P.item(8))):
             self.reset()  # numerically lost (cannot happen with plausible inputs): start again
         return True
+
+    def _init_accel(self, z: float) -> None:
+        kf = self.kf
+        sa2 = self.init_accel_var
+        kf.x[1] = 0.0
+        kf.x[2] = finite_or(z / G_MPS2, 0.0, 0.5)
+        P = kf.P
+        P[0, 1] = P[1, 0] = P[0, 2] = P[2, 0] = 0.0
+        P[1, 1] = sa2
+        P[2, 2] = sa2 / G_MPS2**2 + 1e-6
+        P[1, 2] = P[2, 1] = -sa2 / G_MPS2
+        self.have_accel = True
 
     # -- output -----------------------------------------------------------------------------------------
     def estimate(self, t_s: float) -> Estimate:

@@ -1,0 +1,236 @@
+"""estimator: the three profiles on small synthetic drives (simulator accuracy tests live elsewhere)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from slope_daemon.config import CalibrationConfig, FilterConfig
+from slope_daemon.estimator import DefaultEstimator, Estimator, PaperEstimator, make_estimator
+from slope_daemon.kalman import G_MPS2, paper_F, paper_H
+from slope_daemon.prefilter import LowPass
+from slope_daemon.records import Estimate, Kind, Status
+
+Profile = str
+PROFILES = ("paper", "paper-fixed", "default")
+
+
+def make(profile: Profile, **cal: float) -> Estimator:
+    return make_estimator(FilterConfig(profile=profile), CalibrationConfig(**cal))
+
+
+def drive(est: Estimator, duration_s: float, speed: Callable[[float], float], slope: Callable[[float], float],
+          seed: int = 0, accel_noise: float = 0.03, speed_noise: float = 0.01, dropout_mps: float = 0.0,
+          t0: float = 0.0) -> list[Estimate]:
+    """Speed at 20 ms, accelerometer at 10 ms (5 ms phase), with jitter and noise; one estimate per accel."""
+    rng = np.random.default_rng(seed)
+    out = []
+    n = int(duration_s / 0.01)
+    for k in range(n):
+        t = t0 + k * 0.01
+        if k % 2 == 0:
+            ts = t + float(rng.normal(0.0, 3e-4))
+            v = speed(ts - t0) + speed_noise * float(rng.standard_normal())
+            est.on_speed(ts, 0.0 if v < dropout_mps else round(v * 360.0) / 360.0)  # 0.01 km/h resolution
+        ta = t + 0.005 + float(rng.normal(0.0, 3e-4))
+        h = 1e-3
+        a = (speed(ta - t0 + h) - speed(ta - t0 - h)) / (2 * h)
+        f = a + G_MPS2 * math.sin(slope(ta - t0)) + accel_noise * float(rng.standard_normal())
+        if est.on_accel(ta, round(f, 2)):  # 0.01 m/s^2 resolution
+            out.append(est.estimate(ta))
+    return out
+
+
+def test_factory_profiles() -> None:
+    assert isinstance(make("default"), DefaultEstimator)
+    for p in ("paper", "paper-fixed"):
+        e = make(p)
+        assert isinstance(e, PaperEstimator)
+        assert e.profile == p
+    with pytest.raises(ValueError, match="profile"):
+        make_estimator(FilterConfig(profile="nonsense"), CalibrationConfig())
+
+
+def test_paper_matrices_and_fixed_R3() -> None:
+    e = make("paper-fixed")
+    assert isinstance(e, PaperEstimator)
+    np.testing.assert_array_equal(e.kf.F, paper_F(0.01))
+    np.testing.assert_array_equal(e.kf.H, paper_H())
+    np.testing.assert_array_equal(e.kf.Q, np.eye(3))
+    drive(e, 2.0, lambda t: 10.0, lambda t: 0.02)
+    np.testing.assert_allclose(e.kf.R, np.diag([3129.0, 831.0]), rtol=1e-12)
+
+
+def test_paper_profile_is_the_paper_step_by_step() -> None:
+    """Low-pass (eq. 5) + R(k) on the raw samples (eq. 8-9) + eq. 2 with an inverse, written independently."""
+    rng = np.random.default_rng(7)
+    cfg = FilterConfig(profile="paper", alpha=0.3)
+    e = make_estimator(cfg, CalibrationConfig())
+    T = 0.01
+    F = np.array([[1, T, -G_MPS2 * T], [0, 1, 0], [0, 0, 1.0]])
+    H = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    lv, la = LowPass(0.3), LowPass(0.3)
+    vs, as_ = [], []
+    x = np.zeros(3)
+    P = np.eye(3)
+    v = 12.0
+    for k in range(400):
+        if k % 2 == 0:
+            v = 12.0 + 0.5 * math.sin(k / 50) + 0.05 * float(rng.standard_normal())
+            e.on_speed(k * T, v)
+        a = 0.4 + 0.2 * float(rng.standard_normal())
+        assert e.on_accel(k * T + 0.005, a)
+        vs.append(v)
+        as_.append(a)
+        z = np.array([lv.step(v), la.step(a)])
+        lo = max(0, k + 1 - 100)
+        R = np.diag([np.var(vs[lo:]), np.var(as_[lo:])]) * 1e4
+        if k == 0:
+            x = np.array([z[0], z[1], 0.0])
+        else:
+            x = F @ x
+            P = F @ P @ F.T + np.eye(3)
+            K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+            x = x + K @ (z - H @ x)
+            P = (np.eye(3) - K @ H) @ P
+        assert isinstance(e, PaperEstimator)
+        np.testing.assert_allclose(e.kf.x, x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(e.kf.P, P, rtol=0, atol=1e-9)
+    est = e.estimate(4.0)
+    assert est.slope_rad == pytest.approx(x[2])
+    assert est.status is Status.VALID
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+@pytest.mark.parametrize("slope_deg", [-6.0, 0.0, 4.0, 6.84])
+def test_standstill_on_a_slope_gives_the_slope(profile: Profile, slope_deg: float) -> None:
+    """v = 0, the accelerometer reads g sin(i): the estimate is i."""
+    e = make(profile)
+    out = drive(e, 10.0, lambda t: 0.0, lambda t: math.radians(slope_deg), accel_noise=0.02)
+    tol = 0.05 if profile == "default" else 0.2
+    assert out[-1].slope_deg == pytest.approx(slope_deg, abs=tol)
+    assert out[-1].status is Status.VALID
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_constant_slope_drive_converges(profile: Profile) -> None:
+    e = make(profile)
+    out = drive(e, 30.0, lambda t: 15.0 + 2.0 * math.sin(t / 3.0), lambda t: math.radians(3.0), seed=3)
+    tail = np.array([o.slope_deg for o in out[-500:]])
+    tol = 0.15 if profile == "default" else 1.0
+    assert abs(float(np.mean(tail)) - 3.0) < tol
+    assert all(o.status is Status.VALID for o in out[-500:])
+
+
+def test_default_beats_paper_and_its_sigma_is_honest_on_a_hill_drive() -> None:
+    slope = lambda t: math.radians(2.0) * math.sin(t / 6.0)  # noqa: E731
+    speed = lambda t: 20.0 + 3.0 * math.sin(t / 4.0)  # noqa: E731
+    errs = {}
+    for p in ("paper", "default"):
+        out = drive(make(p), 60.0, speed, slope, seed=11)
+        err = np.array([o.slope_rad - slope(o.t) for o in out[500:]])
+        errs[p] = float(np.sqrt(np.mean(err**2)))
+        if p == "default":
+            sig = np.array([o.sigma_rad for o in out[500:]])
+            assert np.mean(np.abs(err) <= 2 * sig) >= 0.9
+    assert errs["default"] < errs["paper"]
+    assert math.degrees(errs["default"]) < 0.2
+
+
+def test_default_start_on_a_ramp_with_wheel_speed_dropout() -> None:
+    """Speed reads 0 below 2 km/h while the car starts on a 12 % ramp: 'below threshold', not 0."""
+    ramp = math.atan(0.12)
+    speed = lambda t: 0.0 if t < 5.0 else min(1.0 * (t - 5.0), 5.0)  # noqa: E731
+    out = drive(make("default"), 12.0, speed, lambda t: ramp, dropout_mps=2.0 / 3.6)
+    err = [abs(o.slope_rad - ramp) for o in out if o.t > 2.0]
+    assert math.degrees(max(err)) < 0.6
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_garbage_inputs_never_give_nonfinite_output(profile: Profile) -> None:
+    rng = np.random.default_rng(13)
+    e = make(profile)
+    bad = [math.nan, math.inf, -math.inf, 1e308, -1e308, 1e9, 5e-324, 0.0, -50.0]
+    t = 0.0
+    for k in range(3000):
+        t += float(rng.choice([0.01, 0.0, -0.005, 2.0, -3.0, 1e-9], p=[0.9, 0.03, 0.03, 0.01, 0.01, 0.02]))
+        value = float(rng.choice(bad)) if rng.random() < 0.2 else float(rng.normal(5.0, 3.0))
+        if k % 3 == 0:
+            e.on_speed(t, value)
+        elif k % 7 == 0:
+            e.on_missing(t, Kind.SPEED if k % 2 else Kind.ACCEL)
+        else:
+            e.on_accel(t, value)
+        est = e.estimate(t)
+        assert math.isfinite(est.slope_rad) and math.isfinite(est.sigma_rad)
+        assert abs(est.slope_rad) < math.pi / 2 and est.sigma_rad >= 0.0
+    e.on_accel(math.nan, 1.0)
+    assert math.isfinite(e.estimate(t).slope_rad)
+
+
+def test_default_time_backwards_resets_and_jumps_recover() -> None:
+    e = make("default")
+    slope = lambda t: math.radians(3.0)  # noqa: E731
+    out = drive(e, 5.0, lambda t: 10.0, slope)
+    assert out[-1].status is Status.VALID
+    # jitter-size reordering is tolerated without a reset
+    e.on_speed(4.999, 10.0)
+    assert e.estimate(5.0).status is Status.VALID
+    # time going back by minutes: a new time base, everything restarts
+    e.on_accel(-100.0, 0.5)
+    assert e.estimate(-100.0).status is Status.INIT
+    out = drive(e, 5.0, lambda t: 10.0, slope, t0=-100.0)
+    assert out[-1].slope_deg == pytest.approx(3.0, abs=0.3)
+    # a 30 s gap: speed and acceleration restart, slope stays finite and reconverges
+    out = drive(e, 5.0, lambda t: 25.0, slope, t0=-65.0)
+    assert all(math.isfinite(o.slope_rad) for o in out)
+    assert out[-1].slope_deg == pytest.approx(3.0, abs=0.3)
+
+
+def test_default_status_reasons() -> None:
+    e = make("default")
+    assert e.estimate(0.0).status is Status.INIT
+    drive(e, 3.0, lambda t: 10.0, lambda t: 0.0)
+    assert e.estimate(2.995).status is Status.VALID
+    e.on_missing(3.0, Kind.SPEED)
+    e.on_accel(3.005, 0.0)
+    est = e.estimate(3.005)
+    assert (est.status, est.reason) == (Status.DEGRADED, "speed missing")
+    for k in range(20):  # speed gone for 200 ms: sigma grows while the state is predicted
+        e.on_accel(3.015 + 0.01 * k, 0.0)
+    later = e.estimate(3.2)
+    assert later.status is Status.DEGRADED and later.sigma_rad > est.sigma_rad
+
+
+def test_default_rejects_a_bump_kick() -> None:
+    e = make("default")
+    drive(e, 5.0, lambda t: 8.0, lambda t: 0.0)
+    before = e.estimate(4.995).slope_deg
+    statuses = []
+    for k in range(8):  # a 12 Hz ring of +-4 m/s^2
+        e.on_accel(5.005 + 0.01 * k, 4.0 * math.sin(2 * math.pi * 12 * 0.01 * k + 1.0))
+        statuses.append(e.estimate(5.005 + 0.01 * k).reason)
+    assert "accel rejected" in statuses
+    assert abs(e.estimate(5.08).slope_deg - before) < 0.3
+
+
+def test_deterministic() -> None:
+    for p in PROFILES:
+        a = drive(make(p), 5.0, lambda t: 10.0 + t, lambda t: 0.03, seed=5)
+        b = drive(make(p), 5.0, lambda t: 10.0 + t, lambda t: 0.03, seed=5)
+        assert a == b
+
+
+def test_calibration_offset_and_sign_are_applied() -> None:
+    off = 0.12
+    e = make("default", accel_offset_mps2=off, accel_sign=-1.0)
+    rng = np.random.default_rng(1)
+    for k in range(500):
+        t = k * 0.01
+        if k % 2 == 0:
+            e.on_speed(t, 0.0)
+        e.on_accel(t + 0.005, -(G_MPS2 * math.sin(0.05) + off) + 0.02 * float(rng.standard_normal()))
+    assert e.estimate(5.0).slope_rad == pytest.approx(math.asin(0.05 * 0 + math.sin(0.05)), abs=1e-3)

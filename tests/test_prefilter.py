@@ -1,0 +1,89 @@
+"""prefilter: eq. 5 low-pass, the O(1) rolling variance against np.var, the pitch model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance
+
+
+def test_lowpass_is_eq5() -> None:
+    lp = LowPass(0.2)
+    xs = [1.0, 3.0, -2.0, 5.0]
+    y = xs[0]
+    assert lp.step(xs[0]) == y  # the first sample initialises
+    for x in xs[1:]:
+        y = 0.2 * x + 0.8 * y  # a_k = alpha a_raw + (1 - alpha) a_{k-1}
+        assert lp.step(x) == pytest.approx(y, abs=1e-15)
+
+
+def test_lowpass_holds_on_nonfinite_and_rejects_bad_alpha() -> None:
+    lp = LowPass(0.5)
+    lp.step(2.0)
+    assert lp.step(math.nan) == 2.0
+    assert lp.step(math.inf) == 2.0
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="alpha"):
+            LowPass(bad)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 100])
+def test_rolling_variance_matches_np_var_growing_then_sliding(n: int) -> None:
+    rng = np.random.default_rng(1)
+    xs = rng.normal(0.0, 1.0, 5 * n + 3)
+    rv = RollingVariance(n)
+    for k, x in enumerate(xs):
+        got = rv.push(float(x))
+        window = xs[max(0, k + 1 - n): k + 1]  # all samples while k <= n, the last n after
+        assert got == pytest.approx(float(np.var(window)), abs=1e-9)
+
+
+def test_rolling_variance_long_run_with_large_offset() -> None:
+    """1e6 samples of 30 m/s +- 1 cm/s with slow drifts and a step: the error stays far below 1e-9."""
+    rng = np.random.default_rng(2)
+    n = 100
+    m = 1_000_000
+    xs = 30.0 + 0.01 * rng.standard_normal(m) + 0.5 * np.sin(np.arange(m) / 5000.0)
+    xs[m // 2:] += 1000.0  # a large jump half-way
+    rv = RollingVariance(n)
+    worst = 0.0
+    push = rv.push
+    check = set(range(n, m, 997)) | {m - 1}
+    for k, x in enumerate(xs.tolist()):
+        v = push(x)
+        if k in check:
+            worst = max(worst, abs(v - float(np.var(xs[k + 1 - n: k + 1]))))
+    assert worst < 1e-9
+
+
+def test_rolling_variance_ignores_nonfinite_and_constant_is_zero() -> None:
+    rv = RollingVariance(10)
+    for _ in range(50):
+        assert rv.push(12.34) == pytest.approx(0.0, abs=1e-18)
+    assert rv.push(math.nan) == pytest.approx(0.0, abs=1e-18)
+    assert rv.count == 10
+    with pytest.raises(ValueError, match="window"):
+        RollingVariance(0)
+
+
+def test_pitch_model_settles_at_gain_times_accel() -> None:
+    pm = PitchModel(0.005, 1.5, 0.35)
+    for _ in range(1000):  # 10 s at 100 Hz of 2 m/s^2
+        th = pm.step(0.01, 2.0)
+    assert th == pytest.approx(0.01, rel=1e-6)
+    static = PitchModel(0.005, 0.0, 0.0)
+    assert static.step(0.01, -3.0) == pytest.approx(-0.015)
+
+
+def test_pitch_model_rings_like_a_damped_oscillator() -> None:
+    """Step response overshoot of a 2nd-order system: exp(-pi zeta / sqrt(1 - zeta^2))."""
+    zeta = 0.3
+    pm = PitchModel(1.0, 1.5, zeta)
+    ys = [pm.step(0.001, 1.0) for _ in range(5000)]
+    expected = math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta * zeta))
+    assert max(ys) - 1.0 == pytest.approx(expected, abs=0.01)
+    pm.step(10.0, 1.0)  # a huge dt is clamped, stays finite
+    assert math.isfinite(pm.theta)
