@@ -44,7 +44,7 @@ class ValidRule:
 
 @dataclass(frozen=True)
 class InputConfig:
-    message: str | int = ""  # DBC message name, or frame id as an integer
+    message: str | int = field(default="", metadata={"min": 0, "max": 0x1FFFFFFF})  # DBC name, or frame id
     signal: str | None = None  # one signal ...
     signals: tuple[str, ...] = ()  # ... or several, averaged (e.g. four wheel speeds)
     unit: str | None = None  # overrides the DBC unit string
@@ -131,6 +131,8 @@ def _read_toml(path: Path, name: str) -> dict[str, Any]:
         raise ConfigError(f"{name}: cannot read config file: {exc.strerror}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{name}: invalid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{name}: invalid TOML: not UTF-8 text (byte {exc.start})") from exc
 
 
 def _check_layer(doc: Mapping[str, Any], name: str) -> None:
@@ -152,6 +154,8 @@ def _check_input(table: Mapping[str, Any], where: str) -> None:
         raise ConfigError(f"{where}: give either 'signal' or 'signals', not both")
     if table.get("scale") == 0:
         raise ConfigError(f"{where} scale: must not be 0")
+    if "valid" in table and "signal" not in table["valid"]:
+        raise ConfigError(f"{where} valid signal: missing required key")
 
 
 def _resolve_dbc_paths(doc: dict[str, Any], base: Path) -> None:
@@ -165,7 +169,7 @@ def _resolve_dbc_paths(doc: dict[str, Any], base: Path) -> None:
 
 def load_preset(name: str) -> dict[str, Any]:
     path = _resources.preset_dir() / f"{name}.toml"
-    if not path.is_file():
+    if name not in _resources.preset_names() or not path.is_file():  # a name, never a path
         known = ", ".join(_resources.preset_names()) or "none"
         raise ConfigError(f"--preset: unknown preset {name!r} (known: {known})")
     doc = _read_toml(path, f"preset {name}")
@@ -198,13 +202,16 @@ def load_config(path: Path | None = None, *, preset: str | None = None,
         for kind in ("speed", "accel"):  # a new input message drops the lower layer's signal choice
             if kind in layer and "message" in layer[kind] and kind in doc:
                 doc[kind] = {k: v for k, v in doc[kind].items() if k in ("min", "max")}
+            elif kind in layer and kind in doc and ("signal" in layer[kind] or "signals" in layer[kind]):
+                doc[kind] = {k: v for k, v in doc[kind].items() if k not in ("signal", "signals")}
         doc = merge(doc, layer)
     doc.pop("preset", None)
     return _finish(doc, source, preset_name)
 
 
 def _finish(doc: Mapping[str, Any], source: str, preset: str | None) -> Config:
-    tables: dict[str, Any] = {name: build(cls, doc.get(name, {}), f"{source}: [{name}]") for name, cls in _TABLES.items()}
+    tables: dict[str, Any] = {name: build(cls, doc.get(name, {}), f"{source}: [{name}]")
+                              for name, cls in _TABLES.items()}
     for kind in ("speed", "accel"):
         inp: InputConfig = tables[kind]
         if inp.message == "":
