@@ -5,16 +5,20 @@ Timing is noisy on shared machines: the assertions count frames and statuses wit
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import io
 import itertools
 import math
+import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -135,7 +139,7 @@ class Listener:
         self.bus.shutdown()
 
 
-@contextmanager
+@contextlib.contextmanager
 def running(svc: Service) -> Iterator[threading.Thread]:
     """Run ``svc`` in a thread; stop it on exit and re-raise what the loop raised."""
     errors: list[BaseException] = []
@@ -477,3 +481,45 @@ def test_frame_clock_backlog_and_steps() -> None:
     assert clock.offset_s == pytest.approx(4900.0, abs=0.01)
     clock.on_frame(math.nan, mono[0])
     assert math.isfinite(clock.offset_s)
+
+
+# -- the real process ---------------------------------------------------------------------------------
+
+
+def test_process_sighup_reloads_and_sigterm_exits_zero_quickly(channel: str, tmp_path: Path) -> None:
+    path = tmp_path / "notify"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(20.0)
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "NOTIFY_SOCKET": str(path), "PYTHONPATH": str(repo)}
+    env.pop("WATCHDOG_USEC", None)
+    proc = subprocess.Popen([sys.executable, "-m", "slope_daemon.cli", "run", "--bustype", "virtual",
+                             "--iface", channel], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    got: list[str] = []
+    try:
+        got.append(sock.recv(4096).decode())
+        assert got[0].startswith("READY=1"), got
+        proc.send_signal(signal.SIGHUP)
+        while not any(g.startswith("RELOADING=1") for g in got):
+            got.append(sock.recv(4096).decode())
+        got.append(sock.recv(4096).decode())
+        assert got[-1].startswith("READY=1") or got[-1].startswith("STATUS="), got
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(10)
+        elapsed = time.monotonic() - t0
+        sock.settimeout(0.5)
+        with contextlib.suppress(TimeoutError):
+            while True:
+                got.append(sock.recv(4096).decode())
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _out, err = proc.communicate(timeout=10)
+        sock.close()
+    assert code == 0, err.decode()
+    assert elapsed < 1.0, f"took {elapsed:.2f} s to stop"
+    assert any("configuration reloaded" in line for line in err.decode().splitlines()), err.decode()
+    assert got[-1].startswith("STOPPING=1"), got
