@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import textwrap
 from collections.abc import Callable
 from pathlib import Path
@@ -111,3 +112,32 @@ def broken_dbc(tmp_path: Path) -> Path:
     path.write_text(SMALL_DBC + 'CM_ 145 "a comment for a message this file does not define";\n'
                     'CM_ SG_ 304 "a signal comment without a signal name";\n', encoding="utf-8")
     return path
+
+
+_SG = re.compile(r"^\s*SG_\s+(\w+)\s*(?:\w+\s*)?:\s*(\d+)\|(\d+)@([01])([+-])\s*\(([^,]+),([^)]+)\)")
+_BO = re.compile(r"^BO_\s+(\d+)\s+(\w+)\s*:\s*(\d+)")
+
+
+def _text_signals(path: Path, message: str) -> dict[str, tuple[int, int, bool, bool, float, float]]:
+    """The SG_ lines of ``message`` read straight from the text: name -> (start, length, motorola, signed,
+    scale, offset). Independent of cantools."""
+    out: dict[str, tuple[int, int, bool, bool, float, float]] = {}
+    inside = False
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        bo = _BO.match(line)
+        if bo:
+            inside = bo.group(2) == message
+            continue
+        sg = _SG.match(line)
+        if inside and sg:
+            name, start, length, order, sign, scale, offset = sg.groups()
+            out[name] = (int(start), int(length), order == "0", sign == "-", float(scale), float(offset))
+        elif not line.strip():
+            inside = False if out else inside
+    return out
+
+
+@pytest.fixture
+def text_signals() -> Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]:
+    """``text_signals(dbc_path, message)``: the message's SG_ lines parsed by regex, without cantools."""
+    return _text_signals

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import cantools
@@ -11,6 +12,8 @@ import pytest
 
 from slope_daemon import dbc
 from slope_daemon.errors import DbcError, SignalError
+
+TextSignals = Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]
 
 # the messages the presets use, per real file (see ../shared/data/SOURCES.md)
 NEEDED = {
@@ -22,42 +25,21 @@ NEEDED = {
     "mazda_2017.dbc": ("ENGINE_DATA", "BRAKE"),
     "hyundai_canfd.dbc": ("WHEEL_SPEEDS", "ESC_02_10ms"),
 }
+_BO_LINE = re.compile(r"^BO_\s+\d+\s+\w+\s*:")
 CANTOOLS_REJECTS = {"hyundai_can.dbc", "honda_civic_touring_2016_can_generated.dbc", "mazda_2017.dbc"}
-
-_SG = re.compile(r"^\s*SG_\s+(\w+)\s*(?:\w+\s*)?:\s*(\d+)\|(\d+)@([01])([+-])\s*\(([^,]+),([^)]+)\)")
-_BO = re.compile(r"^BO_\s+(\d+)\s+(\w+)\s*:\s*(\d+)")
-
-
-def text_signals(path: Path, message: str) -> dict[str, tuple[int, int, bool, bool, float, float]]:
-    """The SG_ lines of ``message`` read straight from the text: name -> (start, length, motorola, signed,
-    scale, offset). Independent of cantools."""
-    out: dict[str, tuple[int, int, bool, bool, float, float]] = {}
-    inside = False
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
-        bo = _BO.match(line)
-        if bo:
-            inside = bo.group(2) == message
-            continue
-        sg = _SG.match(line)
-        if inside and sg:
-            name, start, length, order, sign, scale, offset = sg.groups()
-            out[name] = (int(start), int(length), order == "0", sign == "-", float(scale), float(offset))
-        elif not line.strip():
-            inside = False if out else inside
-    return out
-
 
 def test_every_real_dbc_is_covered(dbc_dir: Path) -> None:
     assert sorted(p.name for p in dbc_dir.glob("*.dbc")) == sorted(NEEDED)
 
 
 @pytest.mark.parametrize("name", sorted(NEEDED))
-def test_every_real_dbc_loads(dbc_dir: Path, name: str, caplog: pytest.LogCaptureFixture) -> None:
+def test_every_real_dbc_loads(dbc_dir: Path, name: str, caplog: pytest.LogCaptureFixture,
+                             text_signals: TextSignals) -> None:
     path = dbc_dir / name
     with caplog.at_level(logging.WARNING, logger="slope_daemon.dbc"):
         db = dbc.load_file(path, NEEDED[name])
     fallback = [r for r in caplog.records if "rejected the whole file" in r.getMessage()]
-    total = sum(1 for line in path.read_text(errors="replace").splitlines() if _BO.match(line))
+    total = sum(1 for line in path.read_text(errors="replace").splitlines() if _BO_LINE.match(line))
     if name in CANTOOLS_REJECTS:
         with pytest.raises(Exception):  # noqa: B017 - cantools raises its own parse error types
             cantools.database.load_file(str(path), strict=False)

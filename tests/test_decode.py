@@ -1,0 +1,397 @@
+"""decode.py: per-frame bit extraction against an independent bit-by-bit decoder and cantools; drops counted.
+
+The reference decoder below walks the payload one bit at a time, following the DBC definition literally
+(Intel: bit ``start + i`` is the i-th bit from the LSB; Motorola: ``start`` is the MSB and the next bit is
+one lower in the same byte, or bit 7 of the next byte after bit 0). It shares no code with decode.py.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import zlib
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from slope_daemon.config import Config, load_config
+from slope_daemon.dbc import load_vehicle
+from slope_daemon.decode import BitField, Decoder, InputDecoder, build_decoder
+from slope_daemon.errors import ConfigError, SignalError, UnitError
+from slope_daemon.records import Kind
+from slope_daemon.units import G_MPS2
+
+TextSignals = Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]
+
+PRESET_DBC = {
+    "toyota": "toyota_new_mc_pt_generated.dbc",
+    "hyundai": "hyundai_can.dbc",
+    "vw": "vw_mqb.dbc",
+    "honda": "honda_civic_touring_2016_can_generated.dbc",
+    "subaru": "subaru_global_2017_generated.dbc",
+    "mazda": "mazda_2017.dbc",
+    "hyundai-canfd": "hyundai_canfd.dbc",
+}
+CANTOOLS_LOADS = {"toyota", "vw", "subaru", "hyundai-canfd"}
+
+
+def ref_raw(data: bytes, start: int, length: int, motorola: bool, signed: bool) -> int:
+    """The raw value, one bit at a time."""
+    raw = 0
+    if motorola:
+        pos = start
+        for _ in range(length):
+            raw = (raw << 1) | ((data[pos // 8] >> (pos % 8)) & 1)
+            pos = pos + 15 if pos % 8 == 0 else pos - 1
+    else:
+        for i in range(length):
+            pos = start + i
+            raw |= ((data[pos // 8] >> (pos % 8)) & 1) << i
+    if signed and raw & (1 << (length - 1)):
+        raw -= 1 << length
+    return raw
+
+
+def _config(dbc_path: Path, speed: dict[str, Any], accel: dict[str, Any], fd: bool = False) -> Config:
+    return load_config(None, overrides={"dbc": {"files": [str(dbc_path)]}, "speed": speed, "accel": accel,
+                                        "bus": {"fd": fd}})
+
+
+def _decoder(cfg: Config) -> Decoder:
+    return build_decoder(cfg, load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message]))
+
+
+def test_reference_decoder_on_hand_made_bits() -> None:
+    # Intel 12 bits at 0: 0xABC little endian; Motorola 16 bits with MSB at bit 7: bytes 0x12 0x34
+    assert ref_raw(bytes([0xBC, 0x0A]), 0, 12, False, False) == 0xABC
+    assert ref_raw(bytes([0x12, 0x34]), 7, 16, True, False) == 0x1234
+    assert ref_raw(bytes([0x80, 0x00]), 7, 8, True, True) == -128
+    assert ref_raw(bytes([0x00, 0x08]), 0, 12, False, True) == -2048
+    # Motorola 10 bits with MSB at bit 17 (Toyota ACCEL_X): bits 17,16 of byte 2 then byte 3 bits 7..0
+    assert ref_raw(bytes([0, 0, 0b10, 0xFF]), 17, 10, True, False) == 0b1011111111
+
+
+# --- the small DBC: both byte orders, signed, negative factor, offset, extended id, FD ---------------------
+
+
+def test_every_small_dbc_signal_matches_reference_and_cantools(small_dbc: Path) -> None:
+    db = cantools.database.load_file(str(small_dbc), strict=False)
+    rng = random.Random(1234)
+    for msg in db.messages:
+        for sig in msg.signals:
+            field = BitField.from_signal(sig, msg.length)
+            motorola = sig.byte_order == "big_endian"
+            for _ in range(300):
+                data = bytes(rng.getrandbits(8) for _ in range(msg.length))
+                raw = field.raw(data)
+                assert raw == ref_raw(data, sig.start, sig.length, motorola, bool(sig.is_signed)), sig.name
+                want = cantools_value(msg, data, sig.name)
+                assert field.physical(raw) == pytest.approx(want, rel=1e-9, abs=1e-9), sig.name
+
+
+def cantools_value(msg: Any, data: bytes, name: str) -> float:
+    return float(msg.decode(data, decode_choices=False, scaling=True, allow_truncated=False)[name])
+
+
+def test_min_bytes_and_too_short_field(small_dbc: Path) -> None:
+    db = cantools.database.load_file(str(small_dbc), strict=False)
+    speedo = db.get_message_by_name("Speedo")
+    assert BitField.from_signal(speedo.get_signal_by_name("SpeedKph"), 8).min_bytes == 2
+    assert BitField.from_signal(speedo.get_signal_by_name("WheelB"), 8).min_bytes == 7
+    with pytest.raises(ValueError, match="does not fit"):
+        BitField.from_signal(speedo.get_signal_by_name("Counter"), 4)  # Motorola field past a 4-byte frame
+
+
+# --- every preset with its real DBC ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("preset", sorted(PRESET_DBC))
+def test_preset_signals_match_reference_decoder(preset: str, dbc_dir: Path,
+                                                text_signals: TextSignals) -> None:
+    path = dbc_dir / PRESET_DBC[preset]
+    cfg = load_config(None, preset=preset, overrides={"dbc": {"files": [str(path)]}})
+    dec = _decoder(cfg)
+    whole = cantools.database.load_file(str(path), strict=False) if preset in CANTOOLS_LOADS else None
+    rng = random.Random(zlib.crc32(preset.encode()))
+    for inp, inp_cfg in zip(dec.inputs, (cfg.speed, cfg.accel), strict=True):
+        defs = text_signals(path, inp.message.name)
+        fields = list(inp.fields) + ([inp.valid_field] if inp.valid_field is not None else [])
+        assert [f.name for f in inp.fields] == list(inp_cfg.signal_names)
+        for _ in range(500):
+            data = bytes(rng.getrandbits(8) for _ in range(inp.message.length))
+            for f in fields:
+                start, length, motorola, signed, scale, offset = defs[f.name]
+                raw = ref_raw(data, start, length, motorola, signed)
+                assert f.raw(data) == raw, (preset, f.name)
+                assert f.physical(raw) == pytest.approx(raw * scale + offset, rel=1e-12, abs=1e-12)
+                if whole is not None:
+                    want = cantools_value(whole.get_message_by_name(inp.message.name), data, f.name)
+                    assert f.physical(raw) == pytest.approx(want, rel=1e-9, abs=1e-9), (preset, f.name)
+            assert_decode_matches_reference(inp, data, defs)
+
+
+def assert_decode_matches_reference(inp: InputDecoder, data: bytes,
+                                    defs: dict[str, tuple[int, int, bool, bool, float, float]]) -> None:
+    """InputDecoder.decode against the rules written out: validity, SNA extremes, mean, unit, plausibility."""
+    drops: Counter[str] = Counter()
+    got = inp.decode(data, drops)
+    if inp.valid_field is not None:
+        s = defs[inp.valid_field.name]
+        if ref_raw(data, s[0], s[1], s[2], s[3]) != inp.valid_equals:
+            assert math.isnan(got) and drops == Counter({"flagged invalid": 1})
+            return
+    values = []
+    for f in inp.fields:
+        start, length, motorola, signed, scale, offset = defs[f.name]
+        raw = ref_raw(data, start, length, motorola, signed)
+        extremes = {-(1 << (length - 1)), (1 << (length - 1)) - 1} if signed else (
+            {(1 << length) - 1} | ({0} if offset != 0 else set()))
+        if (inp.sna and raw in extremes) or raw in inp.invalid_raw:
+            continue
+        values.append(raw * scale + offset)
+    if not values:
+        assert math.isnan(got) and drops == Counter({"not available": 1})
+        return
+    want = sum(values) / len(values) * inp.gain
+    if not inp.lo <= want <= inp.hi:
+        assert math.isnan(got) and drops == Counter({"implausible": 1})
+        return
+    assert got == pytest.approx(want, rel=1e-12, abs=1e-12) and not drops
+
+
+def test_preset_units_are_converted(dbc_dir: Path) -> None:
+    gains = {}
+    for preset, name in PRESET_DBC.items():
+        cfg = load_config(None, preset=preset, overrides={"dbc": {"files": [str(dbc_dir / name)]}})
+        dec = _decoder(cfg)
+        gains[preset] = (dec.inputs[0].gain, dec.inputs[1].gain)
+        assert dec.inputs[0].kind is Kind.SPEED and dec.inputs[1].kind is Kind.ACCEL
+    for preset, (speed_gain, accel_gain) in gains.items():
+        assert speed_gain == pytest.approx(1 / 3.6), preset  # every preset speed is km/h or kph
+        assert accel_gain == pytest.approx(G_MPS2 if preset == "hyundai-canfd" else 1.0), preset
+
+
+# --- drops: every reason counted, never raised --------------------------------------------------------------
+
+
+@pytest.fixture
+def inertial(small_dbc: Path) -> Decoder:
+    return _decoder(_config(small_dbc, {"message": "Speedo", "signals": ["WheelA", "WheelB"]},
+                            {"message": "Inertial", "signal": "AccelLE",
+                             "valid": {"signal": "AccelStat", "equals": 0}, "invalid_values": [-2000],
+                             "min": -15.0, "max": 15.0}))
+
+
+def _inertial_payload(accel_raw: int, stat: int = 0) -> bytes:
+    word = (accel_raw & 0xFFF) | (stat << 40)
+    return word.to_bytes(8, "little")
+
+
+def test_valid_sample_decodes(inertial: Decoder) -> None:
+    (_speed, accel) = inertial.inputs
+    assert accel.decode(_inertial_payload(981), inertial.drops) == pytest.approx(9.81)
+    assert accel.decode(_inertial_payload(-150), inertial.drops) == pytest.approx(-1.5)
+    assert not inertial.drops
+
+
+@pytest.mark.parametrize(("raw", "stat", "reason"), [
+    (100, 1, "flagged invalid"),
+    (100, 3, "flagged invalid"),
+    (2047, 0, "not available"),  # signed extremes
+    (-2048, 0, "not available"),
+    (-2000, 0, "not available"),  # invalid_values
+    (1600, 0, "implausible"),  # 16 m/s^2 > max
+    (-1600, 0, "implausible"),
+])
+def test_bad_samples_dropped_and_counted(inertial: Decoder, raw: int, stat: int, reason: str) -> None:
+    accel = inertial.inputs[1]
+    assert math.isnan(accel.decode(_inertial_payload(raw, stat), inertial.drops))
+    assert inertial.drops == Counter({reason: 1})
+
+
+def test_sna_false_keeps_extreme_values(small_dbc: Path) -> None:
+    dec = _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedKph"},
+                           {"message": "Inertial", "signal": "AccelLE", "sna": False}))
+    assert dec.inputs[1].decode(_inertial_payload(2047), dec.drops) == pytest.approx(20.47)
+
+
+def test_wheel_mean_skips_unavailable_wheels(inertial: Decoder) -> None:
+    speed = inertial.inputs[0]
+
+    def payload(a: int, b: int) -> bytes:
+        return ((a << 32) | (b << 44)).to_bytes(8, "little")
+
+    assert speed.decode(payload(720, 760), inertial.drops) == pytest.approx(37.0 / 3.6)
+    assert speed.decode(payload(0xFFF, 760), inertial.drops) == pytest.approx(760 * 0.05 / 3.6)
+    assert math.isnan(speed.decode(payload(0xFFF, 0xFFF), inertial.drops))
+    assert inertial.drops == Counter({"not available": 1})
+
+
+@pytest.mark.parametrize(("length", "remote", "is_fd", "reason"), [
+    (7, False, False, "wrong dlc"),
+    (0, False, False, "wrong dlc"),
+    (8, True, False, "remote frame"),
+    (0, True, False, "remote frame"),
+    (8, False, True, "fd frame"),
+    (12, False, True, "fd frame"),
+])
+def test_frame_checks(inertial: Decoder, length: int, remote: bool, is_fd: bool, reason: str) -> None:
+    key = (0x101, False)
+    assert inertial.route(*key) is not None
+    assert not inertial.check_frame(key, bytes(length), remote, is_fd)
+    assert inertial.drops == Counter({reason: 1})
+    assert inertial.check_frame(key, bytes(8), False, False)
+
+
+def test_fd_inputs_want_fd_frames(small_dbc: Path) -> None:
+    dec = _decoder(_config(small_dbc, {"message": "FdFrame", "signal": "FdSpeed"},
+                           {"message": "FdFrame", "signal": "FdAccel"}, fd=True))
+    key = (0x200, False)
+    assert len(dec.route(*key) or ()) == 2
+    assert not dec.check_frame(key, bytes(32), False, False)
+    assert dec.drops == Counter({"classic frame where fd expected": 1})
+    assert not dec.check_frame(key, bytes(24), False, True)
+    assert dec.drops["wrong dlc"] == 1
+    assert dec.check_frame(key, bytes(32), False, True)
+    data = bytearray(32)
+    data[8:10] = (3600).to_bytes(2, "little")  # FdSpeed 36.00 km/h
+    data[25:27] = (32768 + 5000).to_bytes(2, "little")  # FdAccel +0.5 g
+    assert dec.inputs[0].decode(bytes(data), dec.drops) == pytest.approx(10.0)
+    assert dec.inputs[1].decode(bytes(data), dec.drops) == pytest.approx(0.5 * G_MPS2)
+
+
+def test_extended_ids_route_apart_from_standard(small_dbc: Path) -> None:
+    dec = _decoder(_config(small_dbc, {"message": "ExtInertial", "signal": "ExtSpeed"},
+                           {"message": 0x18F0A0B0, "signal": "ExtAccel"}))
+    assert dec.keys == [(0x18F0A0B0, True)]
+    assert dec.route(0x18F0A0B0, True) is not None
+    assert dec.route(0x18F0A0B0, False) is None
+    assert dec.route(0x0B0, False) is None
+
+
+def test_units_scale_and_negative_factor(small_dbc: Path) -> None:
+    def accel(signal: str, **kw: Any) -> InputDecoder:
+        return _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedMph"},
+                                {"message": "Inertial", "signal": signal, **kw})).inputs[1]
+
+    assert accel("AccelBE").gain == 1.0
+    assert accel("AccelG").gain == pytest.approx(G_MPS2)
+    assert accel("AccelPct").gain == pytest.approx(G_MPS2 / 100)
+    assert accel("AccelLE", scale=-1).gain == -1.0
+    assert accel("AccelLE", unit="g", scale=2).gain == pytest.approx(2 * G_MPS2)
+    be = accel("AccelBE")  # Motorola, signed, factor -0.02
+    rng = random.Random(7)
+    drops: Counter[str] = Counter()
+    for _ in range(200):
+        data = rng.randbytes(8)
+        raw = ref_raw(data, 23, 10, True, True)
+        value = be.decode(data, drops)
+        if raw in (-512, 511):
+            assert math.isnan(value)
+        else:
+            assert value == pytest.approx(raw * -0.02, abs=1e-12)
+    speed = _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedMph"},
+                             {"message": "Inertial", "signal": "AccelLE"})).inputs[0]
+    assert speed.gain == pytest.approx(0.44704)
+
+
+def test_config_errors_name_the_key(small_dbc: Path) -> None:
+    with pytest.raises(UnitError) as info:
+        _decoder(_config(small_dbc, {"message": "Odd", "signal": "Furlongs"},
+                         {"message": "Inertial", "signal": "AccelLE"}))
+    assert "[speed] (DBC unit of Furlongs)" in str(info.value) and "furlong/fortnight" in str(info.value)
+    ok = _decoder(_config(small_dbc, {"message": "Odd", "signal": "Furlongs", "unit": "m/s"},
+                          {"message": "Inertial", "signal": "AccelLE"}))
+    assert ok.inputs[0].gain == 1.0
+    with pytest.raises(UnitError, match=r"\[accel\] unit: unknown acceleration unit 'rpm'"):
+        _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedKph"},
+                         {"message": "Inertial", "signal": "AccelLE", "unit": "rpm"}))
+    with pytest.raises(UnitError, match="DBC unit of Counter"):  # a unit-less signal without override
+        _decoder(_config(small_dbc, {"message": "Speedo", "signal": "Counter"},
+                         {"message": "Inertial", "signal": "AccelLE"}))
+    with pytest.raises(SignalError, match=r"\[accel\] signal: signal 'Nope' is not in message Inertial"):
+        _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedKph"},
+                         {"message": "Inertial", "signal": "Nope"}))
+    with pytest.raises(SignalError, match=r"\[accel\] valid.signal: signal 'Stat' is not in message"):
+        _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedKph"},
+                         {"message": "Inertial", "signal": "AccelLE", "valid": {"signal": "Stat"}}))
+    with pytest.raises(SignalError, match=r"\[speed\] message: message 'Nope' is not defined in small.dbc"):
+        _decoder(_config(small_dbc, {"message": "Nope", "signal": "SpeedKph"},
+                         {"message": "Inertial", "signal": "AccelLE"}))
+
+
+def test_float_signals_are_refused(tmp_path: Path, small_dbc: Path) -> None:
+    path = tmp_path / "float.dbc"
+    text = small_dbc.read_text().replace(" SG_ AccelLE : 0|12@1-", " SG_ AccelLE : 0|32@1-")
+    path.write_text(text + "SIG_VALTYPE_ 257 AccelLE : 1;\n")  # overlaps are fine with strict=False
+    with pytest.raises(ConfigError, match="IEEE float signal"):
+        _decoder(_config(path, {"message": "Speedo", "signal": "SpeedKph"},
+                         {"message": "Inertial", "signal": "AccelLE"}))
+
+
+def test_periods_from_dbc_or_config(small_dbc: Path) -> None:
+    dec = _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedKph"},
+                           {"message": "Inertial", "signal": "AccelLE"}))
+    assert dec.period_s(Kind.SPEED) == pytest.approx(0.020)
+    assert dec.period_s(Kind.ACCEL) == pytest.approx(0.010)
+    dec = _decoder(_config(small_dbc, {"message": "Odd", "signal": "Furlongs", "unit": "m/s",
+                                       "period_ms": 50},
+                           {"message": "Inertial", "signal": "AccelLE", "period_ms": 5}))
+    assert dec.period_s(Kind.SPEED) == pytest.approx(0.050)
+    assert dec.period_s(Kind.ACCEL) == pytest.approx(0.005)
+    dec = _decoder(_config(small_dbc, {"message": "Odd", "signal": "Furlongs", "unit": "m/s"},
+                           {"message": "Inertial", "signal": "AccelLE"}))
+    assert dec.period_s(Kind.SPEED) is None  # no cycle time anywhere: learnt from the traffic
+
+
+def test_kona_esp12_flagged_samples_are_dropped(dbc_dir: Path) -> None:
+    files = [str(dbc_dir / "hyundai_can.dbc")]
+    cfg = load_config(None, preset="hyundai", overrides={"dbc": {"files": files}})
+    dec = _decoder(cfg)
+    accel = dec.inputs[1]
+
+    def esp12(raw: int, stat: int) -> bytes:
+        return ((raw << 13) | (stat << 24)).to_bytes(8, "little")
+
+    assert accel.decode(esp12(1092, 0), dec.drops) == pytest.approx(0.69)  # the parked Kona
+    assert not dec.drops
+    for raw in (0x000, 0x7FF):  # -10.23 and +10.24 m/s^2 while the sensor starts
+        assert math.isnan(accel.decode(esp12(raw, 1), dec.drops))
+        assert math.isnan(accel.decode(esp12(raw, 0), dec.drops))  # even without the flag
+    assert dec.drops == Counter({"flagged invalid": 2, "not available": 2})
+
+
+# --- property: any frame on our ids gives a finite plausible value or a counted drop -----------------------
+
+
+@settings(derandomize=True, max_examples=300, deadline=None, database=None)
+@given(length=st.sampled_from([0, 1, 7, 8, 8, 8, 12, 32, 64]), remote=st.booleans(), is_fd=st.booleans(),
+       seed=st.integers(0, 2**32 - 1), ext=st.booleans(), which=st.integers(0, 1))
+def test_any_frame_gives_a_plausible_value_or_one_counted_drop(length: int, remote: bool, is_fd: bool,
+                                                               seed: int, ext: bool, which: int) -> None:
+    cfg = load_config()
+    dec = build_decoder(cfg, load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message]))
+    key = (dec.keys[which][0], ext)
+    data = random.Random(seed).randbytes(length)
+    routed = dec.route(*key)
+    if ext:
+        assert routed is None  # an extended id aliasing our 11-bit id is not ours
+        return
+    assert routed is not None
+    if not dec.check_frame(key, data, remote, is_fd):
+        assert sum(dec.drops.values()) == 1
+        return
+    for inp in routed:
+        before = sum(dec.drops.values())
+        value = inp.decode(data, dec.drops)
+        if math.isnan(value):
+            assert sum(dec.drops.values()) == before + 1
+        else:
+            assert math.isfinite(value) and inp.lo <= value <= inp.hi
+            assert sum(dec.drops.values()) == before
