@@ -113,7 +113,7 @@ def _demo(rng: np.random.Generator) -> Plan:
 def _tsdc_trip(rng: np.random.Generator) -> Plan:
     t, v, grade = vh.load_cycle("TSDC_tripno_42648_cycle.csv")
     d = vh.from_speed(vh.fluctuate(vh.cycle_speed(t, v), rng, 0.05))
-    s = np.interp(t - t[0], d.t_s, d.dist_m)
+    s = np.interp(t - t[0] + vh.CYCLE_LEAD_S, d.t_s, d.dist_m)
     first = np.concatenate(([True], np.diff(s) > 0.05))
     return Plan(d, rd.grade_table(s[first], grade[first]))
 

@@ -69,7 +69,7 @@ def from_speed(speed_mps: FloatArray) -> Drive:
     return Drive(t, v, np.asarray(a, dtype=np.float64), s)
 
 
-def knots(points: Sequence[tuple[float, float]], smooth_s: float = 0.8) -> FloatArray:
+def knots(points: Sequence[tuple[float, float]], smooth_s: float = 0.4) -> FloatArray:
     """Speed trace through ``(t_s, speed_kmh)`` knots (linear between them), smoothed, to the last knot."""
     t_k = np.array([p[0] for p in points], dtype=np.float64)
     v_k = np.array([p[1] for p in points], dtype=np.float64) / 3.6
@@ -84,7 +84,7 @@ def fluctuate(speed_mps: FloatArray, rng: np.random.Generator, sigma_mps: float 
     """Add a driver's / cruise control's slow speed wobble, faded out below 3 m/s so stops stay stops."""
     if sigma_mps <= 0.0:
         return speed_mps
-    w = smooth(rng.standard_normal(len(speed_mps)), corr_s)
+    w = smooth(smooth(rng.standard_normal(len(speed_mps)), corr_s), 0.5 * corr_s)  # smooth jerk too
     w *= sigma_mps / max(float(np.std(w)), 1e-12)
     fade = np.clip((speed_mps - 1.0) / 2.0, 0.0, 1.0)
     return np.asarray(speed_mps + w * fade * np.minimum(speed_mps / 3.0, 1.0), dtype=np.float64)
@@ -119,10 +119,15 @@ def load_cycle(file_name: str) -> tuple[FloatArray, FloatArray, FloatArray]:
     return data[:, 0], data[:, 1], data[:, 2]
 
 
+CYCLE_LEAD_S = 2.0  # the cycle's first and last speeds are held this long before and after it, s
+
+
 def cycle_speed(t_s: FloatArray, speed_mps: FloatArray, smooth_s: float = 0.8) -> FloatArray:
-    """A cycle's 1 Hz speed on the internal grid, smoothed like :func:`knots`."""
-    t = np.arange(round((t_s[-1] - t_s[0]) / DT_S) + 1) * DT_S
-    return smooth(np.interp(t, t_s - t_s[0], speed_mps), smooth_s)
+    """A cycle's 1 Hz speed on the internal grid, smoothed like :func:`knots`, with :data:`CYCLE_LEAD_S`
+    of its first/last value before/after it (so a cycle from rest starts exactly at rest); cycle time
+    ``t_s[0]`` is grid time ``CYCLE_LEAD_S``."""
+    t = np.arange(round((t_s[-1] - t_s[0] + 2 * CYCLE_LEAD_S) / DT_S) + 1) * DT_S
+    return smooth(np.interp(t - CYCLE_LEAD_S, t_s - t_s[0], speed_mps), smooth_s)
 
 
 def synthetic_urban(rng: np.random.Generator, duration_s: float) -> list[tuple[float, float]]:

@@ -1,0 +1,80 @@
+"""sim.sensors: sampling, jitter and loss; the accelerometer's physics, vibration and bump kicks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from slope_daemon.sim import vehicle as vh
+from slope_daemon.sim.params import CLEAN_SENSORS, CarParams, SensorParams
+from slope_daemon.sim.road import Bump
+from slope_daemon.sim.sensors import G_MPS2, accelerometer, axle_hits, bump_kicks, sample_times, wheel_speeds
+
+
+def test_sample_times_period_jitter_and_loss() -> None:
+    sens = SensorParams(loss_prob=0.01)
+    t, t_rx, lost = sample_times(600.0, 0.01, sens, np.random.default_rng(3))
+    period = float(np.median(np.diff(t)))
+    assert period == pytest.approx(0.01, rel=5e-5)  # 40 ppm drift at most
+    assert 0.0002 < float(np.std(np.diff(t))) < 0.0006  # sqrt(2) * 0.3 ms
+    lat = t_rx - t
+    assert float(lat.min()) >= 0.0001 and float(lat.max()) <= 0.0006
+    assert float(np.mean(lost)) == pytest.approx(0.01, abs=0.002)
+
+
+def _cruise(v_kmh: float, seconds: float = 60.0) -> vh.Drive:
+    return vh.from_speed(vh.knots([(0, v_kmh), (seconds, v_kmh)]))
+
+
+def test_accelerometer_reads_gravity_offset_and_vibration_growing_with_speed() -> None:
+    car = CarParams(accel_offset_mps2=0.1)
+    sens = SensorParams(sna_prob=0.0, invalid_prob=0.0, startup_invalid_s=0.0, loss_prob=0.0)
+    spreads = []
+    for v in (0.0, 100.0):
+        d = _cruise(v)
+        slope = np.full(len(d.t_s), math.radians(3.0))
+        f = accelerometer(d, slope, np.zeros(len(d.t_s)), [], car, sens, np.random.default_rng(1))
+        x = f.values["LongAccel"]
+        assert float(np.mean(x)) == pytest.approx(G_MPS2 * math.sin(math.radians(3.0)) + 0.1, abs=0.005)
+        spreads.append(float(np.std(x)))
+    assert spreads[0] == pytest.approx(math.hypot(0.02, 0.015), rel=0.1)
+    assert spreads[1] == pytest.approx(math.hypot(0.02, 0.015 + 0.004 * 100 / 3.6), rel=0.1)
+
+
+def test_startup_invalid_and_clean_sensors() -> None:
+    d = _cruise(50.0, 5.0)
+    zeros = np.zeros(len(d.t_s))
+    f = accelerometer(d, zeros, zeros, [], CarParams(), SensorParams(), np.random.default_rng(1))
+    early = f.t_s < 0.3
+    assert np.all(f.values["LongAccelValid"][early] == 0.0) and np.all(f.sna["LongAccel"][early])
+    c = accelerometer(d, zeros, zeros, [], CarParams(accel_offset_mps2=0.0), CLEAN_SENSORS,
+                      np.random.default_rng(1))
+    assert np.all(c.values["LongAccel"] == pytest.approx(0.0, abs=1e-9)) and not c.sna["LongAccel"].any()
+
+
+def test_bump_kicks_at_both_axles() -> None:
+    d = _cruise(18.0, 10.0)  # 5 m/s
+    car = CarParams(wheelbase_m=2.5)
+    hits = axle_hits(d, (Bump(20.0, 0.08, 0.5),), car, SensorParams())
+    assert [h[0] for h in hits] == pytest.approx([(20.0 - 1.25) / 5.0, (20.0 + 1.25) / 5.0], abs=0.011)
+    assert hits[0][1] == pytest.approx(10.0 * 5.0 * 0.08) and hits[1][1] == pytest.approx(0.8 * hits[0][1])
+    t = np.arange(0.0, 10.0, 0.001)
+    k = bump_kicks(t, hits, SensorParams())
+    assert float(np.max(np.abs(k))) == pytest.approx(hits[0][1], rel=0.3)
+    assert np.all(k[t < hits[0][0]] == 0.0) and np.all(k[t > hits[1][0] + 0.5] == 0.0)
+
+
+def test_wheel_speeds_scale_delay_and_dropout() -> None:
+    d = vh.from_speed(vh.knots([(0, 0), (1, 0), (11, 36), (20, 36)]))
+    car = CarParams(tyre_scale=1.02)
+    sens = SensorParams(speed_noise_mps=0.0, sna_prob=0.0, startup_invalid_s=0.0, loss_prob=0.0)
+    f = wheel_speeds(d, car, sens, np.random.default_rng(0))
+    v_true = np.interp(f.t_s - 0.02, d.t_s, d.speed_mps)  # receive time ~ sample time + latency
+    vs = f.values["VehicleSpeed"] / 3.6
+    fast = v_true > 5.0
+    assert vs[fast] / v_true[fast] == pytest.approx(np.full(int(fast.sum()), 1.02), abs=2e-3)
+    assert np.all(vs[v_true < 0.5] == 0.0)
+    for name in ("FL", "FR", "RL", "RR"):
+        assert np.all(f.values["WheelSpeed" + name][v_true < 0.5] == 0.0)
