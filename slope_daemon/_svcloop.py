@@ -153,8 +153,10 @@ class Service:
                 self._publish(est, bus, rt)
                 if self.bus is not bus:
                     return
-        wait = self.clock.to_monotonic(pipeline.next_deadline()) - time.monotonic()
-        wait = min(max(wait, 0.0), MAX_WAIT_S, max(0.0, self._status.next_tick - time.monotonic()))
+        now = time.monotonic()
+        wait = min(self.clock.to_monotonic(pipeline.next_deadline()) - now, MAX_WAIT_S,
+                   self._status.next_tick - now)
+        wait = wait if wait > 0.0 else 0.0  # also for a NaN deadline
         self._receive(bus, pipeline, rt, wait)
 
     def _receive(self, bus: can.BusABC, pipeline: PipelineLike, rt: Runtime, wait_s: float) -> bool:

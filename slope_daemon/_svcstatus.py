@@ -31,12 +31,14 @@ class StatusReporter:
 
     def text(self, rates: str = "") -> str:
         svc = self.svc
+        rt = svc.runtime
+        where = "" if rt is None else f"{rt.bus.channel}{' listen-only' if rt.bus.listen_only else ''}: "
         if svc.bus_problem is not None:
             state = svc.bus_problem
         elif svc.last is None:
-            state = "running, nothing published yet"
+            state = f"{where}running, nothing published yet"
         else:
-            state = f"{svc.last.status.word}" + (f" ({svc.last.reason})" if svc.last.reason else "")
+            state = f"{where}{svc.last.status.word}" + (f" ({svc.last.reason})" if svc.last.reason else "")
         return "; ".join(x for x in (state, rates, self.counts()) if x)
 
     def tick(self, now: float) -> None:
