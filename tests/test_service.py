@@ -56,11 +56,12 @@ def channel() -> str:
 class Feeder:
     """Sends the example vehicle's frames in real time: accel every 10 ms, speed every 20 ms."""
 
-    def __init__(self, channel: str) -> None:
+    def __init__(self, channel: str, stamp: Callable[[], float] | None = None) -> None:
         db = cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))
         self.acc = db.get_message_by_name("Accelerometer")
         self.spd = db.get_message_by_name("WheelSpeeds")
-        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.stamp = stamp  # frame timestamps (the "kernel" clock) when given; else the send time
+        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=stamp is not None)
         self.running = threading.Event()
         self.running.set()
         self._quit = threading.Event()
@@ -84,6 +85,8 @@ class Feeder:
         while not self._quit.is_set():
             if self.running.is_set():
                 for m in self._frames(n):
+                    if self.stamp is not None:
+                        m.timestamp = self.stamp()
                     self.bus.send(m)
                     self.sent += 1
             n += 1
@@ -215,6 +218,32 @@ def test_frames_counter_crc_cadence_and_status_cycle(channel: str) -> None:
     assert n_gap > n_feeding
     assert svc.stats.frames_out == len(listener.frames)
     assert svc.stats.tx_dropped == 0 and svc.stats.bus_losses == 0
+
+
+@pytest.mark.parametrize("step_s", [3600.0, -3600.0, -0.4])
+def test_wall_clock_steps_keep_the_cadence(channel: str, step_s: float) -> None:
+    """The frames' clock (SocketCAN: wall clock) steps while running: no crash, no burst, no stall."""
+    shift = [0.0]
+    cfg = virtual_cfg(channel)
+    svc = Service(lambda: build_runtime(cfg))
+    listener = Listener(channel)
+    try:
+        with running(svc), Feeder(channel, stamp=lambda: time.time() + shift[0]):
+            assert wait_for(lambda: any(f.status == Status.VALID for _t, _d, f in listener.frames))
+            time.sleep(0.3)
+            n0 = len(listener.frames)
+            shift[0] = step_s
+            time.sleep(2.0)
+            n1 = len(listener.frames)
+            assert wait_for(lambda: listener.frames[-1][2].status == Status.VALID)
+    finally:
+        listener.close()
+    times = [t for t, _d, _f in listener.frames]  # the listener's clock did not step
+    assert 120 < n1 - n0 < 260  # about 100/s through the step
+    burst = max(sum(1 for u in times[i:i + 12] if u - t < 0.03) for i, t in enumerate(times))
+    assert burst <= 6, f"{burst} frames within 30 ms"
+    assert max(b - a for a, b in itertools.pairwise(times[n0:])) < 0.2  # never silent
+    assert listener.checker.lost_frames == 0
 
 
 def test_listen_only_prints_csv_and_never_transmits(channel: str) -> None:
