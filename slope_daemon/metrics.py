@@ -191,9 +191,11 @@ def _standstill(t: FloatArray, speed: FloatArray, err: FloatArray, ok: NDArray[n
 def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray[np.generic]], *,
              min_step_deg: float = 2.0, standstill_delay_s: float = 2.0, max_lag_s: float = 3.0,
              max_age_s: float = 0.1) -> Metrics:
-    """Metrics of estimates (``t, slope_deg, sigma_deg, status``) against a truth (``t, slope_deg,
-    speed_mps``), both dicts of equal-length arrays in one time base (seconds). See the module docstring."""
-    te, ye, se = _float(est, "t"), _float(est, "slope_deg"), _float(est, "sigma_deg")
+    """Metrics of estimates (``t, slope_deg, status`` and optionally ``sigma_deg``) against a truth
+    (``t, slope_deg`` and optionally ``speed_mps``), dicts of arrays sorted by ``t`` in one time base (s).
+    See the module docstring."""
+    te, ye = _float(est, "t"), _float(est, "slope_deg")
+    se = _float(est, "sigma_deg") if "sigma_deg" in est else np.full(len(te), np.nan)
     tt, yt = _float(truth, "t"), _float(truth, "slope_deg")
     usable, valid = _usable(est["status"])
     n_e = len(te)
@@ -209,7 +211,7 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
         w = np.divide(tt - te[p], span, out=np.zeros_like(tt), where=span > 0)
         y_all = ye[p] + w * (ye[q] - ye[p])
         s_all = se[p] + w * (se[q] - se[p])
-        ok &= np.isfinite(y_all) & np.isfinite(s_all)
+        ok &= np.isfinite(y_all)
     else:
         y_all = s_all = np.zeros_like(tt)
     y = np.where(ok, y_all, np.nan)
@@ -241,7 +243,7 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
         t90_s=max((r.t90_s for r in results), default=nan),
         overshoot_pct=max((r.overshoot_pct for r in results if not math.isnan(r.overshoot_pct)), default=nan),
         standstill_err_deg=_standstill(tt, speed, err, ok, standstill_delay_s),
-        sigma2_fraction=float(np.mean(np.abs(e) <= 2.0 * sig[ok])) if e.size else nan,
+        sigma2_fraction=float(np.mean(np.abs(e) <= 2.0 * sig[ok])) if e.size and "sigma_deg" in est else nan,
         steps=tuple(results),
     )
 
@@ -278,7 +280,7 @@ def _require(path: str | Path, table: Table, keys: tuple[str, ...]) -> Table:
 def load_estimates(path: str | Path) -> Table:
     """An estimates CSV (replay's ``t,slope_deg,grade_pct,sigma_deg,status,...``); status stays text."""
     table = _columns(path, _read_csv(path), {"status", "reason"})
-    return _require(path, table, ("t", "slope_deg", "sigma_deg", "status"))
+    return _require(path, table, ("t", "slope_deg", "status"))
 
 
 def load_truth(path: str | Path) -> Table:

@@ -156,3 +156,11 @@ def test_csv_round_trip_and_errors(tmp_path: Path) -> None:
         load_estimates(truth)
     with pytest.raises(LogError, match="cannot read"):
         load_truth(tmp_path / "nope.csv")
+
+
+def test_without_sigma_coverage_is_nan() -> None:
+    truth = _truth(_hills(500))
+    est = _est(truth, truth["slope_deg"])
+    del est["sigma_deg"]
+    m = evaluate(est, truth)
+    assert math.isnan(m.sigma2_fraction) and m.rmse_deg == 0.0

@@ -78,3 +78,14 @@ def test_wheel_speeds_scale_delay_and_dropout() -> None:
     assert np.all(vs[v_true < 0.5] == 0.0)
     for name in ("FL", "FR", "RL", "RR"):
         assert np.all(f.values["WheelSpeed" + name][v_true < 0.5] == 0.0)
+
+
+def test_backwards_mounted_sensor_reports_the_negated_force() -> None:
+    d = _cruise(30.0, 5.0)
+    slope = np.full(len(d.t_s), math.radians(4.0))
+    zeros = np.zeros(len(d.t_s))
+    sens = SensorParams(startup_invalid_s=0.0, sna_prob=0.0, invalid_prob=0.0)
+    fwd = accelerometer(d, slope, zeros, [], CarParams(), sens, np.random.default_rng(5))
+    back = accelerometer(d, slope, zeros, [], CarParams(accel_sign=-1.0), sens, np.random.default_rng(5))
+    assert back.values["LongAccel"] == pytest.approx(-fwd.values["LongAccel"])
+    assert CarParams(accel_sign=-1.0).calibration()["accel_sign"] == -1.0

@@ -26,6 +26,7 @@ class CarParams:
     tyre_scale: float = 1.015  # reported speed / true speed (tyre radius error), dimensionless
     wheel_scatter: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # FL FR RL RR relative radius
     wheelbase_m: float = 2.7  # axle distance: the body rests on both axles, m
+    accel_sign: float = 1.0  # -1: the sensor is mounted backwards and reports -(f_x + offset)
 
     def calibration(self) -> dict[str, float]:
         """The values a perfect calibration would find, keyed like ``config.CalibrationConfig``."""
@@ -34,7 +35,7 @@ class CarParams:
             "pitch_gain_rad_per_mps2": self.pitch_gain_rad_per_mps2,
             "pitch_freq_hz": self.pitch_freq_hz,
             "pitch_damping": self.pitch_damping,
-            "accel_sign": 1.0,
+            "accel_sign": self.accel_sign,
             "speed_scale": 1.0 / self.tyre_scale,
         }
 

@@ -32,7 +32,7 @@ class Hill:
 
 @dataclass(frozen=True)
 class Bump:
-    """A speed bump (half-sine hump) starting at ``s_m`` along the road."""
+    """A speed bump (half-sine hump) starting at ``s_m`` along the road; a negative height is a pothole."""
 
     s_m: float
     height_m: float = 0.07

@@ -132,7 +132,13 @@ def _rolling(rng: np.random.Generator) -> rd.Road:
 
 
 def _urban_cycle(rng: np.random.Generator) -> Plan:
-    return Plan(_drive(vh.synthetic_urban(rng, 300.0), rng), _rolling(rng))
+    d = _drive(vh.synthetic_urban(rng, 300.0), rng)
+    road = _rolling(rng)
+    moving = d.t_s[d.speed_mps > 5.0]
+    potholes = tuple(rd.Bump(d.distance_at(float(t)), -float(rng.uniform(0.03, 0.06)),
+                             float(rng.uniform(0.3, 0.6)))
+                     for t in np.sort(rng.choice(moving, 3, replace=False)))
+    return Plan(d, rd.Road(road.knots_m, road.knots_rad, road.hills, potholes))
 
 
 _ALL = (
@@ -151,7 +157,7 @@ _ALL = (
     Scenario("flat-calibration", "flat road, accelerations and brakings of 1-5 m/s^2, stops (calibrate)",
              _flat_calibration),
     Scenario("demo", "30 s: up a 10 deg ramp, stop on it, on over the top, down an 8 deg descent", _demo),
-    Scenario("urban-cycle", "built-in 5 min urban cycle (random stops) over gentle rolling hills",
+    Scenario("urban-cycle", "built-in 5 min urban cycle (random stops), gentle rolling hills, 3 potholes",
              _urban_cycle),
     Scenario("tsdc-trip", "real GPS-logged 300 s trip with its measured grade (NREL TSDC)", _tsdc_trip,
              "TSDC_tripno_42648_cycle.csv"),

@@ -2,11 +2,12 @@
 
 Accelerometer (airbag unit, 10 ms) at each of its sample times t::
 
-    f_x = a cos(phi) + g sin(theta + phi) + offset + noise + vibration(v) + bump kicks
+    f_x = sign * (a cos(phi) + g sin(theta + phi) + offset + noise + vibration(v) + bump kicks)
 
 with ``a`` the true dv/dt, ``theta`` the chassis slope and ``phi`` the suspension pitch (all interpolated
-from the 100 Hz truth grid). Vibration is band-limited noise whose sigma grows linearly with speed; a bump
-kick is a decaying 12 Hz ring each time an axle hits a bump, its size proportional to speed and bump height.
+from the 100 Hz truth grid), and ``sign`` -1 only for a sensor mounted backwards (``CarParams.accel_sign``).
+Vibration is band-limited noise whose sigma grows linearly with speed; a bump kick is a decaying 12 Hz ring
+each time an axle hits a bump (or a pothole), its size proportional to speed and bump height.
 
 Wheel speeds (brake controller, 20 ms): each wheel reads ``v(t - delay) * tyre_scale * (1 + scatter_i)``
 plus noise, and 0 below the dropout speed (passive wheel-speed sensors see no pulses there);
@@ -101,8 +102,9 @@ def accelerometer(drive: Drive, slope_rad: FloatArray, pitch_rad: FloatArray, hi
     theta = np.interp(t, drive.t_s, slope_rad)
     phi = np.interp(t, drive.t_s, pitch_rad)
     vib = (sensors.vib_idle_mps2 + sensors.vib_per_mps * v) * _band_noise(rng, n)
-    f_x = (a * np.cos(phi) + G_MPS2 * np.sin(theta + phi) + car.accel_offset_mps2
-           + sensors.accel_noise_mps2 * rng.standard_normal(n) + vib + bump_kicks(t, hits, sensors))
+    f_x = car.accel_sign * (a * np.cos(phi) + G_MPS2 * np.sin(theta + phi) + car.accel_offset_mps2
+                            + sensors.accel_noise_mps2 * rng.standard_normal(n) + vib
+                            + bump_kicks(t, hits, sensors))
     lat = _lateral(drive, t, rng)
     yaw = np.degrees(lat / np.maximum(v, 1.0))
     startup = t < sensors.startup_invalid_s
