@@ -138,14 +138,20 @@ def read_log(path: Path, stats: ReadStats, channel: str | None = None) -> Iterat
 
 
 _MAGIC = {".blf": b"LOGG", ".mf4": b"MDF "}  # binary formats: refuse a wrong file before python-can opens it
+_HEADER_BYTES = {".blf": 144, ".mf4": 64}  # python-can leaks the file handle when the header is cut short
 
 
 def _read_python_can(path: Path, stats: ReadStats, channel: str | None) -> Iterator[can.Message]:
-    magic = _MAGIC.get(path.suffix.lower())
+    suffix = path.suffix.lower()
+    magic = _MAGIC.get(suffix)
     if magic is not None:
         with path.open("rb") as fh:
-            if fh.read(len(magic)) != magic:
-                raise LogError(f"{path}: not a {path.suffix.lower()[1:].upper()} file (wrong header)")
+            head = fh.read(_HEADER_BYTES[suffix])
+        if not head.startswith(magic):
+            raise LogError(f"{path}: not a {suffix[1:].upper()} file (wrong header)")
+        if len(head) < _HEADER_BYTES[suffix]:
+            raise LogError(f"{path}: truncated {suffix[1:].upper()} file ({len(head)} bytes, "
+                           f"the header alone is {_HEADER_BYTES[suffix]})")
     try:
         reader = can.LogReader(str(path))
     except (ValueError, NotImplementedError) as exc:
@@ -154,8 +160,11 @@ def _read_python_can(path: Path, stats: ReadStats, channel: str | None) -> Itera
         raise LogError(f"{path}: cannot open log: {exc}") from exc
     try:
         for msg in reader:
+            raw_channel = msg.channel
+            if isinstance(raw_channel, int):  # ASC/BLF number channels from 0: call them can0, can1, ...
+                msg.channel = f"can{raw_channel}"
             stats.channels.add(str(msg.channel))
-            if channel is not None and str(msg.channel) != channel:
+            if channel is not None and channel not in (str(msg.channel), str(raw_channel)):
                 continue
             stats.frames += 1
             yield msg
