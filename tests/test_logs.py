@@ -1,0 +1,292 @@
+"""logs.py: candump, SavvyCAN/GVRET CSV, python-can formats; damaged logs skipped and counted, or refused."""
+
+from __future__ import annotations
+
+import itertools
+import random
+import tracemalloc
+from pathlib import Path
+
+import can
+import pytest
+
+from slope_daemon.errors import LogError
+from slope_daemon.logs import ReadStats, read_log, sniff
+
+KONA_CSV = "230112-7-2019-pcan-ccan-power-off-on-ready-off.csv"
+KONA_CANDUMP = "DERIVED_kona_ev_2019_parked.candump.log"
+
+
+def _read(path: Path, channel: str | None = None) -> tuple[list[can.Message], ReadStats]:
+    stats = ReadStats()
+    return list(read_log(path, stats, channel)), stats
+
+
+def _key(m: can.Message) -> tuple[float, int, bool, bytes, str]:
+    return (round(m.timestamp, 6), m.arbitration_id, m.is_extended_id, bytes(m.data), str(m.channel))
+
+
+# --- the real Kona EV log in both formats ---------------------------------------------------------------
+
+
+def test_kona_gvret_csv_and_candump_hold_the_same_frames(logs_dir: Path) -> None:
+    assert sniff(logs_dir / KONA_CSV) == "gvret"
+    assert sniff(logs_dir / KONA_CANDUMP) == "candump"
+    csv, csv_stats = _read(logs_dir / KONA_CSV)
+    dump, dump_stats = _read(logs_dir / KONA_CANDUMP)
+    assert csv_stats.skipped_lines == 0 and dump_stats.skipped_lines == 0
+    assert csv_stats.channels == dump_stats.channels == {"can0", "can1"}
+    assert len(csv) == len(dump) == csv_stats.frames > 30_000
+    assert [_key(m) for m in csv] == [_key(m) for m in dump]
+    first = csv[0]  # 1953613500,00000109,false,0,8,00,01,00,FF,FF,FF,0F,3D
+    assert _key(first) == (1953.6135, 0x109, False, bytes.fromhex("000100FFFFFF0F3D"), "can0")
+    duration = csv[-1].timestamp - csv[0].timestamp
+    assert 10.0 < duration < 11.5  # microsecond timestamps: 10.8 s
+
+
+def test_kona_esp12_is_on_both_buses(logs_dir: Path) -> None:
+    for channel in ("can0", "can1"):
+        frames, stats = _read(logs_dir / KONA_CSV, channel)
+        assert {str(m.channel) for m in frames} == {channel}
+        esp12 = [m for m in frames if m.arbitration_id == 0x220]
+        assert 600 < len(esp12) < 800  # 100 Hz while powered: about 6.8 of the 10.8 s
+        assert all(len(m.data) == 8 for m in esp12)
+        assert stats.frames == len(frames)
+
+
+# --- candump ----------------------------------------------------------------------------------------------
+
+
+def test_candump_frame_kinds(tmp_path: Path) -> None:
+    path = tmp_path / "kinds.log"
+    path.write_text(
+        "(1.000000) can0 123#DEADBEEF\n"
+        "(1.010000) can1 18F0A0B0#0102\n"  # 8 hex digits: extended
+        "(1.020000) can0 0E5##1" + "00" * 32 + "\n"  # CAN FD, flags 1 = bit rate switch
+        "(1.030000) can0 123#R\n"  # remote
+        "(1.040000) can0 20000004#0004000000000000\n"  # error frame (controller problem)
+        "(1.050000) vcan0 7FF#\n"  # empty payload
+        "  (1.060000)   can0   124#00 T\n"  # leading spaces, direction flag
+    )
+    msgs, stats = _read(path)
+    assert stats.skipped_lines == 0 and stats.frames == 7
+    std, ext, fd, rtr, err, empty, spaced = msgs
+    assert (std.arbitration_id, bytes(std.data), std.is_extended_id) == (0x123, b"\xde\xad\xbe\xef", False)
+    assert ext.is_extended_id and ext.arbitration_id == 0x18F0A0B0 and ext.channel == "can1"
+    assert fd.is_fd and fd.bitrate_switch and len(fd.data) == 32
+    assert rtr.is_remote_frame and not rtr.data
+    assert err.is_error_frame and err.arbitration_id == 0x4
+    assert empty.channel == "vcan0" and not empty.data
+    assert spaced.arbitration_id == 0x124 and spaced.timestamp == 1.06
+
+
+def test_damaged_candump_lines_are_skipped_and_counted(tmp_path: Path) -> None:
+    good = [f"({1 + i * 0.01:.6f}) can0 220#{i:02X}00000000000000" for i in range(50)]
+    lines = list(good)
+    lines.insert(10, "garbage from the logger")
+    lines.insert(20, "\x00\x00\xff\xfe binary junk")
+    lines.insert(30, "(1.3) can0 220#ABC")  # odd number of hex digits
+    lines.insert(31, "(1.3) can0 220#" + "00" * 9)  # 9 bytes on a classic frame
+    lines.insert(32, "(1.3) can0 ZZZ#00")
+    lines.insert(33, "(1.3) can0 220##1" + "00" * 9)  # 9 is not an FD length
+    lines.insert(34, "")  # blank lines are not damage
+    path = tmp_path / "damaged.log"
+    path.write_bytes(("\n".join(lines) + "\n(2.000000) can0 220#0011").encode("utf-8", "surrogateescape")
+                     [:-1])  # truncated last line: an odd number of hex digits
+    msgs, stats = _read(path)
+    assert [m.data[0] for m in msgs] == list(range(50))
+    assert stats.skipped_lines == 7 and stats.first_bad_line == 11
+    assert stats.summary() == "50 frames, 7 unreadable lines skipped (first at line 11)"
+
+
+def test_unknown_ids_are_frames_too(tmp_path: Path) -> None:
+    path = tmp_path / "ids.log"
+    path.write_text("".join(f"({i}.0) can0 {i:03X}#00\n" for i in range(1, 40)))
+    msgs, stats = _read(path)
+    assert len(msgs) == 39 and stats.skipped_lines == 0  # what to do with them is the pipeline's business
+
+
+# --- GVRET / SavvyCAN CSV ----------------------------------------------------------------------------------
+
+
+def test_gvret_with_bom_extended_and_damage(tmp_path: Path) -> None:
+    path = tmp_path / "savvy.csv"
+    path.write_text(
+        "\ufeffTime Stamp,ID,Extended,Bus,LEN,D1,D2,D3,D4,D5,D6,D7,D8\n"
+        "1000000,00000220,false,0,8,01,02,03,04,05,06,07,08\n"
+        "1010000,18F0A0B0,true,1,2,AA,BB,,,,,,\n"
+        "1020000,00000220,false,0,8,01,02,03\n"  # fewer bytes than LEN
+        "1030000,00000220,false,0,9,01,02,03,04,05,06,07,08,09\n"  # LEN 9
+        "not,a,row\n"
+        "1040000,0000XYZ0,false,0,1,00,,,,,,,\n"
+        "1050000,00000220,false,0,0,,,,,,,,\n"
+        "1060000,00000220,false,0,8,01,02", encoding="utf-8")  # truncated last line
+    assert sniff(path) == "gvret"
+    msgs, stats = _read(path)
+    assert [(m.timestamp, m.arbitration_id, m.is_extended_id, bytes(m.data), m.channel) for m in msgs] == [
+        (1.0, 0x220, False, bytes(range(1, 9)), "can0"),
+        (1.01, 0x18F0A0B0, True, b"\xaa\xbb", "can1"),
+        (1.05, 0x220, False, b"", "can0"),
+    ]
+    assert stats.skipped_lines == 5 and stats.first_bad_line == 4
+
+
+# --- python-can formats (written by python-can here) --------------------------------------------------------
+
+
+def _sample_messages() -> list[can.Message]:
+    rng = random.Random(42)
+    out = [can.Message(timestamp=100.0 + i * 0.01, arbitration_id=0x220, data=rng.randbytes(8), channel=i % 2)
+           for i in range(40)]
+    out.append(can.Message(timestamp=100.5, arbitration_id=0x18F0A0B0, is_extended_id=True, data=b"\x01\x02",
+                           channel=0))
+    out.append(can.Message(timestamp=100.6, arbitration_id=0x0E5, is_fd=True, bitrate_switch=True,
+                           data=rng.randbytes(32), channel=0))
+    return out
+
+
+@pytest.mark.parametrize("ext", ["asc", "blf"])
+def test_python_can_formats(tmp_path: Path, ext: str) -> None:
+    path = tmp_path / f"drive.{ext}"
+    sent = _sample_messages()
+    with can.Logger(str(path)) as writer:
+        for m in sent:
+            writer.on_message_received(m)
+    assert sniff(path) == "python-can"
+    msgs, stats = _read(path)
+    assert stats.error is None and stats.channels == {"can0", "can1"}
+    assert [(m.arbitration_id, m.is_extended_id, m.is_fd, bytes(m.data)) for m in msgs] == [
+        (m.arbitration_id, m.is_extended_id, m.is_fd, bytes(m.data)) for m in sent]
+    gaps = [b.timestamp - a.timestamp for a, b in itertools.pairwise(msgs)]
+    want = [b.timestamp - a.timestamp for a, b in itertools.pairwise(sent)]
+    assert gaps == pytest.approx(want, abs=1e-5)
+    can1, _ = _read(path, "can1")
+    assert len(can1) == 20 and {m.channel for m in can1} == {"can1"}
+    assert len(_read(path, "1")[0]) == 20  # python-can's own channel number works too
+
+
+def test_damaged_asc_stops_early_with_one_line_reason(tmp_path: Path) -> None:
+    path = tmp_path / "drive.asc"
+    with can.Logger(str(path)) as writer:
+        for m in _sample_messages()[:20]:
+            writer.on_message_received(m)
+    lines = path.read_text().splitlines()
+    first_frame = next(i for i, ln in enumerate(lines) if " Rx " in ln)
+    lines.insert(first_frame + 5, " 0.055000 1  XYZ             Rx   d 8 zz 01 02 03 04 05 06 07")
+    path.write_text("\n".join(lines) + "\n")
+    msgs, stats = _read(path)
+    assert len(msgs) == 5  # the frames before the damage
+    assert stats.error is not None and "\n" not in stats.summary() and "read stopped early" in stats.summary()
+
+
+@pytest.mark.parametrize("keep", [0, 10, 100, 143])
+def test_truncated_blf_header_is_a_one_line_error(tmp_path: Path, keep: int) -> None:
+    path = tmp_path / "drive.blf"
+    with can.Logger(str(path)) as writer:
+        for m in _sample_messages():
+            writer.on_message_received(m)
+    path.write_bytes(path.read_bytes()[:keep])
+    with pytest.raises(LogError) as info:
+        _read(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_truncated_blf_body_never_raises_anything_else(tmp_path: Path) -> None:
+    path = tmp_path / "drive.blf"
+    with can.Logger(str(path)) as writer:
+        for m in _sample_messages():
+            writer.on_message_received(m)
+    whole = path.read_bytes()
+    for cut in range(144, len(whole), 7):
+        path.write_bytes(whole[:cut])
+        try:
+            msgs, _stats = _read(path)
+        except LogError as exc:
+            assert "\n" not in str(exc)
+        else:
+            assert len(msgs) <= 42
+
+
+# --- wrong extension, unknown formats, missing files -------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["kona.asc", "kona.csv", "kona.txt", "kona.blf", "kona"])
+def test_content_wins_over_a_wrong_extension(logs_dir: Path, tmp_path: Path, name: str) -> None:
+    path = tmp_path / name
+    path.write_bytes((logs_dir / KONA_CANDUMP).read_bytes()[:200_000])
+    msgs, stats = _read(path)
+    assert stats.frames == len(msgs) > 1000 and stats.skipped_lines <= 1  # the cut may leave a half line
+
+
+def test_gvret_with_log_extension(logs_dir: Path, tmp_path: Path) -> None:
+    path = tmp_path / "savvy.log"
+    path.write_bytes((logs_dir / KONA_CSV).read_bytes()[:100_000])
+    assert sniff(path) == "gvret"
+    assert _read(path)[1].frames > 1000
+
+
+def test_wrong_binary_content_is_refused(tmp_path: Path) -> None:
+    asc = tmp_path / "real.asc"
+    with can.Logger(str(asc)) as writer:
+        for m in _sample_messages()[:5]:
+            writer.on_message_received(m)
+    fake_blf = tmp_path / "fake.blf"
+    fake_blf.write_bytes(asc.read_bytes())  # an ASC text file named .blf
+    with pytest.raises(LogError, match="not a BLF file"):
+        _read(fake_blf)
+    blf = tmp_path / "real.blf"
+    with can.Logger(str(blf)) as writer:
+        for m in _sample_messages()[:5]:
+            writer.on_message_received(m)
+    as_log = tmp_path / "binary.log"  # a BLF file named .log: read as text, no frames, no traceback
+    as_log.write_bytes(blf.read_bytes())
+    try:
+        msgs, _stats = _read(as_log)
+    except LogError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert msgs == []
+
+
+@pytest.mark.parametrize(("name", "content"), [
+    ("notes.xyz", b"hello\n"),
+    ("empty.json", b""),
+    ("random.trc", bytes(random.Random(3).randbytes(500))),
+])
+def test_unreadable_formats_give_one_line_log_error(tmp_path: Path, name: str, content: bytes) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(LogError) as info:
+        _read(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_missing_file_and_directory(tmp_path: Path) -> None:
+    with pytest.raises(LogError, match="no such log file"):
+        _read(tmp_path / "nope.log")
+    with pytest.raises(LogError, match="cannot read log file"):
+        _read(tmp_path)
+
+
+def test_empty_candump_is_no_frames(tmp_path: Path) -> None:
+    path = tmp_path / "empty.log"
+    path.write_text("")
+    assert _read(path)[0] == []
+
+
+def test_reading_is_lazy_and_constant_memory(tmp_path: Path) -> None:
+    path = tmp_path / "big.log"
+    with path.open("w") as fh:
+        for i in range(100_000):
+            fh.write(f"({i * 0.001:.6f}) can0 220#{i & 0xFF:02X}00000000000000\n")
+    stats = ReadStats()
+    tracemalloc.start()
+    try:
+        count = 0
+        for _msg in read_log(path, stats):
+            count += 1
+        _current, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert count == 100_000 and stats.frames == 100_000
+    assert peak < 2_000_000  # bytes: a few frames and a line buffer, not the 4 MB file
