@@ -194,10 +194,11 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
     """Metrics of estimates (``t, slope_deg, status`` and optionally ``sigma_deg``) against a truth
     (``t, slope_deg`` and optionally ``speed_mps``), dicts of arrays sorted by ``t`` in one time base (s).
     See the module docstring."""
-    te, ye = _float(est, "t"), _float(est, "slope_deg")
-    se = _float(est, "sigma_deg") if "sigma_deg" in est else np.full(len(te), np.nan)
+    order = np.argsort(_float(est, "t"), kind="stable")  # replay writes them in order; be safe anyway
+    te, ye = _float(est, "t")[order], _float(est, "slope_deg")[order]
+    se = _float(est, "sigma_deg")[order] if "sigma_deg" in est else np.full(len(te), np.nan)
     tt, yt = _float(truth, "t"), _float(truth, "slope_deg")
-    usable, valid = _usable(est["status"])
+    usable, valid = _usable(np.asarray(est["status"])[order])
     n_e = len(te)
     i_prev = np.searchsorted(te, tt, side="right") - 1
     i_next = np.searchsorted(te, tt, side="left")

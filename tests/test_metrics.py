@@ -164,3 +164,11 @@ def test_without_sigma_coverage_is_nan() -> None:
     del est["sigma_deg"]
     m = evaluate(est, truth)
     assert math.isnan(m.sigma2_fraction) and m.rmse_deg == 0.0
+
+
+def test_row_order_does_not_matter() -> None:
+    truth = _truth(_hills(800))
+    est = _est(truth, truth["slope_deg"] + 0.2)
+    perm = np.random.default_rng(0).permutation(800)
+    shuffled = {k: v[perm] for k, v in est.items()}
+    assert evaluate(shuffled, truth) == evaluate(est, truth)

@@ -24,6 +24,11 @@ Frame = tuple[float, int, bytes]  # (timestamp s, arbitration id, data)
 
 TRUTH_COLUMNS = ("t", "slope_deg", "grade_pct", "speed_mps", "accel_mps2", "pitch_deg", "moving",
                  "dist_m", "specific_force_mps2", "bump")
+"""Truth CSV columns, every 10 ms: t (s, the log's time base), slope_deg (chassis slope: road under the axles,
+without suspension pitch), grade_pct (100 tan slope), speed_mps (true, before tyre error and dropout),
+accel_mps2 (true dv/dt), pitch_deg (suspension pitch, nose up > 0), moving (speed > 1 mm/s), dist_m,
+specific_force_mps2 (what a perfect accelerometer reads: a cos(pitch) + g sin(slope + pitch); the sensor adds
+offset, noise, vibration and bump kicks), bump (1 while an axle is on a bump or pothole)."""
 
 
 @functools.cache
