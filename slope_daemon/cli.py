@@ -92,6 +92,19 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return code
 
 
+def _cmd_benchmark(args: argparse.Namespace) -> int:
+    from .accuracy import PROFILES as BENCH_PROFILES
+    from .accuracy import SUITE, run_benchmark
+
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else SUITE
+    profiles = tuple(args.profiles.split(",")) if args.profiles else BENCH_PROFILES
+    for p in profiles:
+        if p not in PROFILES:
+            raise SlopeError(f"--profiles: unknown profile {p!r} (known: {', '.join(PROFILES)})")
+    print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="slope-daemon", description="Road-slope estimator for CAN gateways")
     parser.add_argument("--version", action="version", version=f"slope-daemon {__version__}")
@@ -133,6 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--profile", choices=PROFILES)
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table")
+    p.add_argument("--seeds", type=int, default=5, help="seeds 1..N (default 5)")
+    p.add_argument("--scenarios", help="comma-separated scenario names (default: the suite)")
+    p.add_argument("--profiles", help="comma-separated profiles (default: paper-fixed,paper,default)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes")
+    p.set_defaults(func=_cmd_benchmark)
     return parser
 
 

@@ -1,0 +1,121 @@
+"""The accuracy benchmark: the scenario suite over several seeds, per estimator profile.
+
+Every run goes through the daemon's own pipeline (:func:`replay.estimates`) on frames from the simulator,
+so the numbers are those of the published frames, and are deterministic for given seeds. With
+``calibrated=True`` the ``default`` profile gets the calibration fitted on the same car's
+``flat-calibration`` drive (one seed is one car in every scenario), as a user would do once per vehicle.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import CalibrationConfig, load_config
+from .metrics import Metrics, evaluate
+from .pipeline import build_pipeline
+from .replay import estimates
+from .sim import messages, simulate
+
+SUITE = ("uphill", "downhill", "garage-ramp", "highway-hills", "grade-step", "urban-bumps",
+         "standstill-slope", "tsdc-trip")
+PROFILES = ("paper-fixed", "paper", "default")
+FIELDS = ("rmse_deg", "p95_deg", "max_abs_deg", "t90_s", "overshoot_pct", "delay_s", "err_min_deg",
+          "err_max_deg", "err_var_deg2", "standstill_err_deg", "sigma2_fraction")
+
+
+@dataclass(frozen=True)
+class Case:
+    scenario: str
+    seed: int
+    profile: str
+    calibrated: bool = False
+
+
+Calibrator = Callable[[int], CalibrationConfig]
+
+
+def estimate_table(case: Case, calibration: CalibrationConfig | None = None) -> dict[str, np.ndarray]:
+    """Run one simulated drive through the pipeline; the estimates as columns."""
+    sim = simulate(case.scenario, case.seed)
+    cfg = load_config(overrides={"filter": {"profile": case.profile}})
+    if calibration is not None:
+        cfg = dataclasses.replace(cfg, calibration=calibration)
+    rows = list(estimates(build_pipeline(cfg), messages(sim.frames)))
+    return {
+        "t": np.array([e.t for e in rows]),
+        "slope_deg": np.array([e.slope_deg for e in rows]),
+        "sigma_deg": np.array([e.sigma_deg for e in rows]),
+        "status": np.array([e.status.word for e in rows]),
+        "truth_t": sim.truth["t"],
+    }
+
+
+def run_case(case: Case, calibrator: Calibrator | None = None) -> Metrics:
+    calibration = calibrator(case.seed) if (case.calibrated and calibrator is not None) else None
+    est = estimate_table(case, calibration)
+    truth = simulate(case.scenario, case.seed).truth
+    return evaluate(est, truth)
+
+
+def _run(args: tuple[Case, Calibrator | None]) -> Metrics:
+    return run_case(*args)
+
+
+def run_suite(cases: Sequence[Case], calibrator: Calibrator | None = None, jobs: int = 2) -> list[Metrics]:
+    work = [(c, calibrator) for c in cases]
+    if jobs <= 1:
+        return [_run(w) for w in work]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(_run, work))
+
+
+def _mean(values: Sequence[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def summarise(cases: Sequence[Case], results: Sequence[Metrics]) -> dict[tuple[str, str], dict[str, float]]:
+    """Mean over seeds of each metric, keyed by (scenario, profile label)."""
+    groups: dict[tuple[str, str], list[Metrics]] = {}
+    for case, m in zip(cases, results, strict=True):
+        label = case.profile + (" +cal" if case.calibrated else "")
+        groups.setdefault((case.scenario, label), []).append(m)
+    return {key: {f: _mean([getattr(m, f) for m in ms]) for f in FIELDS} for key, ms in groups.items()}
+
+
+def _fmt(value: float, digits: int = 2) -> str:
+    if math.isnan(value):
+        return "-"
+    if math.isinf(value):
+        return "never"
+    return f"{value:.{digits}f}"
+
+
+def markdown(summary: dict[tuple[str, str], dict[str, float]], seeds: int) -> str:
+    head = ("| scenario | profile | RMSE deg | p95 deg | max deg | t90 s | overshoot % | delay s | "
+            "error range deg | error var deg² | standstill deg | within ±2σ |")
+    lines = [f"Mean over {seeds} seed(s); errors after settling.", "", head, "|---" * 12 + "|"]
+    for (scenario, label), m in summary.items():
+        lines.append(
+            f"| {scenario} | {label} | {_fmt(m['rmse_deg'], 3)} | {_fmt(m['p95_deg'])} | "
+            f"{_fmt(m['max_abs_deg'])} | {_fmt(m['t90_s'])} | {_fmt(m['overshoot_pct'], 0)} | "
+            f"{_fmt(m['delay_s'])} | [{_fmt(m['err_min_deg'])}, {_fmt(m['err_max_deg'])}] | "
+            f"{_fmt(m['err_var_deg2'], 3)} | {_fmt(m['standstill_err_deg'], 3)} | "
+            f"{_fmt(100 * m['sigma2_fraction'], 0)} % |")
+    return "\n".join(lines)
+
+
+def run_benchmark(scenarios: Sequence[str], seeds: int, profiles: Sequence[str], jobs: int = 2,
+                  calibrator: Calibrator | None = None) -> str:
+    cases = [Case(s, seed, p) for s in scenarios for p in profiles for seed in range(1, seeds + 1)]
+    if calibrator is not None and "default" in profiles:
+        cases += [Case(s, seed, "default", True) for s in scenarios for seed in range(1, seeds + 1)]
+        cases.sort(key=lambda c: (scenarios.index(c.scenario), c.calibrated))
+    results = run_suite(cases, calibrator, jobs)
+    return markdown(summarise(cases, results), seeds)
