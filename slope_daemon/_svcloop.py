@@ -95,9 +95,9 @@ class Service:
         self.bus: can.BusABC | None = None
         self.runtime: Runtime | None = None
         self.last: Estimate | None = None
-        self.bus_problem: str | None = None  # why the bus is not open, while it is not
+        self.bus_problem: str | None = None  # why the bus does not work, during an outage
         self._next_open = 0.0
-        self._lost_at = 0.0
+        self._outage_since: float | None = None  # monotonic start of the current outage
         self._tx_error_logged: set[str] = set()
         self._status = StatusReporter(self)
 
@@ -170,6 +170,8 @@ class Service:
             return False
         received = time.monotonic()
         self.stats.frames_in += 1
+        if self._outage_since is not None:
+            self._recovered()
         if not msg.is_error_frame:
             self.clock.on_frame(msg.timestamp, received)
         est = pipeline.on_message(msg, received + self.clock.offset_s)
@@ -204,6 +206,8 @@ class Service:
                                 rt.bus.channel, exc)
             return
         self.stats.frames_out += 1
+        if self._outage_since is not None:
+            self._recovered()
 
     # -- bus life cycle ---------------------------------------------------------------------------------
 
@@ -213,30 +217,36 @@ class Service:
         try:
             self.bus = self._bus_factory(opts, self.runtime.pipeline.input_filters)
         except (can.CanError, OSError) as exc:
-            self._next_open = now + self.retry_s
-            problem = f"{opts.channel} not available ({exc}); retrying every {self.retry_s:g} s"
-            if self.bus_problem is None:
-                log.warning("%s", problem)
-                self._lost_at = now
-                self._status.next_tick = 0.0  # report at once
-            self.bus_problem = problem
+            self._outage(now, f"{opts.channel} not available ({exc})")
             return
         self.stats.bus_opens += 1
-        if self.bus_problem is not None:
-            log.info("%s: bus open again after %.1f s", opts.channel, now - self._lost_at)
-            self._status.next_tick = 0.0
-        self.bus_problem = None
+        if opts.listen_only:  # nothing is sent that could prove the interface works: trust the open
+            self._recovered()
 
     def _lose_bus(self, why: str) -> None:
-        now = time.monotonic()
         channel = self.runtime.bus.channel if self.runtime is not None else "?"
         self.stats.bus_losses += 1
         self._close_bus()
-        self.bus_problem = f"{channel} lost ({why}); retrying every {self.retry_s:g} s"
-        self._status.next_tick = 0.0
-        self._lost_at = now
+        self._outage(time.monotonic(), f"{channel} lost ({why})")
+
+    def _outage(self, now: float, problem: str) -> None:
+        """The bus cannot be used: retry in ``retry_s``; log and report once per outage."""
         self._next_open = now + self.retry_s
-        log.warning("%s", self.bus_problem)
+        self.bus_problem = f"{problem}; retrying every {self.retry_s:g} s"
+        if self._outage_since is None:
+            self._outage_since = now
+            log.warning("%s", self.bus_problem)
+            self._status.next_tick = 0.0  # report at once
+
+    def _recovered(self) -> None:
+        """The bus works again (a frame came or went): end the outage."""
+        if self._outage_since is not None:
+            assert self.runtime is not None
+            log.info("%s: bus working again after %.1f s", self.runtime.bus.channel,
+                     time.monotonic() - self._outage_since)
+            self._outage_since = None
+            self._status.next_tick = 0.0
+        self.bus_problem = None
 
     def _close_bus(self) -> None:
         bus, self.bus = self.bus, None

@@ -9,6 +9,7 @@ import contextlib
 import errno
 import io
 import itertools
+import logging
 import math
 import os
 import signal
@@ -410,6 +411,28 @@ def test_absent_interface_is_retried_and_reported(channel: str) -> None:
     assert all(b - a >= 0.15 for a, b in itertools.pairwise(attempts))  # no busy loop
     assert notes[0] == "READY=1" and "not available" in notes[1]
     assert svc.bus_problem is None
+
+
+def test_interface_down_logs_once_and_resumes(channel: str, caplog: pytest.LogCaptureFixture) -> None:
+    """Down, not gone: the socket opens but every send fails with ENETDOWN, for three retries."""
+    caplog.set_level(logging.INFO)
+    cfg = virtual_cfg(channel)
+    opened: list[FlakyBus] = []
+
+    def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
+        down = len(opened) < 3
+        bus = FlakyBus([], lambda n: can.CanOperationError("Failed to transmit: Network is down",
+                                                           errno.ENETDOWN) if down else None)
+        opened.append(bus)
+        return bus
+
+    svc = Service(lambda: build_runtime(cfg), bus_factory=factory, retry_s=0.05)
+    with running(svc):
+        assert wait_for(lambda: len(opened) == 4 and len(opened[-1].sent) > 10)
+    assert svc.stats.bus_losses == 3 and svc.bus_problem is None
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warnings) == 1 and "lost" in warnings[0], warnings
+    assert any("working again" in r.getMessage() for r in caplog.records)
 
 
 def test_reload_keeps_old_on_error_and_counter_continues(channel: str) -> None:
