@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import itertools
 
+import can
 import pytest
 
+from slope_daemon.sim import simulate
 from slope_daemon.sim.player import messages, play
 
 FRAMES = [(100.0, 0x130, b"\x01" * 8), (100.01, 0x1A4, b"\x02" * 8), (100.5, 0x130, b"\x03" * 8)]
@@ -47,3 +49,13 @@ def test_play_loops_with_increasing_timestamps() -> None:
     assert all(b > a for a, b in itertools.pairwise(stamps))
     assert stamps[3] == pytest.approx(0.51)
     assert list(play([], clock=clock, sleep=clock.sleep)) == []
+
+
+def test_play_feeds_a_virtual_bus() -> None:
+    frames = simulate("demo", 1).frames[:200]
+    with can.Bus(interface="virtual", channel="sim-test", receive_own_messages=False) as tx, \
+            can.Bus(interface="virtual", channel="sim-test") as rx:
+        for msg in play(frames, "sim-test", rate=1000.0):
+            tx.send(msg)
+        got = [rx.recv(1.0) for _ in frames]
+    assert [(m.arbitration_id, bytes(m.data)) for m in got if m is not None] == [f[1:] for f in frames]

@@ -61,7 +61,7 @@ def test_highway_urban_standstill_flat_demo() -> None:
     assert float(np.max(a)) > 2.5 and float(np.min(a)) < -4.5 and len(_stops(fc["speed_mps"])) >= 4
 
     demo = simulate("demo", 1)
-    assert 20.0 <= demo.duration_s <= 32.0
+    assert 20.0 <= demo.duration_s <= 30.0
     assert float(np.max(demo.truth["slope_deg"])) > 8 and float(np.min(demo.truth["slope_deg"])) < -6
     assert any(demo.truth["slope_deg"][a] > 8 for a, _ in _stops(demo.truth["speed_mps"]))
 

@@ -104,9 +104,9 @@ def _flat_calibration(rng: np.random.Generator) -> Plan:
 
 
 def _demo(rng: np.random.Generator) -> Plan:
-    d = _drive([(0, 0), (1, 0), (5, 15), (8, 15), (10.5, 0), (14.5, 0), (18.5, 15), (27, 15), (30, 0),
-                (31, 0)], rng, 0.04)
-    up, top, down = d.distance_at(5.5), d.distance_at(19.5), d.distance_at(21.5)
+    d = _drive([(0, 0), (1, 0), (5, 15), (8, 15), (10.5, 0), (14, 0), (18, 15), (26, 15), (28.5, 0),
+                (29.5, 0)], rng, 0.04)
+    up, top, down = d.distance_at(5.5), d.distance_at(19.0), d.distance_at(21.0)
     return Plan(d, rd.ramps([(up, 10.0, 3.0), (top, 0.0, 3.0), (down, -8.0, 3.0), (down + 20.0, 0.0, 3.0)]))
 
 
@@ -156,7 +156,7 @@ _ALL = (
              _standstill_slope),
     Scenario("flat-calibration", "flat road, accelerations and brakings of 1-5 m/s^2, stops (calibrate)",
              _flat_calibration),
-    Scenario("demo", "30 s: up a 10 deg ramp, stop on it, on over the top, down an 8 deg descent", _demo),
+    Scenario("demo", "29.5 s: up a 10 deg ramp, stop on it, on over the top, down an 8 deg descent", _demo),
     Scenario("urban-cycle", "built-in 5 min urban cycle (random stops), gentle rolling hills, 3 potholes",
              _urban_cycle),
     Scenario("tsdc-trip", "real GPS-logged 300 s trip with its measured grade (NREL TSDC)", _tsdc_trip,
