@@ -15,7 +15,9 @@ The pipeline decides *what* is due; this module drives it and keeps the process 
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import sys
 import threading
 import time
@@ -185,8 +187,15 @@ class Service:
             self._on_publish(est)
         if rt.bus.listen_only:
             out = self._out if self._out is not None else sys.stdout
-            out.write(csv_row(est) + "\n")
-            out.flush()
+            try:
+                out.write(csv_row(est) + "\n")
+                out.flush()
+            except BrokenPipeError:  # the reader went away (e.g. `| head`): a normal end, not a bug
+                log.info("stdout closed, stopping")
+                with contextlib.suppress(OSError, ValueError):  # no second error when Python flushes at exit
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), out.fileno())
+                self.stop()
+                return
             self.stats.frames_out += 1
             return
         frame = rt.encoder.encode(est)

@@ -264,6 +264,17 @@ def test_listen_only_prints_csv_and_never_transmits(channel: str) -> None:
     assert lines[0].split(",")[4] == "init"
 
 
+def test_listen_only_stops_cleanly_when_stdout_closes(channel: str) -> None:
+    r, w = os.pipe()
+    os.close(r)
+    with open(w, "w", encoding="utf-8") as out:
+        svc = Service(lambda: build_runtime(virtual_cfg(channel), listen_only=True), out=out)
+        th = threading.Thread(target=svc.run, daemon=True)
+        th.start()
+        th.join(5)
+        assert not th.is_alive() and svc.stopping
+
+
 def test_stall_does_not_burst(channel: str) -> None:
     """The loop stalls 250 ms once: afterwards no burst of stale frames, the period resumes."""
     cfg = virtual_cfg(channel)
