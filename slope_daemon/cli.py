@@ -92,6 +92,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return code
 
 
+def _cmd_check(args: argparse.Namespace) -> int:
+    from .check import run_check
+
+    print(run_check(load(args), args.log, channel=args.channel))
+    return 0
+
+
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from .accuracy import PROFILES as BENCH_PROFILES
     from .accuracy import SUITE, run_benchmark
@@ -146,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--profile", choices=PROFILES)
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("check", help="inspect a log: rates, ranges, units, sign, stuck values, validity")
+    p.add_argument("log", type=Path)
+    _config_args(p)
+    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
+    p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table")
     p.add_argument("--seeds", type=int, default=5, help="seeds 1..N (default 5)")
