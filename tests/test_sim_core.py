@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -135,3 +136,12 @@ def test_steps_and_metadata() -> None:
     assert r.pitch_gain_rad_per_mps2 == r.car.pitch_gain_rad_per_mps2
     assert math.radians(0.2) <= r.pitch_gain_rad_per_mps2 <= math.radians(0.4)
     assert 0.05 <= abs(r.accel_offset_mps2) <= 0.15
+
+
+def test_grade_load_factor_pitches_the_body_on_a_slope() -> None:
+    base = simulate("standstill-slope", 2, clean=True)
+    car = dataclasses.replace(base.car, pitch_gain_rad_per_mps2=math.radians(0.3), grade_load_factor=1.0)
+    r = simulate("standstill-slope", 2, clean=True, car=car)
+    slope = math.radians(float(r.truth["slope_deg"][0]))
+    assert float(r.truth["pitch_deg"][100]) == pytest.approx(0.3 * 9.80665 * math.sin(slope), rel=1e-6)
+    assert float(base.truth["pitch_deg"][100]) == 0.0

@@ -63,20 +63,21 @@ def simulate(name: str, seed: int, *, channel: str = "can0", clean: bool = False
     """Simulate scenario ``name`` with ``seed`` (same seed, same car and same frames, bit for bit).
 
     ``clean`` switches off every imperfection but quantisation (no offset, pitch, noise, jitter, loss, SNA,
-    dropout, tyre error or bumps); ``car``/``sensor_params`` override the seed's car and the default sensors.
+    dropout, tyre error or bumps); ``car``/``sensor_params``, when given, replace the seed's (or the clean)
+    car and the default (or the clean) sensors.
     Raises ConfigError for an unknown scenario or a missing drive cycle.
     """
     plan = scenarios.get(name).build(scenarios.plan_rng(name, seed, 0))
-    the_car = car if car is not None else draw_car(seed)
-    sens = sensor_params if sensor_params is not None else SensorParams()
-    if clean:
-        the_car, sens = clean_car(the_car), CLEAN_SENSORS
+    default_car = clean_car(draw_car(seed)) if clean else draw_car(seed)
+    the_car = car if car is not None else default_car
+    sens = sensor_params if sensor_params is not None else CLEAN_SENSORS if clean else SensorParams()
     d, road = plan.drive, plan.road
     bumps = () if clean else road.bumps
     half = 0.5 * the_car.wheelbase_m
     slope = road.chassis_slope_rad(d.dist_m, the_car.wheelbase_m)
     z_front, z_rear = bump_heights(bumps, d.dist_m + half), bump_heights(bumps, d.dist_m - half)
-    u = the_car.pitch_gain_rad_per_mps2 * d.accel_mps2 + (z_front - z_rear) / the_car.wheelbase_m
+    tyre_force_mps2 = d.accel_mps2 + the_car.grade_load_factor * sensors.G_MPS2 * np.sin(slope)
+    u = the_car.pitch_gain_rad_per_mps2 * tyre_force_mps2 + (z_front - z_rear) / the_car.wheelbase_m
     phi = pitch(u, the_car.pitch_freq_hz, the_car.pitch_damping, DT_S)
     hits = sensors.axle_hits(d, bumps, the_car, sens)
     blocks = [sensors.accelerometer(d, slope, phi, hits, the_car, sens, scenarios.plan_rng(name, seed, 1)),

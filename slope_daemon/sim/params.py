@@ -27,6 +27,7 @@ class CarParams:
     wheel_scatter: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # FL FR RL RR relative radius
     wheelbase_m: float = 2.7  # axle distance: the body rests on both axles, m
     accel_sign: float = 1.0  # -1: the sensor is mounted backwards and reports -(f_x + offset)
+    grade_load_factor: float = 0.0  # 1: slope load transfer pitches the body too, u = K (a + g sin slope)
 
     def calibration(self) -> dict[str, float]:
         """The values a perfect calibration would find, keyed like ``config.CalibrationConfig``."""

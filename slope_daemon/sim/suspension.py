@@ -3,9 +3,13 @@
     phi'' + 2 zeta w phi' + w^2 phi = w^2 u(t),    u = K * a(t) + (z_front(t) - z_rear(t)) / L
 
 with w = 2 pi f. ``K`` (rad per m/s^2) is the steady-state squat/dive: nose up (phi > 0) while accelerating,
-nose down while braking. The second input is the geometric pitch the wheels impose when they roll over a bump
-(``z`` is the bump height under each axle, ``L`` the wheelbase). It is integrated exactly for an input held
-over each step (zero-order hold on the 100 Hz grid, matrix exponential of the 2x2 system).
+nose down while braking. The second input is the geometric pitch the wheels impose when they roll over a
+bump (``z`` is the bump height under each axle, ``L`` the wheelbase). It is integrated exactly for an input
+held over each step (zero-order hold on the 100 Hz grid, matrix exponential of the 2x2 system).
+
+With ``CarParams.grade_load_factor = 1`` the first input is the tyres' total force per mass,
+``a + g sin(slope)``: standing on a slope transfers load like accelerating does. It is off by default (the
+pitch follows dv/dt alone, the model the estimator's calibration assumes).
 """
 
 from __future__ import annotations
