@@ -109,6 +109,11 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         if p not in PROFILES:
             raise SlopeError(f"--profiles: unknown profile {p!r} (known: {', '.join(PROFILES)})")
     print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs))
+    if args.plot:
+        from .plot import plot_run
+
+        plot_run("garage-ramp", 1, args.plot)
+        print(f"plot: {args.plot}")
     return 0
 
 
@@ -165,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", help="comma-separated scenario names (default: the suite)")
     p.add_argument("--profiles", help="comma-separated profiles (default: paper-fixed,paper,default)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
+    p.add_argument("--plot", type=Path, help="also draw the garage-ramp run (seed 1) to this PNG")
     p.set_defaults(func=_cmd_benchmark)
     return parser
 
