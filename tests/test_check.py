@@ -1,0 +1,145 @@
+"""check.py: the ``slope-daemon check`` report on simulated logs (normal, reversed, no gravity, stuck) and the
+real Kona EV log."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slope_daemon.check import run_check
+from slope_daemon.config import load_config
+from slope_daemon.errors import DbcError, LogError
+from slope_daemon.logs import ReadStats, read_log
+
+sim = pytest.importorskip("slope_daemon.sim")
+
+Frame = tuple[float, int, bytes]
+KONA_CSV = "230112-7-2019-pcan-ccan-power-off-on-ready-off.csv"
+
+
+def _rewrite_accel(frames: list[Frame], value: object) -> list[Frame]:
+    """Re-encode every good accelerometer frame with ``value(t, long_accel)`` (SNA/invalid frames kept)."""
+    msg = sim.example_db().get_message_by_name("Accelerometer")
+    out = []
+    for t, fid, data in frames:
+        if fid == msg.frame_id:
+            sig = msg.decode(data, decode_choices=False)
+            if sig["LongAccel"] > -20.475 and sig["LongAccelValid"] == 1:
+                sig["LongAccel"] = round(float(value(t, sig["LongAccel"])), 2)  # type: ignore[operator]
+                data = msg.encode(sig)
+        out.append((t, fid, data))
+    return out
+
+
+@pytest.fixture(scope="module")
+def uphill() -> object:
+    return sim.simulate("uphill", 5)
+
+
+def _log(tmp_path: Path, frames: list[Frame], name: str) -> Path:
+    path = tmp_path / f"{name}.log"
+    sim.write_candump(frames, path, "can0")
+    return path
+
+
+def _warnings(report: str) -> list[str]:
+    return [line for line in report.splitlines() if line.startswith("WARNING ")]
+
+
+def test_normal_log_has_no_warnings(tmp_path: Path, uphill: object) -> None:
+    report = run_check(load_config(), _log(tmp_path, uphill.frames, "normal"), "can0")  # type: ignore[attr-defined]
+    assert _warnings(report) == [], report
+    assert "sign: OK" in report and report.endswith("no problems found")
+    assert "[speed] WheelSpeeds (0x1A4) VehicleSpeed: DBC unit 'km/h'" in report
+    assert "[accel] Accelerometer (0x130) LongAccel: DBC unit 'm/s^2'" in report
+    assert "valid when LongAccelValid = 1" in report
+    assert "(expected 50.0 Hz)" in report and "(expected 100.0 Hz)" in report
+    assert "estimate (default profile)" in report
+
+
+def test_reversed_accelerometer_is_reported(tmp_path: Path, uphill: object) -> None:
+    path = _log(tmp_path, _rewrite_accel(uphill.frames, lambda t, a: -a), "reversed")  # type: ignore[attr-defined]
+    report = run_check(load_config(), path, "can0")
+    (warning,) = _warnings(report)
+    assert warning.startswith("WARNING SIGN REVERSED") and "scale = -1" in warning
+    corr = float(warning.split("correlation ")[1].split(")")[0])
+    assert corr < -0.7
+    fixed = run_check(load_config(None, overrides={"accel": {"scale": -1}}), path, "can0")
+    assert _warnings(fixed) == [] and "sign: OK" in fixed and "(scale -1)" in fixed
+
+
+def test_dvdt_without_gravity_is_reported(tmp_path: Path, uphill: object) -> None:
+    truth = uphill.truth  # type: ignore[attr-defined]
+
+    def dvdt(t: float, _a: float) -> float:
+        return float(np.interp(t, truth["t"], truth["accel_mps2"]))
+
+    path = _log(tmp_path, _rewrite_accel(uphill.frames, dvdt), "nograv")  # type: ignore[attr-defined]
+    report = run_check(load_config(), path, "can0")
+    (warning,) = _warnings(report)
+    assert warning.startswith("WARNING NO GRAVITY") and "probably" in warning
+    assert "sign: OK" in report  # the sign of dv/dt is right; it is just not an accelerometer
+
+
+def test_stuck_accelerometer_is_reported(tmp_path: Path, uphill: object) -> None:
+    truth = uphill.truth  # type: ignore[attr-defined]
+    t, v = truth["t"], truth["speed_mps"]
+    dv6 = np.interp(t + 6.0, t, v) - v
+    k = int(np.argmax((v > 2.0) & (np.abs(dv6) > 1.5)))  # 6 s while the car changes speed
+    assert v[k] > 2.0 and abs(dv6[k]) > 1.5
+    t0 = float(t[k])
+    t1 = t0 + 6.0
+
+    def frozen(t: float, a: float) -> float:
+        return 0.37 if t0 <= t <= t1 else a
+
+    path = _log(tmp_path, _rewrite_accel(uphill.frames, frozen), "stuck")  # type: ignore[attr-defined]
+    report = run_check(load_config(), path, "can0")
+    stuck = [w for w in _warnings(report) if w.startswith("WARNING STUCK: [accel]")]
+    assert len(stuck) == 1 and "0.370 m/s^2" in stuck[0]
+    assert "longest constant run: 6.0 s at 0.370 m/s^2" in report or "longest constant run: 5.9 s" in report
+
+
+def test_kona_report(dbc_dir: Path, logs_dir: Path) -> None:
+    files = [str(dbc_dir / "hyundai_can.dbc")]
+    cfg = load_config(None, preset="hyundai", overrides={"dbc": {"files": files}})
+    log = logs_dir / KONA_CSV
+    flagged = sum(1 for m in read_log(log, ReadStats(), "can1")
+                  if m.arbitration_id == 0x220 and m.data[3] & 0x01)
+    report = run_check(cfg, log, "can1")
+    assert f"validity flag LONG_ACCEL_STAT != 0 in {flagged} frames" in report
+    assert "range 0.640 .. 0.910 m/s^2, mean 0.690" in report
+    assert "(preset hyundai)" in report and "WHL_SPD_FL, WHL_SPD_FR, WHL_SPD_RL, WHL_SPD_RR (mean)" in report
+    assert "too short to check" in report  # parked: no sign verdict from a log without driving
+    assert _warnings(report) == []
+    median = float(report.split("median ")[-1].split(" deg")[0])
+    assert median == pytest.approx(math.degrees(math.asin(0.69 / 9.81)), abs=0.3)
+
+
+def test_wrong_channel_and_wrong_validity_rule(dbc_dir: Path, logs_dir: Path) -> None:
+    files = {"files": [str(dbc_dir / "hyundai_can.dbc")]}
+    cfg = load_config(None, preset="hyundai", overrides={"dbc": files})
+    report = run_check(cfg, logs_dir / KONA_CSV, "can7")
+    assert "WARNING NO FRAMES: [speed] WHL_SPD11" in report and "WARNING NO FRAMES: [accel] ESP12" in report
+    assert "channels in the log: can0, can1" in report
+    inverted = load_config(None, preset="hyundai", overrides={
+        "dbc": files, "accel": {"valid": {"signal": "LONG_ACCEL_STAT", "equals": 1}}})
+    report = run_check(inverted, logs_dir / KONA_CSV, "can0")
+    assert any(w.startswith("WARNING NO SAMPLES: [accel]") for w in _warnings(report)), report
+
+
+def test_rate_mismatch(tmp_path: Path, uphill: object) -> None:
+    cfg = load_config(None, overrides={"accel": {"period_ms": 50}})
+    report = run_check(cfg, _log(tmp_path, uphill.frames, "rate"), "can0")  # type: ignore[attr-defined]
+    assert any(w.startswith("WARNING RATE: [accel]") and "expected 20.0 Hz" in w for w in _warnings(report))
+
+
+def test_errors_are_slope_errors(tmp_path: Path) -> None:
+    with pytest.raises(LogError):
+        run_check(load_config(), tmp_path / "nope.log", None)
+    with pytest.raises(DbcError):
+        run_check(load_config(None, overrides={"dbc": {"files": [str(tmp_path / "none.dbc")]}}),
+                  tmp_path / "nope.log", None)
