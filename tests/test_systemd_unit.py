@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from slope_daemon.cli import build_parser
+from slope_daemon.errors import EXIT_BUG, EXIT_CODES, EXIT_USAGE, BusError
 
 UNIT = Path(__file__).resolve().parents[1] / "systemd" / "slope-daemon@.service"
 EXEC = "/opt/slope-daemon/bin/slope-daemon"
@@ -39,6 +40,9 @@ def test_unit_settings() -> None:
     assert s["Unit.After"] == ["sys-subsystem-net-devices-%i.device"]
     assert s["Service.Type"] == ["notify"]
     assert s["Service.Restart"] == ["on-failure"]
+    prevented = {int(x) for x in s["Service.RestartPreventExitStatus"][0].split()}
+    assert prevented == {EXIT_USAGE, *(c for name, c in EXIT_CODES.items() if c <= BusError.exit_code)}
+    assert EXIT_BUG not in prevented
     assert s["Service.WatchdogSec"] and s["Service.RestartSec"]
     assert s["Service.DynamicUser"] == ["yes"]
     assert s["Service.CapabilityBoundingSet"] == [""]
