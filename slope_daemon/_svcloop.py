@@ -270,8 +270,12 @@ class Service:
         old = self.runtime
         assert old is not None
         self.notifier.notify("RELOADING=1", f"MONOTONIC_USEC={time.monotonic_ns() // 1000}")
+        if self.notifier.watchdog_interval_s is not None:
+            self.notifier.watchdog()  # loading DBC files may take a while
         try:
             new = self._build()
+            if new.bus != old.bus:
+                self._switch_bus(new)
         except SlopeError as exc:
             self.stats.reload_failures += 1
             log.error("reload failed, keeping the running configuration: %s", exc)
@@ -280,15 +284,23 @@ class Service:
         new.encoder.counter = old.encoder.counter  # consumers must not see the alive counter jump
         self.runtime = new
         self.stats.reloads += 1
-        if self.bus is not None:
-            if new.bus != old.bus:
-                self._close_bus()
-                self._next_open = 0.0
-            else:
-                self.bus.set_filters(new.pipeline.input_filters)  # type: ignore[arg-type]
+        if self.bus is not None and new.bus == old.bus:
+            self.bus.set_filters(new.pipeline.input_filters)  # type: ignore[arg-type]
         log.info("configuration reloaded")
         self.notifier.ready(self._status.text())
 
-
-
-
+    def _switch_bus(self, new: Runtime) -> None:
+        """Open the reloaded configuration's bus. :class:`BusError` (it can never work): the old one stays;
+        not available right now: the old one is closed and the new one retried like any outage."""
+        bus: can.BusABC | None = None
+        problem = ""
+        try:
+            bus = self._bus_factory(new.bus, new.pipeline.input_filters)
+        except (can.CanError, OSError) as exc:
+            problem = f"{new.bus.channel} not available ({exc})"
+        self._close_bus()
+        self.bus = bus
+        if bus is None:
+            self._outage(time.monotonic(), problem)
+        else:
+            self.stats.bus_opens += 1

@@ -478,6 +478,33 @@ def test_reload_keeps_old_on_error_and_counter_continues(channel: str) -> None:
     assert listener.checker.lost_frames == 0 and listener.checker.repeated == 0
 
 
+def test_reload_bad_bus_type_keeps_running_and_channel_switch_moves(channel: str) -> None:
+    other = channel + "-b"
+    cfgs = [virtual_cfg(channel), load_config(overrides={"bus": {"interface": "bogus", "channel": channel}}),
+            virtual_cfg(other)]
+    builds = [0]
+
+    def build() -> Runtime:
+        builds[0] += 1
+        return build_runtime(cfgs[min(builds[0], 3) - 1])
+
+    svc = Service(build)
+    first, second = Listener(channel), Listener(other)
+    try:
+        with running(svc):
+            assert wait_for(lambda: len(first.frames) > 10)
+            svc.request_reload()  # interface type "bogus": refused, the old bus stays
+            assert wait_for(lambda: svc.stats.reload_failures == 1)
+            n = len(first.frames)
+            assert wait_for(lambda: len(first.frames) > n + 10)
+            svc.request_reload()  # another channel: the service moves there
+            assert wait_for(lambda: len(second.frames) > 10)
+    finally:
+        first.close()
+        second.close()
+    assert svc.stats.reloads == 1 and svc.stats.bus_opens == 2
+
+
 def test_bug_in_the_loop_ends_non_zero(channel: str, caplog: pytest.LogCaptureFixture) -> None:
     cfg = virtual_cfg(channel)
     rt = build_runtime(cfg)
