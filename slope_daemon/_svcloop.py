@@ -7,6 +7,8 @@ The pipeline decides *what* is due; this module drives it and keeps the process 
 
 - transmit queue full (ENOBUFS): the frame is dropped and counted, never retried or waited for;
 - interface down, removed or absent: logged once, reported in the systemd status, retried every second;
+  ``READY=1`` goes out after the first attempt to open it, successful or not (a missing interface is then
+  reported in ``STATUS=`` rather than failing the start and looping through restarts);
 - SIGTERM/SIGINT: stop within 0.1 s (``STOPPING=1``), exit 0; SIGHUP: rebuild config and DBC, keep the old
   ones when the new are invalid;
 - anything else raised in the loop is a bug: it propagates (:func:`slope_daemon.service.serve` logs it
@@ -179,7 +181,7 @@ class Service:
         est = pipeline.on_message(msg, received + self.clock.offset_s)
         if est is not None:
             self._publish(est, bus, rt)
-        return self.bus is not None
+        return self.bus is bus
 
     def _publish(self, est: Estimate, bus: can.BusABC, rt: Runtime) -> None:
         self.last = est
