@@ -20,6 +20,7 @@ from .errors import LogError
 
 _CANDUMP = re.compile(r"^\s*\((\d+(?:\.\d+)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})(#{1,2})(\S*)\s*(?:[TR])?\s*$")
 _GVRET_HEADER = "time stamp,id,extended"
+_HEX = frozenset("0123456789abcdefABCDEF")
 _FD_LENGTHS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64})
 
 
@@ -55,19 +56,21 @@ def _parse_candump(line: str) -> can.Message | None:
     is_fd = sep == "##"
     flags = 0
     if is_fd:
-        if not payload:
+        if not payload or payload[0] not in _HEX:
             return None
         flags = int(payload[0], 16)
         payload = payload[1:]
     remote = payload.startswith("R")
     if remote:
         payload = ""
-    if len(payload) % 2:
+    if len(payload) % 2 or not _HEX.issuperset(payload):
         return None
     data = bytes.fromhex(payload)
     if len(data) > (64 if is_fd else 8) or (is_fd and len(data) not in _FD_LENGTHS):
         return None
     can_id = int(ident, 16)
+    if len(ident) != 8 and can_id > 0x7FF:  # candump writes 3 digits for 11-bit ids, 8 for 29-bit ids
+        return None
     is_error = len(ident) == 8 and bool(can_id & 0x20000000)
     return can.Message(timestamp=float(ts), arbitration_id=can_id & 0x1FFFFFFF,
                        is_extended_id=len(ident) == 8, is_remote_frame=remote, is_error_frame=is_error,
@@ -89,9 +92,12 @@ def _parse_gvret(line: str) -> can.Message | None:
         if not 0 <= n <= 8 or len(cols) < 5 + n:
             return None
         data = bytes(int(b, 16) for b in cols[5:5 + n])
-    except ValueError:
+        timestamp = ts_us / 1e6
+    except (ValueError, OverflowError):  # not numbers, bytes over 0xFF, a timestamp beyond a float
         return None
-    return can.Message(timestamp=ts_us / 1e6, arbitration_id=can_id, is_extended_id=ext, data=data,
+    if not 0 <= can_id <= (0x1FFFFFFF if ext else 0x7FF):
+        return None
+    return can.Message(timestamp=timestamp, arbitration_id=can_id, is_extended_id=ext, data=data,
                        channel=f"can{bus}" if bus.isdigit() else bus, check=False)
 
 
