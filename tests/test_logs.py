@@ -9,6 +9,8 @@ from pathlib import Path
 
 import can
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from slope_daemon.errors import LogError
 from slope_daemon.logs import ReadStats, read_log, sniff
@@ -90,13 +92,16 @@ def test_damaged_candump_lines_are_skipped_and_counted(tmp_path: Path) -> None:
     lines.insert(32, "(1.3) can0 ZZZ#00")
     lines.insert(33, "(1.3) can0 220##1" + "00" * 9)  # 9 is not an FD length
     lines.insert(34, "")  # blank lines are not damage
+    lines.insert(35, "(1.3) can0 220#ZZ")  # not hex
+    lines.insert(36, "(1.3) can0 220##Z00")  # FD flags not hex
+    lines.insert(37, "(1.3) can0 12345#00")  # 5 digits: neither an 11-bit nor a 29-bit id
     path = tmp_path / "damaged.log"
     path.write_bytes(("\n".join(lines) + "\n(2.000000) can0 220#0011").encode("utf-8", "surrogateescape")
                      [:-1])  # truncated last line: an odd number of hex digits
     msgs, stats = _read(path)
     assert [m.data[0] for m in msgs] == list(range(50))
-    assert stats.skipped_lines == 7 and stats.first_bad_line == 11
-    assert stats.summary() == "50 frames, 7 unreadable lines skipped (first at line 11)"
+    assert stats.skipped_lines == 10 and stats.first_bad_line == 11
+    assert stats.summary() == "50 frames, 10 unreadable lines skipped (first at line 11)"
 
 
 def test_unknown_ids_are_frames_too(tmp_path: Path) -> None:
@@ -120,6 +125,10 @@ def test_gvret_with_bom_extended_and_damage(tmp_path: Path) -> None:
         "not,a,row\n"
         "1040000,0000XYZ0,false,0,1,00,,,,,,,\n"
         "1050000,00000220,false,0,0,,,,,,,,\n"
+        + "9" * 400 + ",00000220,false,0,0,,,,,,,,\n"  # a timestamp beyond a float
+        "1070000,FFFFFFFFFF,true,0,0,,,,,,,,\n"  # an id beyond 29 bits
+        "1080000,00000800,false,0,0,,,,,,,,\n"  # an 11-bit frame with a 12-bit id
+        "1090000,00000220,false,0,1,100,,,,,,,\n"  # a byte beyond 0xFF
         "1060000,00000220,false,0,8,01,02", encoding="utf-8")  # truncated last line
     assert sniff(path) == "gvret"
     msgs, stats = _read(path)
@@ -128,7 +137,7 @@ def test_gvret_with_bom_extended_and_damage(tmp_path: Path) -> None:
         (1.01, 0x18F0A0B0, True, b"\xaa\xbb", "can1"),
         (1.05, 0x220, False, b"", "can0"),
     ]
-    assert stats.skipped_lines == 5 and stats.first_bad_line == 4
+    assert stats.skipped_lines == 9 and stats.first_bad_line == 4
 
 
 # --- python-can formats (written by python-can here) --------------------------------------------------------
@@ -290,3 +299,52 @@ def test_reading_is_lazy_and_constant_memory(tmp_path: Path) -> None:
         tracemalloc.stop()
     assert count == 100_000 and stats.frames == 100_000
     assert peak < 2_000_000  # bytes: a few frames and a line buffer, not the 4 MB file
+
+
+# --- property: damaged text logs never raise anything but LogError; every line is a frame or counted -------
+
+_CANDUMP_LINES = [f"({1000 + i * 0.01:.6f}) can{i % 2} {0x220 + i % 3:03X}#{i:02X}{'00' * 7}"
+                  for i in range(30)]
+_GVRET_LINES = ["Time Stamp,ID,Extended,Bus,LEN,D1,D2,D3,D4,D5,D6,D7,D8"] + [
+    f"{1_000_000 + i * 10_000},{0x220 + i % 3:08X},false,{i % 2},8,{i:02X},00,00,00,00,00,00,00"
+    for i in range(30)]
+_JUNK = st.one_of(st.text(max_size=40), st.sampled_from([
+    "(1e999) can0 220#00", "(" + "9" * 400 + ") can0 220#00", "9" * 400 + ",00000220,false,0,0",
+    "1000,FFFFFFFFFFFFFFFFFFFF,false,0,0", "1000,220,true,0,-1", "1000,220,false,0,1,100",
+    "(1.0) can0 220##Z00", "(1.0) can0 220##", "(1.0) can0 123#R8", "\x00\x01\x02", "Time Stamp,ID"]))
+
+
+@settings(derandomize=True, max_examples=300, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(fmt=st.sampled_from(["candump", "gvret"]),
+       edits=st.lists(st.tuples(st.integers(0, 40), st.sampled_from(["replace", "insert", "cut", "delete"]),
+                                _JUNK), max_size=6),
+       ext=st.sampled_from([".log", ".csv", ".asc", ".txt"]))
+def test_fuzz_damaged_text_logs(tmp_path: Path, fmt: str, edits: list[tuple[int, str, str]],
+                                ext: str) -> None:
+    lines = list(_CANDUMP_LINES if fmt == "candump" else _GVRET_LINES)
+    for pos, how, junk in edits:
+        i = 1 + pos % (len(lines) - 1) if len(lines) > 1 else 0  # keep the first line (the format sniffed)
+        if how == "replace" and lines:
+            lines[i % len(lines)] = junk
+        elif how == "insert":
+            lines.insert(i, junk)
+        elif how == "cut" and lines:
+            lines[-1] = lines[-1][: pos % (len(lines[-1]) + 1)]
+        elif how == "delete" and len(lines) > 2:
+            del lines[i % len(lines)]
+    path = tmp_path / f"fuzz{ext}"
+    path.write_text("\n".join(lines), encoding="utf-8", errors="surrogateescape")
+    try:
+        msgs, stats = _read(path)
+    except LogError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert sniff(path) == fmt
+    with path.open(encoding="utf-8", errors="replace") as fh:  # the reader's own idea of a line
+        body = list(fh)[1 if fmt == "gvret" else 0:]
+    assert stats.frames + stats.skipped_lines == sum(1 for ln in body if ln.strip())
+    assert len(msgs) == stats.frames
+    for m in msgs:
+        assert 0 <= m.arbitration_id <= 0x1FFFFFFF and len(m.data) <= 64
+        assert isinstance(m.timestamp, float)
