@@ -1,0 +1,142 @@
+"""calibrate: offset, pitch gain and sign recovered from simulated flat drives; refusals; written config."""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from slope_daemon.calibrate import config_toml, decode_frames, fit, gaussian, pitch_mode, run_calibrate
+from slope_daemon.config import CalibrationConfig, load_config
+from slope_daemon.errors import CalibrationError
+from slope_daemon.sim import draw_car, messages, simulate, write_candump
+from slope_daemon.units import G_MPS2
+
+
+def effective_gain(seed: int) -> float:
+    """The pitch gain the estimator needs with the speed scale left at 1: the steady accelerometer gain
+    c (1 + g K) of the car (c = 1 / tyre scale) expressed as 1 + g K_eff. The tyre error and the pitch gain
+    cannot be told apart on a drive without a distance reference; their sum is what the fit pins."""
+    car = draw_car(seed)
+    c = 1.0 / car.tyre_scale
+    return (c * (1.0 + G_MPS2 * car.pitch_gain_rad_per_mps2) - 1.0) / G_MPS2
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_offset_and_gain_match_the_simulated_car(seed: int) -> None:
+    sim = simulate("flat-calibration", seed)
+    result = fit(decode_frames(load_config(), messages(sim.frames)))
+    assert result.problems == ()
+    assert result.accel_sign == 1.0
+    assert result.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)  # 0.02 deg
+    assert math.degrees(result.pitch_gain_rad_per_mps2) == pytest.approx(
+        math.degrees(effective_gain(seed)), abs=0.015)
+    assert 0.8 < result.pitch_freq_hz < 3.0
+    assert result.r2 > 0.999
+    assert result.residual_rms_mps2 < 0.06
+    lo, hi = result.excitation_mps2
+    assert lo < -3.0 and hi > 2.0
+    assert 0.015 <= result.speed_delay_s <= 0.035  # the simulated ECU's 20 ms (+ sampling)
+
+
+def test_reversed_sensor_is_detected_and_offset_kept_in_the_sensor_frame() -> None:
+    car = replace(draw_car(3), accel_sign=-1.0)
+    sim = simulate("flat-calibration", 3, car=car)
+    result = fit(decode_frames(load_config(), messages(sim.frames)))
+    assert result.accel_sign == -1.0
+    assert result.accel_offset_mps2 == pytest.approx(car.accel_offset_mps2, abs=0.004)
+    assert math.degrees(result.pitch_gain_rad_per_mps2) == pytest.approx(
+        math.degrees(effective_gain(3)), abs=0.015)
+
+
+def test_config_scale_minus_one_on_a_normal_log_gives_sign_minus_one(tmp_path: Path) -> None:
+    sim = simulate("flat-calibration", 2)
+    log = tmp_path / "flat.log"
+    write_candump(sim.frames, log, "can0")
+    src = tmp_path / "car.toml"
+    src.write_text('[accel]\nscale = -1.0\n[filter]\nprofile = "paper"\n', encoding="utf-8")
+    out = tmp_path / "calibrated.toml"
+    report = run_calibrate(load_config(src), log, out, None)
+    assert "reversed" in report
+    cfg = load_config(out)
+    assert cfg.calibration.accel_sign == -1.0
+    assert cfg.accel.scale == -1.0  # the input config's content is kept ...
+    assert cfg.filter.profile == "paper"
+    # decoded = -(f + b): the estimator's sign * decoded - offset = f with the offset b of the sensor frame
+    assert cfg.calibration.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)
+
+
+def test_written_config_loads_back_with_the_fit_and_is_used(tmp_path: Path) -> None:
+    sim = simulate("flat-calibration", 1)
+    log = tmp_path / "flat.log"
+    write_candump(sim.frames, log, "can0")
+    out = tmp_path / "sub" / "cal.toml"
+    out.parent.mkdir()
+    report = run_calibrate(load_config(), log, out, "can0")
+    for word in ("residual RMS", "R^2", "excitation", "samples", "deg per m/s^2"):
+        assert word in report
+    cfg = load_config(out)
+    assert cfg.calibration.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)
+    assert cfg.calibration.pitch_gain_rad_per_mps2 > 0.003
+    assert cfg.dbc_files == load_config().dbc_files
+    assert not list(out.parent.glob("*.tmp"))
+
+
+@pytest.mark.parametrize("scenario", ["uphill", "highway-hills"])
+def test_hilly_drive_is_refused_as_not_flat(tmp_path: Path, scenario: str) -> None:
+    sim = simulate(scenario, 1)
+    log = tmp_path / "hills.log"
+    write_candump(sim.frames, log, "can0")
+    out = tmp_path / "cal.toml"
+    with pytest.raises(CalibrationError, match="not flat") as exc:
+        run_calibrate(load_config(), log, out, None)
+    assert "\n" not in str(exc.value)
+    assert not out.exists()
+
+
+def test_steady_drive_is_refused_for_too_little_excitation() -> None:
+    sim = simulate("highway-hills", 2)
+    result = fit(decode_frames(load_config(), messages(sim.frames)))
+    assert any("too little excitation" in p for p in result.problems)
+
+
+def test_short_log_is_refused() -> None:
+    msgs = list(messages(simulate("flat-calibration", 1).frames))
+    first = msgs[0].timestamp
+    with pytest.raises(CalibrationError, match="too short"):
+        fit(decode_frames(load_config(), [m for m in msgs if m.timestamp < first + 20.0]))
+
+
+def test_config_toml_round_trips_defaults() -> None:
+    cfg = load_config()
+    cal = CalibrationConfig(accel_offset_mps2=0.1, accel_sign=-1.0)
+    text = config_toml(cfg, cal, "header\nline two")
+    assert text.startswith("# header\n# line two\n")
+    doc = tomllib.loads(text)
+    assert doc["calibration"]["accel_sign"] == -1.0
+    assert doc["accel"]["valid"] == {"signal": "LongAccelValid", "equals": 1}
+
+
+def test_pitch_mode_settles_at_unit_gain_and_rings_like_a_second_order_mode() -> None:
+    u = np.concatenate((np.zeros(10), np.ones(1000)))
+    p = pitch_mode(u, 1.5, 0.3, 0.01)
+    assert p[-1] == pytest.approx(1.0, abs=1e-6)
+    overshoot = p.max() - 1.0
+    assert overshoot == pytest.approx(math.exp(-math.pi * 0.3 / math.sqrt(1 - 0.09)), abs=0.01)
+
+
+def test_gaussian_derivative_differentiates_a_ramp() -> None:
+    t = np.arange(500) * 0.01
+    k = gaussian(0.06, 0.01, derivative=True)
+    d = np.convolve(3.0 * t, k, mode="same")
+    assert np.allclose(d[50:-50], 3.0)
+    assert gaussian(0.06, 0.01).sum() == pytest.approx(1.0)
