@@ -20,6 +20,9 @@ from slope_daemon.errors import ConfigError, SlopeError
 WriteConfig = Callable[..., Path]  # the write_config fixture of conftest.py
 
 
+CAR_DBC = {"dbc": {"files": ["car.dbc"]}}  # vehicle presets need a DBC; it is not opened by load_config
+
+
 def _error(path: Path | None, **kw: Any) -> str:
     with pytest.raises(ConfigError) as info:
         load_config(path, **kw)
@@ -101,11 +104,13 @@ def test_single_dbc_string_is_a_list(write_config: WriteConfig, tmp_path: Path) 
 
 def test_precedence_cli_over_file_over_preset_over_default(write_config: WriteConfig) -> None:
     assert load_config().output.period_ms == 10.0  # default
-    hy = load_config(preset="hyundai")
+    hy = load_config(preset="hyundai", overrides=CAR_DBC)
     assert hy.speed.message == "WHL_SPD11" and hy.accel.message == "ESP12"  # preset over default
     assert hy.preset == "hyundai" and hy.accel.max == 10.0
     path = write_config("""
         preset = "hyundai"
+        [dbc]
+        files = ["car.dbc"]
         [accel]
         max = 9.5
         [output]
@@ -124,12 +129,13 @@ def test_precedence_cli_over_file_over_preset_over_default(write_config: WriteCo
 
 
 def test_cli_preset_beats_the_file_preset(write_config: WriteConfig) -> None:
-    cfg = load_config(write_config('preset = "hyundai"\n'), preset="toyota")
+    cfg = load_config(write_config('preset = "hyundai"\n[dbc]\nfiles = "car.dbc"\n'), preset="toyota")
     assert cfg.preset == "toyota" and cfg.speed.message == "SPEED"
 
 
 def test_a_new_message_drops_the_lower_signal_choice(write_config: WriteConfig) -> None:
-    cfg = load_config(write_config('[accel]\nmessage = "Inertial"\nsignal = "AccelLE"\n'), preset="hyundai")
+    cfg = load_config(write_config('[accel]\nmessage = "Inertial"\nsignal = "AccelLE"\n'), preset="hyundai",
+                      overrides=CAR_DBC)
     assert cfg.accel.message == "Inertial" and cfg.accel.signal_names == ("AccelLE",)
     assert cfg.accel.valid is None  # the preset's validity signal belongs to ESP12, not to this message
     assert cfg.accel.max == 10.0  # plausibility limits stay
@@ -138,9 +144,10 @@ def test_a_new_message_drops_the_lower_signal_choice(write_config: WriteConfig) 
 @pytest.mark.parametrize("layer", ["file", "cli"])
 def test_signal_in_a_higher_layer_replaces_signals_below(write_config: WriteConfig, layer: str) -> None:
     # the preset averages four wheels; a user picking one wheel must get one wheel, not the preset's four
-    table = {"speed": {"signal": "WHL_SPD_RL"}}
+    table = {"speed": {"signal": "WHL_SPD_RL"}, **CAR_DBC}
     if layer == "file":
-        cfg = load_config(write_config('[speed]\nsignal = "WHL_SPD_RL"\n'), preset="hyundai")
+        path = write_config('[speed]\nsignal = "WHL_SPD_RL"\n')
+        cfg = load_config(path, preset="hyundai", overrides=CAR_DBC)
     else:
         cfg = load_config(None, preset="hyundai", overrides=table)
     assert cfg.speed.signal_names == ("WHL_SPD_RL",)
@@ -243,8 +250,17 @@ def test_preset_names_are_names_not_paths(write_config: WriteConfig) -> None:
 def test_error_layer_is_named_even_when_merged_later(write_config: WriteConfig) -> None:
     # the file is valid on its own; the merge with the preset is not (min >= max): still names the file
     path = write_config("[accel]\nmin = 11.0\n")
-    msg = _error(path, preset="hyundai")
+    msg = _error(path, preset="hyundai", overrides=CAR_DBC)
     assert msg.startswith(f"{path}: [accel] min: must be below max")
+
+
+def test_a_vehicle_preset_needs_the_vehicle_dbc(write_config: WriteConfig) -> None:
+    msg = _error(None, preset="toyota")
+    assert msg == ("<defaults>: [dbc] files: preset 'toyota' needs the vehicle's DBC file (--dbc FILE, or "
+                   "files = [...] under [dbc])")
+    path = write_config('preset = "honda"\n')
+    assert _error(path).startswith(f"{path}: [dbc] files: preset 'honda' needs the vehicle's DBC file")
+    assert load_config(None, preset="example").dbc_files == load_config().dbc_files  # ours is shipped
 
 
 # --- fuzzing: random TOML documents never raise anything but a SlopeError with a one-line message --------
