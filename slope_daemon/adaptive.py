@@ -5,11 +5,11 @@ The paper's rule scales the *raw-signal* variance over the last ``N`` samples::
     R(k) = diag(D(v(k)), D(a_senx(k))) * p        (N = 100, p = 1e4)
 
 The raw variance of speed grows with every acceleration (a ramp in v has a variance ~ (a*N*T)^2/12), so the
-rule makes the filter slow exactly when something happens. ``default`` instead adapts on the innovation
-sequence, which is white and of variance ``S`` when the model fits and grows when it does not:
+rule makes the filter slow exactly when something happens. ``default`` instead adapts R to the measured
+vibration level and Q on the innovation sequence, which is white and of variance ``S`` when the model fits:
 
-* :class:`InnovationNoise`: a covariance-matching estimate of one measurement channel's noise variance,
-  ``r = E[y^2] - H P H^T`` (Sage-Husa style exponential average), clamped to a physical range;
+* :class:`VibrationNoise`: the accelerometer's noise variance (vibration grows with speed) from its
+  sample-to-sample differences, so that R follows the vibration level;
 * :class:`ManeuverDetector`: a two-sided CUSUM on the normalised innovations that tells when they stop
   being zero-mean (a slope step the random-walk model is too slow for), so that the caller inflates P.
 """
@@ -40,33 +40,46 @@ class PaperAdaptiveR:
         self.a_var.reset()
 
 
-class InnovationNoise:
-    """Covariance matching for one scalar measurement channel: ``r_hat = E[y^2 - H P H^T]``, clamped.
+class VibrationNoise:
+    """Accelerometer noise variance (sensor noise + vibration) from the sample-to-sample differences.
 
-    ``beta`` is the forgetting weight per sample (time constant ~ 1/beta samples). Feed it the innovation
-    ``y`` and its *prior* variance part ``HPHt`` (= ``S - r`` of the update that produced ``y``).
+    The slope and the vehicle acceleration change little in 10 ms, so ``(z_k - z_{k-1})^2 / 2`` is a
+    one-sample estimate of the white-equivalent noise variance; it is averaged exponentially (weight ``beta``
+    per sample). Vibration is coloured (low-passed by the mounting and the sensor's anti-alias filter), so its
+    low-frequency PSD, which is what limits the slope, is larger than the difference suggests: the returned
+    ``R = scale * var + floor`` (``floor`` = sensor noise and quantisation). Outlying differences (a bump
+    kick) and samples the caller marks with ``hold`` do not update it.
+
+    This replaced covariance matching on the innovations (``E[y^2] - H P H^T``), which cannot tell measurement
+    noise from the vehicle's jerk process noise and stuck at its lower clamp in every scenario.
     """
 
-    __slots__ = ("_r0", "beta", "r", "r_max", "r_min")
+    __slots__ = ("_prev", "_var0", "beta", "floor", "r", "scale", "var")
 
-    def __init__(self, r0: float, r_min: float, r_max: float, beta: float) -> None:
-        if not 0.0 < r_min <= r0 <= r_max:
-            raise ValueError(f"need 0 < r_min <= r0 <= r_max, got {r_min!r}, {r0!r}, {r_max!r}")
-        self._r0 = r0
-        self.r = r0
-        self.r_min = r_min
-        self.r_max = r_max
+    def __init__(self, var0: float, beta: float, scale: float, floor: float) -> None:
+        self._var0 = var0
         self.beta = beta
+        self.scale = scale
+        self.floor = floor
+        self.var = var0  # white-equivalent noise variance, m^2/s^4
+        self._prev = 0.0
+        self.r = scale * var0 + floor
 
-    def push(self, y: float, HPHt: float) -> float:
-        """Add one innovation; return the updated noise variance."""
-        sample = y * y - HPHt  # one-sample estimate of r: E[y^2] = H P H^T + r
-        r = self.r + self.beta * (sample - self.r)  # exponential average
-        self.r = self.r_min if not r >= self.r_min else min(r, self.r_max)  # clamp (NaN -> r_min)
+    def push(self, z: float, hold: bool = False) -> float:
+        """Add one accelerometer sample (m/s^2); return ``R`` (m^2/s^4)."""
+        d = z - self._prev
+        self._prev = z
+        var = self.var
+        if not hold and d * d < 16.0 * var + 0.01:  # not a kick
+            var += self.beta * (0.5 * d * d - var)  # var = E[(z_k - z_{k-1})^2] / 2
+            self.var = var
+            self.r = self.scale * var + self.floor  # R = scale * var + floor
         return self.r
 
     def reset(self) -> None:
-        self.r = self._r0
+        self.var = self._var0
+        self._prev = 0.0
+        self.r = self.scale * self._var0 + self.floor
 
 
 class ManeuverDetector:

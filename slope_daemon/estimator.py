@@ -20,8 +20,10 @@ time (``dt`` from the timestamps, clamped) and updates with what arrived:
 * process noise in physical units: white jerk ``q_jerk`` (m^2/s^5) integrated over ``dt`` (the discrete
   constant-acceleration ``Q``), and a slope random walk *per metre travelled* (``q_slope_per_m * |v| * dt``):
   the road cannot change under a car that stands still, which makes standstill averaging automatic;
-* the accelerometer noise variance (sensor + vibration, growing with speed) is estimated on line by
-  covariance matching on the accelerometer innovations (:class:`.adaptive.InnovationNoise`);
+* the accelerometer noise variance (sensor + vibration, growing with speed) is measured on line from the
+  sample-to-sample differences (:class:`.adaptive.VibrationNoise`);
+* a CUSUM on the normalised speed innovations (:class:`.adaptive.ManeuverDetector`) detects a grade change
+  the slow slope random walk lags behind and inflates the slope (and speed) covariance once;
 * chi-square gating (1 dof) of both inputs; a burst of rejected accelerometer samples (speed bump) leaves the
   state to the prediction, whose covariance grows honestly; a long burst re-opens the gate;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
@@ -38,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .adaptive import InnovationNoise, ManeuverDetector, PaperAdaptiveR
+from .adaptive import ManeuverDetector, PaperAdaptiveR, VibrationNoise
 from .kalman import G_MPS2, KalmanFilter, paper_F, paper_H
 from .prefilter import LowPass, PitchModel, RollingVariance
 from .records import Estimate, Kind, Status
@@ -173,20 +175,26 @@ class DefaultEstimator(Estimator):
 
     profile = "default"
     q_jerk = 4.0  # white jerk spectral density, (m/s^3)^2 * s = m^2/s^5
-    q_slope_per_m = 2e-6  # slope (sine) random-walk density per metre travelled, 1/m
+    q_slope_per_m = 1e-6  # slope (sine) random-walk density per metre travelled, 1/m
     q_slope_floor = 1e-9  # ... and per second at standstill, 1/s
     r_speed = 0.012**2  # speed noise variance (sensor noise 0.01 m/s + 0.01 km/h quantisation), m^2/s^2
-    r_accel0 = 0.05**2  # initial accelerometer noise variance, m^2/s^4 (then estimated on line)
+    r_accel0 = 0.03**2  # initial white-equivalent accelerometer noise variance, m^2/s^4 (then measured)
     r_zupt_v = 0.01**2  # standstill pseudo-measurements: speed 0, m^2/s^2 ...
     r_zupt_a = 0.01**2  # ... and acceleration 0, m^2/s^4
+    vib_beta = 0.01  # vibration-level average weight per accelerometer sample (~1 s)
+    vib_scale = 3.0  # R = this * measured variance + floor: vibration is coloured (see VibrationNoise)
+    r_accel_floor = 0.01**2  # sensor noise and quantisation, m^2/s^4
     init_accel_var = 1.0  # vehicle acceleration variance at start-up (and after a gap), m^2/s^4
     gate = 16.0  # chi-square gate, 1 dof (4 sigma)
+    bump_hold_s = 1.5  # after a rejected accelerometer sample the pitch mode rings this long, s ...
+    bump_r_scale = 1e4  # ... and the accelerometer noise variance is multiplied by this meanwhile
     max_rejects = 30  # consecutive rejected accelerometer samples before the gate re-opens
     quiet_var = 0.05**2  # accelerometer variance over the quiet window that allows standstill, m^2/s^4
     dropout_mps = 2.0 / 3.6  # wheel-speed sensors read 0 below this, m/s
     cusum_drift = 0.5  # manoeuvre detector on the normalised speed innovations: drift ...
-    cusum_threshold = 8.0  # ... and threshold
+    cusum_threshold = 6.0  # ... and threshold
     step_var = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
+    step_speed_gain = 0.3  # ... and the speed variance added, times the squared speed innovation
     sigma_floor_rad = math.radians(0.05)  # calibration/model error not in P, added in quadrature
     sigma_valid_rad = math.radians(1.0)  # INIT until the slope sigma is below this
 
@@ -199,7 +207,7 @@ class DefaultEstimator(Estimator):
         self.kf = KalmanFilter(3, 2)
         self.h_v = np.array([1.0, -delay, 0.0])  # z_v = v(t - delay) ~ v - delay * a
         self.h_a = np.array([0.0, 1.0, G_MPS2])  # z_a = a + g * s
-        self.noise_a = InnovationNoise(self.r_accel0, 0.015**2, 3.0**2, 0.01)
+        self.noise_a = VibrationNoise(self.r_accel0, self.vib_beta, self.vib_scale, self.r_accel_floor)
         self.quiet = RollingVariance(50)
         self.cusum = ManeuverDetector(self.cusum_drift, self.cusum_threshold)
         self.reset()
@@ -225,6 +233,7 @@ class DefaultEstimator(Estimator):
         self.have_speed = False
         self.have_accel = False
         self.rejects = 0
+        self.t_bump = -math.inf  # last rejected accelerometer sample (a bump kick)
         self.valid_once = False
         self.standstill = False
 
@@ -293,7 +302,10 @@ class DefaultEstimator(Estimator):
                 kf.P[0, 0] = self.r_speed
             elif kf.update_row(self.h_v, v, self.r_speed, 0, self.gate * 4.0):
                 if self.cusum.push(kf.y.item(0) / math.sqrt(kf.S.item(0))):
-                    kf.P[2, 2] += self.step_var  # innovations biased: the grade changed, let the slope move
+                    # innovations biased: the grade changed. Let the slope move, and let the speed error that
+                    # piled up go into the speed (not into an overshoot of the slope)
+                    kf.P[2, 2] += self.step_var
+                    kf.P[0, 0] += self.step_speed_gain * kf.y.item(0) ** 2
             else:
                 kf.P[0, 0] += kf.y.item(0) ** 2  # a jump the model did not expect: trust the sensor
                 kf.update_row(self.h_v, v, self.r_speed, 0)
@@ -323,12 +335,15 @@ class DefaultEstimator(Estimator):
         if self.standstill:
             kf.update_state(0, 0.0, self.r_zupt_v)  # standing: v = 0 ...
             kf.update_state(1, 0.0, self.r_zupt_a)  # ... and a = 0
-        r = self.noise_a.r
+        hold = t_s - self.t_bump < self.bump_hold_s
+        r = self.noise_a.push(z, hold)  # R from the vibration level
+        if hold:  # the body still rings after a bump: lean on the speed
+            r *= self.bump_r_scale
         if kf.update_row(self.h_a, z, r, 1, self.gate):
-            self.noise_a.push(kf.y.item(1), kf.S.item(1) - r)
             self.rejects = 0
         else:
             self.rejects += 1
+            self.t_bump = t_s
             if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
                 kf.P[1, 1] += kf.y.item(1) ** 2
                 kf.update_row(self.h_a, z, r, 1)
@@ -370,7 +385,7 @@ class DefaultEstimator(Estimator):
                 status, reason = Status.DEGRADED, "speed missing"
             elif t_s - self.t_accel > ACCEL_STALE_S or self.missing[Kind.ACCEL] > self.t_accel:
                 status, reason = Status.DEGRADED, "accel missing"
-            elif self.rejects >= 3:
+            elif self.rejects >= 3 or t_s - self.t_bump < self.bump_hold_s:
                 status, reason = Status.DEGRADED, "accel rejected"
         return Estimate(t_s, slope, sigma, status, self.v_in, self.a_in, reason)
 

@@ -1,4 +1,4 @@
-"""adaptive: the paper's R(k) rule (eq. 8-9), covariance matching and the CUSUM manoeuvre detector."""
+"""adaptive: the paper's R(k) rule (eq. 8-9), the vibration-level R and the CUSUM manoeuvre detector."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.adaptive import InnovationNoise, ManeuverDetector, PaperAdaptiveR
+from slope_daemon.adaptive import ManeuverDetector, PaperAdaptiveR, VibrationNoise
 
 
 def test_paper_rule_is_windowed_variance_times_gain() -> None:
@@ -34,22 +34,21 @@ def test_paper_rule_inflates_during_acceleration() -> None:
     assert r_v == pytest.approx(1e4 * (2.0 * 0.01) ** 2 * (100**2 - 1) / 12.0, rel=1e-9)
 
 
-def test_covariance_matching_finds_the_noise_variance() -> None:
+def test_vibration_noise_follows_the_noise_level_and_ignores_kicks() -> None:
     rng = np.random.default_rng(4)
-    noise = InnovationNoise(r0=0.01, r_min=1e-4, r_max=10.0, beta=0.005)
-    hpht = 0.002
-    est = []
-    for _ in range(20000):
-        y = rng.normal(0.0, math.sqrt(0.09 + hpht))  # true r = 0.09
-        est.append(noise.push(float(y), hpht))
-    assert np.mean(est[5000:]) == pytest.approx(0.09, rel=0.05)
-    assert noise.push(math.nan, hpht) == noise.r_min  # NaN never escapes
-    noise.push(1e6, 0.0)
-    assert noise.r <= noise.r_max
-    noise.reset()
-    assert noise.r == 0.01
-    with pytest.raises(ValueError):
-        InnovationNoise(r0=1.0, r_min=2.0, r_max=3.0, beta=0.1)
+    vib = VibrationNoise(var0=0.03**2, beta=0.01, scale=3.0, floor=1e-4)
+    t = np.arange(3000) * 0.01
+    signal = 9.81 * 0.05 + 0.5 * np.sin(t)  # smooth: slope plus driving
+    for sigma in (0.02, 0.15):
+        rs = [vib.push(float(z)) for z in signal + sigma * rng.standard_normal(len(t))]
+        assert np.mean(rs[-1000:]) == pytest.approx(3.0 * sigma**2 + 1e-4, rel=0.1)
+    before = vib.r
+    vib.push(vib._prev + 8.0)  # a kick is not vibration
+    assert vib.r == before
+    vib.push(0.0, hold=True)
+    assert vib.r == before
+    vib.reset()
+    assert vib.r == pytest.approx(3.0 * 0.03**2 + 1e-4)
 
 
 def test_cusum_trips_on_biased_innovations_only() -> None:
