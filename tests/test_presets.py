@@ -13,6 +13,7 @@ import io
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from slope_daemon import _resources
@@ -142,3 +143,51 @@ def test_kona_ev_parked_gives_four_degrees_and_never_a_flagged_sample(
     assert min(settled) > KONA_SLOPE_DEG - 0.3 and max(settled) < KONA_SLOPE_DEG + 0.3, (min(settled),
                                                                                           max(settled))
     assert sum(settled) / len(settled) == pytest.approx(KONA_SLOPE_DEG, abs=0.15)
+
+
+# --- every preset end to end: a synthetic parked car on a 3 deg slope, encoded with the real DBC -----------
+
+
+def _synthetic_log(path: Path, dbc_path: Path, preset: str, slope_deg: float) -> float:
+    """Write a candump log of 12 s parked on ``slope_deg``: accel at 100 Hz, speed 0 at 50 Hz, encoded with
+    cantools (FD frames for the FD preset). Returns the slope that the quantised accel raw values mean."""
+    cfg = load_config(None, preset=preset, overrides={"dbc": {"files": [str(dbc_path)]}})
+    db = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message]).databases[0][1]
+    speed_msg, accel_msg = (db.get_message_by_name(str(m)) for m in (cfg.speed.message, cfg.accel.message))
+    accel_sig = accel_msg.get_signal_by_name(accel_signal := cfg.accel.signal_names[0])
+    unit = 9.80665 if accel_sig.unit == "g" else 1.0
+    rng = np.random.default_rng(11)
+    fd = cfg.bus.fd
+    lines, raws = [], []
+    for k in range(1200):
+        t = 100.0 + k * 0.01
+        noise = int(rng.integers(-2, 3))
+        raw = round((9.80665 * math.sin(math.radians(slope_deg)) / unit - accel_sig.offset) / accel_sig.scale)
+        raws.append(raw + noise)
+        frames = [(accel_msg, {accel_signal: raw + noise})]
+        if k % 2 == 0:
+            frames.append((speed_msg, {}))
+        for msg, raw_values in frames:
+            values = {s.name: raw_values.get(s.name, 0) for s in msg.signals}
+            data = msg.encode(values, scaling=False, strict=False, padding=False)
+            sep = "##1" if fd else "#"
+            lines.append(f"({t:.6f}) can0 {msg.frame_id:03X}{sep}{data.hex().upper()}")
+    path.write_text("\n".join(lines) + "\n")
+    mean_phys = (sum(raws) / len(raws) * accel_sig.scale + accel_sig.offset) * unit
+    return math.degrees(math.asin(mean_phys / 9.80665))
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_preset_end_to_end_on_a_slope(dbc_dir: Path, tmp_path: Path, preset: str) -> None:
+    dbc_path = dbc_dir / PRESETS[preset][0]
+    log = tmp_path / f"{preset}.log"
+    want = _synthetic_log(log, dbc_path, preset, 3.0)
+    cfg = load_config(None, preset=preset, overrides={"dbc": {"files": [str(dbc_path)]}})
+    out = io.StringIO()
+    result = run_replay(cfg, log, out, "can0")
+    assert not result.pipeline.decoder.drops, result.summary()
+    rows = list(csv.DictReader(io.StringIO(out.getvalue())))
+    late = [float(r["slope_deg"]) for r in rows if r["status"] == "valid" and float(r["t"]) > 108.0]
+    assert len(late) > 300, result.summary()
+    assert sum(late) / len(late) == pytest.approx(want, abs=0.2)
+    assert want == pytest.approx(3.0, abs=0.3)
