@@ -77,6 +77,9 @@ class FilterConfig:
     window: int = field(default=100, metadata={"min": 2, "max": 100_000})  # paper eq. 8 N, samples
     gain: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # paper eq. 9 p
     speed_delay_s: float = field(default=0.0, metadata={"min": 0.0, "max": 0.5})  # speed signal lag, s (default)
+    # paper-fixed profile: R = fixed_r_scale * R1 (the paper's R1 of eq. 7), Q = fixed_q_scale * I
+    fixed_r_scale: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # 1e4: R3
+    fixed_q_scale: float = field(default=1.0, metadata={"positive": True, "max": 1e12})  # 1: Q2 = I
 
 
 @dataclass(frozen=True)

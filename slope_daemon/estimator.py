@@ -97,6 +97,8 @@ class PaperEstimator(Estimator):
         self.adaptive = adaptive
         self.T_s = cfg.period_s
         self.window = cfg.window
+        self.q_scale = float(getattr(cfg, "fixed_q_scale", 1.0))  # paper-fixed Q = q_scale * I
+        self.r_scale = float(getattr(cfg, "fixed_r_scale", R3_GAIN))  # paper-fixed R = r_scale * R1
         self.kf = KalmanFilter(3, 2)
         self.kf.F[:] = paper_F(self.T_s, G_MPS2)  # A of eq. 4
         self.kf.H[:] = paper_H()  # H of eq. 4
@@ -110,8 +112,9 @@ class PaperEstimator(Estimator):
         kf = self.kf
         kf.x[:] = 0.0
         kf.P[:] = np.eye(3)  # P0 = I
-        kf.Q[:] = np.eye(3)  # Q = Q2 = I
-        kf.R[:] = np.diag([R1[0] * R3_GAIN, R1[1] * R3_GAIN])  # R3 (replaced by R(k) when adaptive)
+        q, r = (1.0, R3_GAIN) if self.adaptive else (self.q_scale, self.r_scale)
+        kf.Q[:] = np.eye(3) * q  # Q = Q2 = I (paper-fixed: fixed_q_scale * I)
+        kf.R[:] = np.diag([R1[0] * r, R1[1] * r])  # R3 (paper-fixed: r_scale*R1; adaptive: R(k))
         self.lp_v.reset()
         self.lp_a.reset()
         self.rule.reset()
