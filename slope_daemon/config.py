@@ -226,7 +226,8 @@ def _finish(doc: Mapping[str, Any], source: str, preset: str | None) -> Config:
     cal: CalibrationConfig = tables["calibration"]
     dbc: DbcConfig = tables["dbc"]
     if preset and preset != "example" and not dbc.files:  # else: "SPEED is not in example_vehicle.dbc"
-        raise ConfigError(f"{source}: [dbc] files: preset {preset!r} needs the vehicle's DBC file "
+        where = "command line" if source == "<defaults>" else source
+        raise ConfigError(f"{where}: [dbc] files: preset {preset!r} needs the vehicle's DBC file "
                           "(--dbc FILE, or files = [...] under [dbc])")
     files = tuple(Path(f) for f in dbc.files) or (_resources.dbc_path(_resources.EXAMPLE_DBC),)
     return Config(bus=tables["bus"], speed=tables["speed"], accel=tables["accel"], output=tables["output"],

@@ -256,7 +256,7 @@ def test_error_layer_is_named_even_when_merged_later(write_config: WriteConfig) 
 
 def test_a_vehicle_preset_needs_the_vehicle_dbc(write_config: WriteConfig) -> None:
     msg = _error(None, preset="toyota")
-    assert msg == ("<defaults>: [dbc] files: preset 'toyota' needs the vehicle's DBC file (--dbc FILE, or "
+    assert msg == ("command line: [dbc] files: preset 'toyota' needs the vehicle's DBC file (--dbc FILE, or "
                    "files = [...] under [dbc])")
     path = write_config('preset = "honda"\n')
     assert _error(path).startswith(f"{path}: [dbc] files: preset 'honda' needs the vehicle's DBC file")
