@@ -55,8 +55,7 @@ class _Input:
     cfg: InputConfig
     dec: InputDecoder
     frames: int = 0
-    first_t: float = math.inf
-    last_t: float = -math.inf
+    frame_t: array[float] = field(default_factory=lambda: array("d"))  # every frame's time, for the rate
     t: array[float] = field(default_factory=lambda: array("d"))
     v: array[float] = field(default_factory=lambda: array("d"))
     drops: Counter[str] = field(default_factory=Counter)
@@ -83,12 +82,16 @@ def _collect(decoder: Decoder, configs: tuple[InputConfig, InputConfig],
         t = float(msg.timestamp)
         data = msg.data
         first = inputs[id(routed[0])]
+        if not math.isfinite(t):
+            for dec in routed:
+                inputs[id(dec)].drops["bad timestamp"] += 1
+            continue
         decoder.drops = first.drops  # our own decoder: frame-level drops go to the message's first input
         ok = decoder.check_frame(key, data, msg.is_remote_frame, msg.is_fd)
         for dec in routed:
             inp = inputs[id(dec)]
             inp.frames += 1
-            inp.first_t, inp.last_t = min(inp.first_t, t), max(inp.last_t, t)
+            inp.frame_t.append(t)
             if not ok:
                 if inp is not first:
                     inp.drops.update(first.drops)
@@ -124,11 +127,16 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
         lines.append("  no frames of this message in the log (wrong channel, bus or DBC?)")
         warnings.append(f"NO FRAMES: [{inp.name}] {msg.name} never appears in the log")
         return lines
-    span = inp.last_t - inp.first_t
-    rate = (inp.frames - 1) / span if span > 0 else 0.0
+    gaps = np.diff(np.asarray(inp.frame_t))
+    steady = gaps[(gaps > 0.0) & (gaps <= 1.0)]  # silences, duplicates and clock jumps left out
+    rate = 1.0 / float(np.median(steady)) if len(steady) else 0.0
     want = dec.dbc_period_s
-    lines.append(f"  frames {inp.frames}, {rate:.1f} Hz over {span:.1f} s"
+    lines.append(f"  frames {inp.frames}, {rate:.1f} Hz over {float(steady.sum()):.1f} s of traffic"
                  + (f" (expected {1 / want:.1f} Hz)" if want else " (no period in the DBC or config)"))
+    jumps = int((gaps < -0.2).sum())
+    if jumps:
+        warnings.append(f"CLOCK: [{inp.name}] the log's time goes back {jumps} time{'s' * (jumps != 1)} "
+                        "(a spliced log or a clock step)")
     if want and rate > 0 and not 0.5 < rate * want < 2.0:
         warnings.append(f"RATE: [{inp.name}] {msg.name} comes at {rate:.1f} Hz, expected {1 / want:.1f} Hz")
     t, v = np.asarray(inp.t), np.asarray(inp.v)
@@ -154,8 +162,8 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
 
 
 def _stuck(speed: _Input, accel: _Input, warnings: list[str]) -> None:
-    ts, vs = np.asarray(speed.t), np.asarray(speed.v)
-    ta, va = np.asarray(accel.t), np.asarray(accel.v)
+    ts, vs = _in_time_order(speed)
+    ta, va = _in_time_order(accel)
     if len(vs) < 2 or len(va) < 2:
         return
     run_s, i0, i1 = _longest_run(ta, va)
@@ -182,8 +190,8 @@ def _smooth(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
 
 def _cross_check(speed: _Input, accel: _Input, max_slope_deg: float | None, warnings: list[str]) -> list[str]:
     lines = ["cross-check: acceleration against dv/dt from the speed"]
-    ts, vs = np.asarray(speed.t), np.asarray(speed.v)
-    ta, va = np.asarray(accel.t), np.asarray(accel.v)
+    ts, vs = _in_time_order(speed)
+    ta, va = _in_time_order(accel)
     if len(ts) < 10 or len(ta) < 10:
         return [*lines, "  not enough samples of both inputs"]
     t0, t1 = max(ts[0], ta[0]), min(ts[-1], ta[-1])
@@ -227,6 +235,12 @@ def _cross_check(speed: _Input, accel: _Input, max_slope_deg: float | None, warn
                         "grade anywhere: probably a signal computed from the wheel speeds, useless for a "
                         "slope (or the whole log is on a flat road); use the accelerometer's own signal")
     return lines
+
+
+def _in_time_order(inp: _Input) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    t, v = np.asarray(inp.t), np.asarray(inp.v)
+    order = np.argsort(t, kind="stable")  # a log whose clock jumped back: interpolation needs order
+    return t[order], v[order]
 
 
 def _period(t: NDArray[np.float64]) -> float:

@@ -143,3 +143,21 @@ def test_errors_are_slope_errors(tmp_path: Path) -> None:
     with pytest.raises(DbcError):
         run_check(load_config(None, overrides={"dbc": {"files": [str(tmp_path / "none.dbc")]}}),
                   tmp_path / "nope.log", None)
+
+
+def test_hostile_log_gives_a_report(tmp_path: Path, uphill: object) -> None:
+    frames = list(uphill.frames)  # type: ignore[attr-defined]
+    half = len(frames) // 2
+    jumped = frames[:half] + [(t - 3600.0, fid, data) for t, fid, data in frames[half:]]  # clock back 1 h
+    path = _log(tmp_path, jumped, "hostile")
+    with path.open("a") as fh:
+        fh.write("(" + "9" * 400 + ") can0 130#0000000000000000\n")  # a timestamp beyond a float
+        fh.write("(1765000010.0) can0 130#00\n")  # wrong length
+        fh.write("(1765000010.0) can0 130#R\n")  # remote
+        fh.write("garbage\n")
+    report = run_check(load_config(), path, "can0")
+    assert "unreadable lines skipped" in report and "bad timestamp 1" in report
+    assert "wrong dlc 1" in report and "remote frame 1" in report
+    assert "frames 4695, 100.0 Hz over 47.0 s of traffic" in report  # the rate ignores the jump
+    assert "WARNING CLOCK: [accel] the log's time goes back 1 time " in report
+    assert not any(w.startswith("WARNING RATE") for w in _warnings(report))
