@@ -8,7 +8,8 @@ last ``window_s`` seconds (monotonic):
 
 - a backlog after a CPU stall does not pull the clock back (the frames before the stall are in the window),
   so old frames are recognised as old and not published;
-- a forward clock step is followed at the next frame, a backward step after ``window_s``.
+- a forward clock step is followed at the next frame; a backward step after ``window_s``, or at once when
+  the caller says so (:meth:`FrameClock.follow_step`, when the pipeline saw frame time go back).
 
 Before the first frame the offset is ``time.time() - time.monotonic()``, right for SocketCAN and for
 python-can's ``virtual`` bus.
@@ -36,6 +37,12 @@ class FrameClock:
 
     def to_monotonic(self, t_frame_s: float) -> float:
         return t_frame_s - self.offset_s
+
+    def follow_step(self, t_frame_s: float, mono_s: float) -> None:
+        """The frame clock stepped (the pipeline saw frame time go back): forget the older samples."""
+        self._samples.clear()
+        self.offset_s = t_frame_s - mono_s
+        self._samples.append((mono_s, self.offset_s))
 
     def on_frame(self, t_frame_s: float, mono_s: float) -> None:
         """A frame stamped ``t_frame_s`` (frame time base) was received at monotonic ``mono_s``."""

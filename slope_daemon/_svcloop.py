@@ -178,7 +178,10 @@ class Service:
             self._recovered()
         if not msg.is_error_frame:
             self.clock.on_frame(msg.timestamp, received)
+        jumps = pipeline.stats.time_jumps
         est = pipeline.on_message(msg, received + self.clock.offset_s)
+        if pipeline.stats.time_jumps != jumps:
+            self.clock.follow_step(msg.timestamp, received)
         if est is not None:
             self._publish(est, bus, rt)
         return self.bus is bus

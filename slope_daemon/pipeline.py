@@ -26,6 +26,7 @@ CAN_RTR_FLAG = 0x40000000
 CAN_ERR_BUSOFF = 0x040  # SocketCAN error class bits, in the error frame's arbitration id
 CAN_ERR_RESTARTED = 0x100
 BACKWARD_JUMP_S = 0.2  # frame time going back more than this is a clock jump, not jitter
+_ACCEL = Kind.ACCEL
 
 
 class Estimator(Protocol):
@@ -64,6 +65,7 @@ class Pipeline:
         self.output_period_s = output_period_s
         self.speed = InputMonitor(Kind.SPEED, decoder.period_s(Kind.SPEED), timeout_periods[0])
         self.accel = InputMonitor(Kind.ACCEL, decoder.period_s(Kind.ACCEL), timeout_periods[1])
+        self._monitors = (self.accel, self.speed)  # the order the timeout reasons are checked in
         self.stuck = StuckDetector()
         self.schedule = PublishSchedule(output_period_s)
         self.stats = PipelineStats()
@@ -85,6 +87,7 @@ class Pipeline:
         self.fault = reason
 
     def _see_time(self, t: float) -> None:
+        """Track the frames' clock; a step back (NTP, SocketCAN stamps are wall-clock) rebases the ages."""
         if math.isnan(self._t_start):
             self._t_start = t
         if t < self._t_last - BACKWARD_JUMP_S:  # clock went back: keep ages, shift references
@@ -100,45 +103,54 @@ class Pipeline:
     def on_message(self, msg: Any, now_s: float | None = None) -> Estimate | None:
         """Process one frame (a python-can Message). ``now_s``: the caller's present time in the frame
         time base; a frame older than one output period is processed but not published (backlog)."""
-        self.stats.frames_in += 1
+        stats = self.stats
+        stats.frames_in += 1
         if msg.is_error_frame:
             self._on_error_frame(msg.arbitration_id)
             return None
         key = (msg.arbitration_id, msg.is_extended_id)
-        decoders = self.decoder.route(*key)
+        decoder = self.decoder
+        decoders = decoder.route(*key)
         if decoders is None:
             return None
         t = msg.timestamp
         if not math.isfinite(t):
-            self.decoder.drops["bad timestamp"] += 1
+            decoder.drops["bad timestamp"] += 1
             return None
-        self._see_time(t)
+        if t > self._t_last and self._t_start == self._t_start:  # the usual case: time moves on
+            self._t_last = t
+        else:
+            self._see_time(t)
         data = msg.data
-        if not self.decoder.check_frame(key, data, msg.is_remote_frame, msg.is_fd):
+        estimator = self.estimator
+        if not decoder.check_frame(key, data, msg.is_remote_frame, msg.is_fd):
             for dec in decoders:
-                self.estimator.on_missing(t, dec.kind)
+                estimator.on_missing(t, dec.kind)
             return None
         publish = False
+        drops = decoder.drops
         for dec in decoders:
-            value = dec.decode(data, self.decoder.drops)
+            value = dec.decode(data, drops)
+            accel = dec.kind is _ACCEL  # a module constant: Kind.ACCEL costs an enum lookup per frame
             if value != value:  # NaN: dropped and counted by the decoder
-                self.estimator.on_missing(t, dec.kind)
-                (self.speed if dec.kind is Kind.SPEED else self.accel).missing += 1
-            elif dec.kind is Kind.ACCEL:
-                self.accel.on_sample(t, value)
+                estimator.on_missing(t, dec.kind)
+                (self.accel if accel else self.speed).missing += 1
+            elif accel:
+                mon = self.accel
+                mon.on_sample(t, value)
                 self.stuck.on_accel(t, value, self._gravity_mps2)
-                self.stats.samples["accel"] += 1
-                if self.estimator.on_accel(t, value):
-                    publish = self.schedule.on_update(t, self.accel.period_s) or publish
+                stats.samples["accel"] += 1
+                if estimator.on_accel(t, value):
+                    publish = self.schedule.on_update(t, mon.period_s) or publish
             else:
                 self.speed.on_sample(t, value)
                 self.stuck.on_speed(value)
-                self.stats.samples["speed"] += 1
-                self.estimator.on_speed(t, value)
+                stats.samples["speed"] += 1
+                estimator.on_speed(t, value)
         if not publish:
             return None
         if now_s is not None and now_s - t > self.output_period_s:
-            self.stats.stale_unpublished += 1
+            stats.stale_unpublished += 1
             return None
         return self._publish(t)
 
@@ -157,7 +169,10 @@ class Pipeline:
         return self.schedule.next_deadline()
 
     def on_timer(self, t_s: float) -> Estimate | None:
-        self._see_time(t_s)
+        """Serve the timer slot at ``t_s``. Only frames move the time base (see ``_see_time``): the caller's
+        clock may lag a step of the frame clock for a moment without it counting as a jump."""
+        if math.isnan(self._t_start):
+            self._t_start = t_s
         if not self.schedule.on_timer(t_s):
             return None
         return self._publish(t_s)
@@ -180,15 +195,16 @@ class Pipeline:
     def _override(self, t: float) -> tuple[Status, str] | None:
         if self.fault is not None:
             return Status.FAULT, self.fault
-        started = t - self._t_start if math.isfinite(self._t_start) else 0.0
-        for mon, name in ((self.accel, "accel"), (self.speed, "speed")):
+        for mon in self._monitors:
             if mon.timed_out(t, self.output_period_s):
+                started = t - self._t_start if math.isfinite(self._t_start) else 0.0
                 if mon.samples == 0 and started + self.output_period_s <= mon.timeout_periods * mon.period_s:
                     continue  # still starting up: the estimator says INIT
-                return Status.INPUT_TIMEOUT, f"no {name}"
-        if self.stuck.accel_stuck:
+                return Status.INPUT_TIMEOUT, f"no {mon.kind.name.lower()}"
+        stuck = self.stuck
+        if stuck.accel_stuck:
             return Status.DEGRADED, "accel stuck"
-        if self.stuck.speed_stuck:
+        if stuck.speed_stuck:
             return Status.DEGRADED, "speed stuck"
         return None
 
