@@ -1,0 +1,77 @@
+"""smooth: the offline RTS smoother beats the causal default on simulated drives, with no delay."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slope_daemon.calibrate import Samples, decode_frames, fit
+from slope_daemon.config import CalibrationConfig, load_config
+from slope_daemon.metrics import evaluate, load_estimates
+from slope_daemon.pipeline import build_pipeline
+from slope_daemon.records import CSV_COLUMNS, Estimate
+from slope_daemon.replay import estimates
+from slope_daemon.sim import messages, simulate, write_candump
+from slope_daemon.smooth import run_smooth, smooth_samples, smoothed_estimates
+from slope_daemon.units import G_MPS2
+
+
+def table(rows: list[Estimate]) -> dict[str, np.ndarray]:
+    return {"t": np.array([e.t for e in rows]), "slope_deg": np.array([e.slope_deg for e in rows]),
+            "sigma_deg": np.array([e.sigma_deg for e in rows]),
+            "status": np.array([e.status.word for e in rows])}
+
+
+@pytest.mark.parametrize(("scenario", "seed"), [("uphill", 1), ("garage-ramp", 2), ("urban-bumps", 3)])
+def test_smoother_beats_the_causal_default_without_delay(scenario: str, seed: int) -> None:
+    flat = simulate("flat-calibration", seed)
+    cal = fit(decode_frames(load_config(), messages(flat.frames))).calibration()
+    cfg = dataclasses.replace(load_config(), calibration=cal)
+    sim = simulate(scenario, seed)
+    frames = list(messages(sim.frames))
+    smooth = evaluate(table(smoothed_estimates(cfg, frames)), sim.truth)
+    causal = evaluate(table(list(estimates(build_pipeline(cfg), iter(frames)))), sim.truth)
+    assert smooth.rmse_deg < 0.8 * causal.rmse_deg
+    assert smooth.rmse_deg < 0.2
+    assert smooth.max_abs_deg < causal.max_abs_deg
+    assert smooth.delay_s <= 0.05
+    assert smooth.sigma2_fraction > 0.7
+
+
+def test_standstill_on_a_slope_gives_the_slope() -> None:
+    slope = math.radians(4.0)
+    t_v = np.arange(0.0, 20.0, 0.02)
+    t_a = np.arange(0.005, 20.0, 0.01)
+    v = np.zeros(len(t_v))
+    rng = np.random.default_rng(5)
+    a = G_MPS2 * math.sin(slope) + 0.03 * rng.standard_normal(len(t_a)) + 0.2
+    sm = smooth_samples(Samples(t_v, v, t_a, a, 0, Counter()),
+                        CalibrationConfig(accel_offset_mps2=0.2))
+    still = sm.t_s > 1.0
+    assert np.degrees(np.arcsin(sm.x[still, 2])) == pytest.approx(4.0, abs=0.05)
+    assert np.all(np.isfinite(sm.var_s))
+
+
+def test_run_smooth_writes_replay_rows(tmp_path: Path) -> None:
+    sim = simulate("grade-step", 1)
+    log = tmp_path / "step.log"
+    write_candump(sim.frames, log, "can0")
+    out = io.StringIO()
+    summary = run_smooth(load_config(), log, out, "can0")
+    assert "smoothed estimates" in summary
+    text = out.getvalue()
+    assert text.splitlines()[0] == ",".join(CSV_COLUMNS)
+    path = tmp_path / "est.csv"
+    path.write_text(text, encoding="utf-8")
+    est = load_estimates(path)
+    replayed = list(estimates(build_pipeline(load_config()), messages(sim.frames)))
+    assert len(est["t"]) == len(replayed)
+    m = evaluate(est, sim.truth)
+    assert m.delay_s <= 0.05
+    assert m.rmse_deg < 1.0  # uncalibrated: the car's 0.1 m/s^2 offset is a 0.56 deg bias
