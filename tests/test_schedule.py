@@ -5,6 +5,8 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
+
 from slope_daemon.schedule import PublishSchedule
 
 P = 0.01
@@ -42,6 +44,21 @@ def test_updates_faster_than_the_period_are_decimated() -> None:
     s = PublishSchedule(P)
     published = sum(s.on_update(k * 0.005, 0.005) for k in range(200))
     assert 95 <= published <= 101
+
+
+def test_a_flood_of_updates_cannot_raise_the_output_rate() -> None:
+    s = PublishSchedule(P)
+    times = [k / 7000.0 for k in range(7000)]  # 7 kHz of accelerometer frames for 1 s
+    published = [t for t in times if s.on_update(t, 1 / 7000.0)]
+    assert len(published) <= 101
+    assert min(b - a for a, b in itertools.pairwise(published)) >= 0.5 * P
+
+
+def test_jittered_updates_at_the_period_are_all_published() -> None:
+    rng = np.random.default_rng(5)
+    s = PublishSchedule(P)
+    t = 10.0 + np.arange(1000) * P * (1 + 40e-6) + rng.normal(0, 0.0005, 1000)
+    assert sum(s.on_update(float(x), P) for x in t) >= 995
 
 
 def test_slow_inputs_are_published_by_the_timer_alone() -> None:
