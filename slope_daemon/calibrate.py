@@ -472,3 +472,14 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     finally:
         tmp.unlink(missing_ok=True)
     return f"{report}\nwrote {out_path}"
+
+
+def sim_calibrator(seed: int) -> CalibrationConfig:
+    """The calibration of the simulated car ``seed`` fitted on its ``flat-calibration`` drive, through the
+    default config's decode path: an :data:`.accuracy.Calibrator` for the benchmark."""
+    from .sim import messages, simulate
+
+    result = fit(decode_frames(load_config(), messages(simulate("flat-calibration", seed).frames)))
+    if result.problems:  # pragma: no cover - the scenario is made to be calibratable
+        raise CalibrationError(f"flat-calibration seed {seed}: {'; '.join(result.problems)}")
+    return result.calibration()

@@ -15,7 +15,15 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from slope_daemon.calibrate import config_toml, decode_frames, fit, gaussian, pitch_mode, run_calibrate
+from slope_daemon.calibrate import (
+    config_toml,
+    decode_frames,
+    fit,
+    gaussian,
+    pitch_mode,
+    run_calibrate,
+    sim_calibrator,
+)
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.errors import CalibrationError
 from slope_daemon.sim import draw_car, messages, simulate, write_candump
@@ -140,3 +148,9 @@ def test_gaussian_derivative_differentiates_a_ramp() -> None:
     d = np.convolve(3.0 * t, k, mode="same")
     assert np.allclose(d[50:-50], 3.0)
     assert gaussian(0.06, 0.01).sum() == pytest.approx(1.0)
+
+
+def test_sim_calibrator_is_the_fit_of_the_seeds_flat_drive() -> None:
+    cal = sim_calibrator(4)
+    assert cal.accel_offset_mps2 == pytest.approx(draw_car(4).accel_offset_mps2, abs=0.004)
+    assert cal.speed_scale == 1.0 and cal.accel_sign == 1.0
