@@ -90,6 +90,9 @@ class CalibrationConfig:
     pitch_damping: float = field(default=0.0, metadata={"min": 0.0, "max": 5.0})
     accel_sign: float = field(default=1.0, metadata={"choices": (1.0, -1.0)})  # -1: sensor mounted reversed
     speed_scale: float = field(default=1.0, metadata={"min": 0.8, "max": 1.2})  # true/reported speed (tyres)
+    # 1-sigma uncertainty of accel_offset_mps2, m/s^2: enters the reported sigma (0.08 = uncalibrated car,
+    # offsets of 0.05-0.15 m/s^2; a calibration writes its own fit uncertainty)
+    accel_offset_sigma_mps2: float = field(default=0.08, metadata={"min": 0.0, "max": 5.0})
 
 
 @dataclass(frozen=True)

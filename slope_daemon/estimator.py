@@ -198,11 +198,17 @@ class DefaultEstimator(Estimator):
     cusum_threshold = 6.0  # ... and threshold
     step_var = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
     step_speed_gain = 0.3  # ... and the speed variance added, times the squared speed innovation
-    sigma_floor_rad = math.radians(0.05)  # calibration/model error not in P, added in quadrature
+    boost_s = 0.5  # after a trip the slope random walk is boosted this long, s ...
+    boost_q = 30.0  # ... by this factor
+    lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
+    rate_beta = 0.05  # weight of the slope-rate average per accelerometer sample
+    sigma_floor_rad = math.radians(0.05)  # model error not in P, added in quadrature (with the offset's)
     sigma_valid_rad = math.radians(1.0)  # INIT until the slope sigma is below this
 
     def __init__(self, cfg: FilterConfig, cal: CalibrationConfig) -> None:
         self.offset = float(cal.accel_offset_mps2)
+        offset_sigma = float(getattr(cal, "accel_offset_sigma_mps2", 0.0)) / G_MPS2  # as a slope sine
+        self.sigma_sys2 = self.sigma_floor_rad**2 + offset_sigma * offset_sigma
         self.accel_sign = float(getattr(cal, "accel_sign", 1.0))
         self.speed_scale = float(getattr(cal, "speed_scale", 1.0))
         self.pitch = PitchModel(cal.pitch_gain_rad_per_mps2, cal.pitch_freq_hz, cal.pitch_damping)
@@ -236,6 +242,9 @@ class DefaultEstimator(Estimator):
         self.have_speed = False
         self.have_accel = False
         self.rejects = 0
+        self.s_prev = 0.0
+        self.s_rate = 0.0  # recent slope rate of the estimate, 1/s
+        self.t_boost = -math.inf  # slope process noise boosted until then
         self.t_bump = -math.inf  # last rejected accelerometer sample (a bump kick)
         self.valid_once = False
         self.standstill = False
@@ -259,6 +268,8 @@ class DefaultEstimator(Estimator):
             return True
         v = kf.x.item(0)
         q_s = self.q_slope_per_m * (v if v > 0.0 else -v) + self.q_slope_floor
+        if t < self.t_boost:  # a grade change is under way: let the slope follow it
+            q_s *= self.boost_q
         qj = self.q_jerk
         dt2 = dt * dt
         F = kf.F
@@ -308,6 +319,7 @@ class DefaultEstimator(Estimator):
                     # innovations biased: the grade changed. Let the slope move, and let the speed error that
                     # piled up go into the speed (not into an overshoot of the slope)
                     kf.P[2, 2] += self.step_var
+                    self.t_boost = t_s + self.boost_s
                     kf.P[0, 0] += self.step_speed_gain * kf.y.item(0) ** 2
             else:
                 kf.P[0, 0] += kf.y.item(0) ** 2  # a jump the model did not expect: trust the sensor
@@ -321,6 +333,7 @@ class DefaultEstimator(Estimator):
         self.a_in = accel_mps2
         if not self.have_speed or not self._advance(t_s):
             return False
+        dt_a = t_s - self.t_accel
         self.t_accel = t_s
         kf = self.kf
         x = kf.x
@@ -344,6 +357,10 @@ class DefaultEstimator(Estimator):
             r *= self.bump_r_scale
         if kf.update_row(self.h_a, z, r, 1, self.gate):
             self.rejects = 0
+            s_new = x.item(2)
+            if 0.0 < dt_a < 0.1:
+                self.s_rate += self.rate_beta * ((s_new - self.s_prev) / dt_a - self.s_rate)
+            self.s_prev = s_new
         else:
             self.rejects += 1
             self.t_bump = t_s
@@ -374,7 +391,9 @@ class DefaultEstimator(Estimator):
         slope = math.asin(s)
         p_ss = kf.P.item(8)
         var = p_ss / (1.0 - s * s) if p_ss == p_ss and p_ss > 0.0 else SIGMA_LIMIT_RAD**2
-        sigma = min(math.sqrt(var + self.sigma_floor_rad**2), SIGMA_LIMIT_RAD)
+        lag = self.lag_s * self.s_rate  # while the grade changes the estimate lags: say so
+        var += lag * lag
+        sigma = min(math.sqrt(var + self.sigma_sys2), SIGMA_LIMIT_RAD)
         status, reason = Status.VALID, ""
         if not self.have_speed or self.t_accel == -math.inf:
             status, reason = Status.INIT, "no data"
