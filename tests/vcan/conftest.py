@@ -7,37 +7,11 @@ SLOPE_VCAN_TIER=1) a missing interface is a failure: the tier exists to run them
 from __future__ import annotations
 
 import os
-import shutil
 from collections.abc import Iterator
-from pathlib import Path
 
 import can
 import pytest
-
-IN_TIER = os.environ.get("SLOPE_VCAN_TIER") == "1"
-CAN_UTILS = ("cansend", "candump", "canplayer", "cangen")
-
-
-def iface_exists(name: str) -> bool:
-    return Path("/sys/class/net", name).exists()
-
-
-def need_iface(name: str) -> None:
-    if iface_exists(name):
-        return
-    msg = f"no {name} interface (tests/run provides it: natively or in a user-mode Linux guest)"
-    if IN_TIER:
-        pytest.fail(msg)
-    pytest.skip(msg)
-
-
-def need_tools(*tools: str) -> None:
-    missing = [t for t in tools if shutil.which(t) is None]
-    if missing:
-        msg = f"missing {' '.join(missing)} (apt-get install can-utils)"
-        if IN_TIER:
-            pytest.fail(msg)
-        pytest.skip(msg)
+from livedrive import CAN_UTILS, MEASURED, need_iface, need_tools
 
 
 @pytest.fixture
@@ -68,3 +42,11 @@ def bus0(vcan0: str) -> Iterator[can.BusABC]:
 def root() -> None:
     if os.geteuid() != 0:
         pytest.skip("needs root to change interfaces (the UML guest runs as root)")
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    if MEASURED:
+        where = "user-mode Linux guest" if os.environ.get("SLOPE_GUEST") == "uml" else "native"
+        terminalreporter.section(f"vcan measurements ({where})")
+        for line in MEASURED:
+            terminalreporter.write_line(line)

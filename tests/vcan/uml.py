@@ -290,6 +290,7 @@ def run(
             "HYPOTHESIS_STORAGE_DIRECTORY": "/tmp/hypothesis",
             "MPLCONFIGDIR": "/tmp/mpl",
             "SLOPE_GUEST": "uml",
+            "SLOPE_ARTIFACTS": "/tmp/out/artifacts",
             "OPENBLAS_NUM_THREADS": "1",
         }
     )
