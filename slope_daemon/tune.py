@@ -179,18 +179,24 @@ def run_tune(cfg: Config, log_path: Path, truth_path: Path | None = None, channe
             f" {'delay s':>7}  {'error range deg':>16} {'var deg²':>8} {'RMSE°':>7}" if truth else ""),
     ]
     lines += [_row(o) for o in outcomes]
-    if truth is not None:
-        scored = [o for o in outcomes if o.metrics is not None and not math.isnan(o.metrics.rmse_deg)]
-        best = min(scored, key=lambda o: o.metrics.rmse_deg if o.metrics else math.inf) if scored else None
-        rule = "lowest RMSE against the truth"
-    else:
-        quick = [o for o in outcomes if not math.isnan(o.noise_deg) and o.lag_s <= MAX_LAG_S]
-        best = min(quick, key=lambda o: o.noise_deg) if quick else None
-        rule = f"quietest with a lag of at most {MAX_LAG_S:g} s"
-    lines += ["", f"suggested ({rule}): {best.setting.label if best else 'none'}"]
-    if best is not None:
-        lines.append("  [filter] " + _filter_keys(best.setting.filter))
+    lines.append("")
+    papers = [o for o in outcomes if o.setting.filter.profile != "default"]
+    for scope, pool in (("suggested", outcomes), ("best of the paper's", papers)):
+        best, rule = _best(pool, truth is not None)
+        lines.append(f"{scope} ({rule}): {best.setting.label if best else 'none'}")
+        if best is not None:
+            lines.append("  [filter] " + _filter_keys(best.setting.filter))
     return "\n".join(lines)
+
+
+def _best(outcomes: Sequence[Outcome], with_truth: bool) -> tuple[Outcome | None, str]:
+    if with_truth:
+        scored = [o for o in outcomes if o.metrics is not None and not math.isnan(o.metrics.rmse_deg)]
+        return (min(scored, key=lambda o: o.metrics.rmse_deg if o.metrics else math.inf) if scored else None,
+                "lowest RMSE against the truth")
+    quick = [o for o in outcomes if not math.isnan(o.noise_deg) and o.lag_s <= MAX_LAG_S]
+    return (min(quick, key=lambda o: o.noise_deg) if quick else None,
+            f"quietest with a lag of at most {MAX_LAG_S:g} s")
 
 
 def _filter_keys(f: FilterConfig) -> str:

@@ -73,5 +73,6 @@ def test_run_tune_report(tmp_path: Path) -> None:
     assert "R1 as the paper computed it" in text and "noise-only variance" in text
     assert text.count("\n") > 25
     assert "suggested (lowest RMSE against the truth): " in text
+    assert "best of the paper's (lowest RMSE against the truth): paper" in text
     blind = run_tune(cfg, log, None, None)
     assert "suggested (quietest with a lag of at most 1 s): " in blind
