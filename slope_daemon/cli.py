@@ -60,10 +60,15 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     out_path: Path = args.out
     try:
         with out_path.open("w", encoding="utf-8") as out:
-            result = run_replay(cfg, args.log, out, channel=args.channel)
+            if args.smooth:
+                from .smooth import run_smooth
+
+                summary = run_smooth(cfg, args.log, out, channel=args.channel)
+            else:
+                summary = run_replay(cfg, args.log, out, channel=args.channel).summary()
     except OSError as exc:
         raise SlopeError(f"{out_path}: cannot write: {exc.strerror}") from exc
-    print(result.summary(), file=sys.stderr)
+    print(summary, file=sys.stderr)
     if args.truth:
         from .metrics import run_evaluate
 
@@ -99,6 +104,27 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibrate import run_calibrate
+
+    print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
+    return 0
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .tune import run_tune
+
+    print(run_tune(load(args), args.log, args.truth, channel=args.channel))
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import run_bench
+
+    print(run_bench(quick=args.quick))
+    return 0
+
+
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from .accuracy import PROFILES as BENCH_PROFILES
     from .accuracy import SUITE, run_benchmark
@@ -108,11 +134,16 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     for p in profiles:
         if p not in PROFILES:
             raise SlopeError(f"--profiles: unknown profile {p!r} (known: {', '.join(PROFILES)})")
-    print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs))
+    calibrator = None
+    if not args.no_calibration:
+        from .calibrate import sim_calibrator
+
+        calibrator = sim_calibrator
+    print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator))
     if args.plot:
         from .plot import plot_run
 
-        plot_run("garage-ramp", 1, args.plot)
+        plot_run("garage-ramp", 1, args.plot, calibrator)
         print(f"plot: {args.plot}")
     return 0
 
@@ -138,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
     p.add_argument("--out", type=Path, required=True, help="estimates CSV to write")
     p.add_argument("--truth", type=Path, help="truth CSV: also print the metrics")
+    p.add_argument("--smooth", action="store_true",
+                   help="offline fixed-interval (RTS) smoother instead of the causal filter: no delay")
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("simulate", help="write a simulated drive (candump log + truth CSV)")
@@ -165,12 +198,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
     p.set_defaults(func=_cmd_check)
 
+    p = sub.add_parser("calibrate", help="fit accelerometer offset, sign and body pitch on a flat drive")
+    p.add_argument("log", type=Path)
+    _config_args(p)
+    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=Path, required=True, help="calibrated config TOML to write")
+    p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("tune", help="the paper's parameter study on a log (R1, R/Q grid, adaptive N and p)")
+    p.add_argument("log", type=Path)
+    _config_args(p)
+    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--truth", type=Path, help="truth CSV (else only the noise/delay trade-off is shown)")
+    p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser("bench", help="what the daemon costs on this machine (per stage, per frame, CPU, RSS)")
+    p.add_argument("--quick", action="store_true", help="few iterations (a smoke run)")
+    p.set_defaults(func=_cmd_bench)
+
     p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table")
     p.add_argument("--seeds", type=int, default=5, help="seeds 1..N (default 5)")
     p.add_argument("--scenarios", help="comma-separated scenario names (default: the suite)")
     p.add_argument("--profiles", help="comma-separated profiles (default: paper-fixed,paper,default)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
     p.add_argument("--plot", type=Path, help="also draw the garage-ramp run (seed 1) to this PNG")
+    p.add_argument("--no-calibration", action="store_true",
+                   help="skip the 'default +cal' rows (default calibrated on each simulated car's "
+                   "flat-calibration drive)")
     p.set_defaults(func=_cmd_benchmark)
     return parser
 
