@@ -19,7 +19,7 @@ from cantools.database.can import Message, Signal
 
 from .config import Config, InputConfig
 from .dbc import VehicleDbc, cycle_time_s, find_signal
-from .errors import ConfigError
+from .errors import ConfigError, SignalError
 from .records import Kind
 from .units import accel_factor, speed_factor
 
@@ -72,24 +72,35 @@ class BitField:
         return raw * self.scale + self.offset
 
 
+def _field(sig: Signal, msg: Message, where: str) -> BitField:
+    """The signal's BitField; a signal that the DBC puts beyond the message's length is a config error."""
+    try:
+        field = BitField.from_signal(sig, msg.length)
+    except ValueError:
+        field = None
+    if field is None or field.min_bytes > msg.length:
+        raise SignalError(f"{where}: {sig.name} does not fit in the {msg.length}-byte message {msg.name} "
+                          "(a broken DBC)")
+    return field
+
+
 class InputDecoder:
     """Decodes one configured input (one or more averaged signals of one message) to SI units."""
 
     def __init__(self, kind: Kind, cfg: InputConfig, msg: Message, where: str) -> None:
         self.kind = kind
         self.message = msg
-        nbytes = msg.length
         sigs = [find_signal(msg, name, f"{where} signal") for name in cfg.signal_names]
         for s in sigs:
             if s.is_float:
                 raise ConfigError(f"{where} signal: {s.name} is an IEEE float signal, not supported")
-        self.fields = tuple(BitField.from_signal(s, nbytes) for s in sigs)
+        self.fields = tuple(_field(s, msg, f"{where} signal") for s in sigs)
         unit = cfg.unit if cfg.unit is not None else (sigs[0].unit or "")
         unit_where = f"{where} unit" if cfg.unit is not None else f"{where} (DBC unit of {sigs[0].name})"
         to_si = (speed_factor if kind is Kind.SPEED else accel_factor)(unit, where=unit_where)
         self.gain = to_si * cfg.scale  # physical DBC value -> SI value
-        self.valid_field = (BitField.from_signal(find_signal(msg, cfg.valid.signal, f"{where} valid.signal"),
-                                                 nbytes) if cfg.valid else None)
+        self.valid_field = (_field(find_signal(msg, cfg.valid.signal, f"{where} valid.signal"), msg,
+                                   f"{where} valid.signal") if cfg.valid else None)
         self.valid_equals = cfg.valid.equals if cfg.valid else 0
         self.invalid_raw = frozenset(cfg.invalid_values)
         self.sna = cfg.sna
