@@ -395,3 +395,25 @@ def test_any_frame_gives_a_plausible_value_or_one_counted_drop(length: int, remo
         else:
             assert math.isfinite(value) and inp.lo <= value <= inp.hi
             assert sum(dec.drops.values()) == before
+
+
+@pytest.mark.parametrize(("signal", "line"), [
+    ("Intel", ' SG_ Intel : 0|16@1+ (1,0) [0|65535] "km/h" GW'),  # bits 0-15 of a 1-byte message
+    ("Moto", ' SG_ Moto : 15|16@0+ (1,0) [0|65535] "km/h" GW'),
+])
+def test_signal_beyond_the_message_length_is_a_signal_error(tmp_path: Path, small_dbc: Path, signal: str,
+                                                            line: str) -> None:
+    text = small_dbc.read_text().replace(
+        "BO_ 513 Odd: 8 ECU", 'BO_ 513 Odd: 1 ECU\n SG_ Small : 0|8@1+ (1,0) [0|255] "m/s^2" GW\n' + line)
+    path = tmp_path / "short.dbc"
+    path.write_text(text)  # strict=False lets cantools load it
+    for speed, valid in (({"message": "Odd", "signal": signal}, None),
+                         ({"message": "Speedo", "signal": "SpeedKph"}, {"signal": signal})):
+        accel: dict[str, Any] = {"message": "Odd" if valid else "Inertial",
+                                 "signal": "Small" if valid else "AccelLE"}
+        if valid:
+            accel["valid"] = valid
+        with pytest.raises(SignalError) as info:
+            _decoder(_config(path, speed, accel))
+        msg = str(info.value)
+        assert f"{signal} does not fit in the 1-byte message Odd" in msg and "\n" not in msg
