@@ -126,8 +126,12 @@ def test_constant_slope_drive_converges(profile: Profile) -> None:
 
 
 def test_default_beats_paper_and_its_sigma_is_honest_on_a_hill_drive() -> None:
-    slope = lambda t: math.radians(2.0) * math.sin(t / 6.0)  # noqa: E731
-    speed = lambda t: 20.0 + 3.0 * math.sin(t / 4.0)  # noqa: E731
+    def slope(t: float) -> float:
+        return math.radians(2.0) * math.sin(t / 6.0)
+
+    def speed(t: float) -> float:
+        return 20.0 + 3.0 * math.sin(t / 4.0)
+
     errs = {}
     for p in ("paper", "default"):
         out = drive(make(p), 60.0, speed, slope, seed=11)
@@ -234,3 +238,71 @@ def test_calibration_offset_and_sign_are_applied() -> None:
             e.on_speed(t, 0.0)
         e.on_accel(t + 0.005, -(G_MPS2 * math.sin(0.05) + off) + 0.02 * float(rng.standard_normal()))
     assert e.estimate(5.0).slope_rad == pytest.approx(math.asin(0.05 * 0 + math.sin(0.05)), abs=1e-3)
+
+
+def _step_response(profile: Profile) -> tuple[float, float]:
+    """t90 (s) and overshoot (%) of a 5 deg grade step at 40 km/h (the chassis takes it over 0.25 s)."""
+    step = math.radians(5.0)
+    slope = lambda t: step * min(max((t - 10.0) / 0.25, 0.0), 1.0)  # noqa: E731
+    out = drive(make(profile), 16.0, lambda t: 40 / 3.6, slope, seed=21, accel_noise=0.06)
+    t90 = next(o.t for o in out if o.t > 10.0 and o.slope_rad >= 0.9 * step) - 10.0
+    peak = max(o.slope_rad for o in out if 10.0 < o.t < 15.0)
+    return t90, 100.0 * (peak / step - 1.0)
+
+
+def test_default_follows_a_grade_step_fast_without_much_overshoot() -> None:
+    t90, overshoot = _step_response("default")
+    t90_paper, _ = _step_response("paper")
+    assert t90 < 0.5
+    assert overshoot < 20.0
+    assert t90 < 0.6 * t90_paper
+
+
+def test_default_pitch_compensation_helps_when_accelerating() -> None:
+    """Squat/dive: the body pitches k*a through a 1.5 Hz mode; the calibrated model removes it."""
+    k, f, zeta = math.radians(0.3), 1.5, 0.35
+    rng = np.random.default_rng(9)
+    def speed(t: float) -> float:
+        return 10.0 + 4.0 * math.sin(t / 2.0)  # accelerations of +-2 m/s^2
+
+    errs = {}
+    for label, cal in (("none", {}), ("cal", {"pitch_gain_rad_per_mps2": k, "pitch_freq_hz": f,
+                                              "pitch_damping": zeta})):
+        e = make("default", **cal)
+        truth = PitchTruth(k, f, zeta)
+        err = []
+        for n in range(3000):
+            t = n * 0.01
+            if n % 2 == 0:
+                e.on_speed(t, speed(t) + 0.01 * float(rng.standard_normal()))
+            a = (speed(t + 1e-3) - speed(t - 1e-3)) / 2e-3
+            phi = truth.step(0.01, a)
+            e.on_accel(t + 0.005, a + G_MPS2 * math.sin(0.02 + phi) + 0.02 * float(rng.standard_normal()))
+            if t > 5.0:
+                err.append(e.estimate(t).slope_rad - 0.02)
+        errs[label] = float(np.sqrt(np.mean(np.square(err))))
+    assert errs["cal"] < 0.5 * errs["none"]
+
+
+class PitchTruth:
+    """An independent pitch mode for the test: phi'' = w^2 (k a - phi) - 2 zeta w phi', RK4 substeps."""
+
+    def __init__(self, k: float, f: float, zeta: float) -> None:
+        self.w = 2 * math.pi * f
+        self.k = k
+        self.zeta = zeta
+        self.phi = 0.0
+        self.rate = 0.0
+
+    def step(self, dt: float, a: float) -> float:
+        w, u, c = self.w, self.k * a, 2 * self.zeta * self.w
+        h = dt / 10
+        for _ in range(10):
+            p, r = self.phi, self.rate
+            k1p, k1r = r, w * w * (u - p) - c * r
+            k2p, k2r = r + 0.5 * h * k1r, w * w * (u - p - 0.5 * h * k1p) - c * (r + 0.5 * h * k1r)
+            k3p, k3r = r + 0.5 * h * k2r, w * w * (u - p - 0.5 * h * k2p) - c * (r + 0.5 * h * k2r)
+            k4p, k4r = r + h * k3r, w * w * (u - p - h * k3p) - c * (r + h * k3r)
+            self.phi = p + h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
+            self.rate = r + h / 6 * (k1r + 2 * k2r + 2 * k3r + k4r)
+        return self.phi

@@ -22,7 +22,7 @@ def textbook_step(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, H:
 
 def random_spd(rng: np.random.Generator, n: int, scale: float) -> np.ndarray:
     a = rng.normal(size=(n, n))
-    return scale * (a @ a.T + n * np.eye(n))
+    return np.asarray(scale * (a @ a.T + n * np.eye(n)), dtype=np.float64)
 
 
 def test_paper_matrices() -> None:
