@@ -97,7 +97,12 @@ class InputDecoder:
         self.fields = tuple(_field(s, msg, f"{where} signal") for s in sigs)
         unit = cfg.unit if cfg.unit is not None else (sigs[0].unit or "")
         unit_where = f"{where} unit" if cfg.unit is not None else f"{where} (DBC unit of {sigs[0].name})"
-        to_si = (speed_factor if kind is Kind.SPEED else accel_factor)(unit, where=unit_where)
+        factor = speed_factor if kind is Kind.SPEED else accel_factor
+        to_si = factor(unit, where=unit_where)
+        for s in sigs[1:] if cfg.unit is None else ():  # one factor converts the mean of all the signals
+            if factor(s.unit or "", where=f"{where} (DBC unit of {s.name})") != to_si:
+                raise ConfigError(f"{where} signals: {sigs[0].name} is in {unit!r} but {s.name} in "
+                                  f"{s.unit!r}; pick signals of one unit")
         self.gain = to_si * cfg.scale  # physical DBC value -> SI value
         self.valid_field = (_field(find_signal(msg, cfg.valid.signal, f"{where} valid.signal"), msg,
                                    f"{where} valid.signal") if cfg.valid else None)
