@@ -417,3 +417,11 @@ def test_signal_beyond_the_message_length_is_a_signal_error(tmp_path: Path, smal
             _decoder(_config(path, speed, accel))
         msg = str(info.value)
         assert f"{signal} does not fit in the 1-byte message Odd" in msg and "\n" not in msg
+
+
+def test_averaged_signals_must_share_a_unit(small_dbc: Path) -> None:
+    accel = {"message": "Inertial", "signal": "AccelLE"}
+    with pytest.raises(ConfigError, match=r"\[speed\] signals: SpeedKph is in 'km/h' but SpeedMph in 'mph'"):
+        _decoder(_config(small_dbc, {"message": "Speedo", "signals": ["SpeedKph", "SpeedMph"]}, accel))
+    same = _decoder(_config(small_dbc, {"message": "Speedo", "signals": ["SpeedKph", "WheelA"]}, accel))
+    assert same.inputs[0].gain == pytest.approx(1 / 3.6)  # 'km/h' and 'kph' are one unit
