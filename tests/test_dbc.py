@@ -136,3 +136,24 @@ def test_output_dbc_is_shipped_and_strict() -> None:
     slope = out.get_message_by_name("ROAD_SLOPE")
     assert slope.frame_id == 0x3F0 and slope.length == 8
     assert dbc.cycle_time_s(slope) == pytest.approx(0.010)
+
+
+def test_broken_configured_block_names_both_failures(tmp_path: Path, small_dbc: Path) -> None:
+    path = tmp_path / "bad_block.dbc"
+    counter = ' SG_ Counter : 59|4@0+ (1,0) [0|15] "" GW'
+    path.write_text(small_dbc.read_text().replace(counter, counter + "\n SG_ Bad : x|y@z"))
+    with pytest.raises(DbcError) as info:
+        dbc.load_file(path, ["Speedo"])
+    msg = str(info.value)
+    assert "\n" not in msg and "cantools rejected the file" in msg and "and also the blocks of Speedo" in msg
+    db = dbc.load_file(path, ["Inertial"])  # the damage is in another message: the fallback works
+    assert [m.name for m in db.messages] == ["Inertial"]
+
+
+def test_fallback_keeps_network_attributes_and_drops_other_messages_statements(broken_dbc: Path) -> None:
+    text = broken_dbc.read_text() + 'BA_DEF_ "BusType" STRING ;\nBA_ "BusType" "CAN FD";\n'
+    text += 'BA_ "GenMsgCycleTime" BO_ 513 100;\nVAL_ 513 Furlongs 0 "Zero" ;\nCM_ BO_ 513 "odd one";\n'
+    broken_dbc.write_text(text)
+    db = dbc.load_file(broken_dbc, ["Inertial"])
+    assert [m.name for m in db.messages] == ["Inertial"]
+    assert db.dbc is not None and "BusType" in db.dbc.attributes
