@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import textwrap
 from collections.abc import Callable
@@ -11,6 +12,11 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DATA_DIR = REPO_ROOT.parent / "shared" / "data"
+
+# The simulator finds the drive cycles beside its source tree; an installed package (tests/run installs
+# into a venv) has no such neighbour, so point it at the data folder found relative to the repo.
+if (DATA_DIR / "cycles").is_dir():
+    os.environ.setdefault("SLOPE_DAEMON_CYCLES", str(DATA_DIR / "cycles"))
 
 
 def _need(path: Path) -> Path:

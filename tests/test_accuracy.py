@@ -1,0 +1,79 @@
+"""Accuracy regression on fixed seeds: the published estimates (through the daemon's own pipeline) against
+the simulator's truth. Deterministic numbers from replay, not timings.
+
+Pinned: issue 2 (``default`` beats ``paper`` everywhere; highway RMSE; t90 on a 5 deg step) and the issue 6
+targets as far as they are met (see README "Accuracy benchmark" for the 5-seed means and the misses).
+``default +cal`` is the default profile with the calibration that ``slope-daemon calibrate`` fits on the
+same car's ``flat-calibration`` drive.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from slope_daemon.accuracy import SUITE, Case, run_suite
+from slope_daemon.calibrate import sim_calibrator
+from slope_daemon.metrics import Metrics
+
+SEEDS = (1, 2)
+SCENARIOS = tuple(s for s in SUITE if s != "tsdc-trip")  # tsdc-trip needs ../shared/data; see below
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[tuple[str, str, int], Metrics]:
+    cases = [Case(s, seed, p, cal) for s in SCENARIOS for seed in SEEDS
+             for p, cal in (("paper", False), ("default", False), ("default", True))]
+    out = run_suite(cases, sim_calibrator, jobs=2)
+    return {(c.scenario, c.profile + ("+cal" if c.calibrated else ""), c.seed): m
+            for c, m in zip(cases, out, strict=True)}
+
+
+def _mean(results: dict[tuple[str, str, int], Metrics], scenario: str, profile: str, field: str) -> float:
+    return sum(getattr(results[(scenario, profile, s)], field) for s in SEEDS) / len(SEEDS)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_default_beats_paper_in_every_scenario(results, scenario: str) -> None:  # type: ignore[no-untyped-def]
+    paper = _mean(results, scenario, "paper", "rmse_deg")
+    assert _mean(results, scenario, "default", "rmse_deg") < paper
+    assert _mean(results, scenario, "default+cal", "rmse_deg") < paper / 2  # issue 6: at least 2x lower
+
+
+def test_highway_hills_rmse(results) -> None:  # type: ignore[no-untyped-def]
+    assert _mean(results, "highway-hills", "default+cal", "rmse_deg") <= 0.25  # issue 2
+
+
+def test_grade_step_t90_and_overshoot(results) -> None:  # type: ignore[no-untyped-def]
+    for seed in SEEDS:
+        assert results[("grade-step", "default", seed)].t90_s <= 0.5  # issue 2, uncalibrated
+        m = results[("grade-step", "default+cal", seed)]
+        assert m.t90_s <= 0.4 and m.overshoot_pct <= 10.0  # issue 6
+
+
+def test_garage_ramp_with_stops_and_starts(results) -> None:  # type: ignore[no-untyped-def]
+    assert _mean(results, "garage-ramp", "default+cal", "rmse_deg") <= 0.4
+    assert max(results[("garage-ramp", "default+cal", s)].max_abs_deg for s in SEEDS) <= 1.5
+
+
+def test_urban_bumps_max_error(results) -> None:  # type: ignore[no-untyped-def]
+    assert max(results[("urban-bumps", "default+cal", s)].max_abs_deg for s in SEEDS) <= 1.5
+
+
+def test_standstill_error(results) -> None:  # type: ignore[no-untyped-def]
+    for scenario in ("standstill-slope", "garage-ramp", "urban-bumps"):
+        for seed in SEEDS:
+            assert abs(results[(scenario, "default+cal", seed)].standstill_err_deg) <= 0.05
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_sigma_is_honest(results, scenario: str) -> None:  # type: ignore[no-untyped-def]
+    for seed in SEEDS:
+        assert results[(scenario, "default+cal", seed)].sigma2_fraction >= 0.90
+
+
+def test_real_grade_trip(data_dir) -> None:  # type: ignore[no-untyped-def]
+    """The TSDC trip: a real GPS-logged speed profile with its measured grade (needs ../shared/data)."""
+    cases = [Case("tsdc-trip", 1, "paper"), Case("tsdc-trip", 1, "default", True)]
+    paper, default = run_suite(cases, sim_calibrator, jobs=2)
+    assert default.rmse_deg < paper.rmse_deg / 2
+    assert default.sigma2_fraction >= 0.90
