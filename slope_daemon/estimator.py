@@ -293,7 +293,7 @@ class DefaultEstimator(Estimator):
             self.missing[Kind.SPEED] = t_s
             return
         v = speed_mps * self.speed_scale
-        self.v_in = v
+        self.v_in = speed_mps
         if not self._advance(t_s):
             return
         self.t_speed = t_s

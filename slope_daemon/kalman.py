@@ -22,6 +22,7 @@ slope rad), ``z = [v, a_senx]``::
 from __future__ import annotations
 
 import math
+from operator import mul
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,8 +91,9 @@ class KalmanFilter:
         gating, 1 degree of freedom) the measurement is rejected: nothing changes and False is returned.
         """
         np.dot(self.P, h, out=self._PHt)  # P H^T
-        S = float(np.dot(h, self._PHt)) + r  # S = H P H^T + R
-        y = z - float(np.dot(h, self.x))  # y = z - H x
+        hl = h.tolist()  # the two inner products in Python floats: cheaper than numpy on 3 elements
+        S = sum(map(mul, hl, self._PHt.tolist())) + r  # S = H P H^T + R
+        y = z - sum(map(mul, hl, self.x.tolist()))  # y = z - H x
         self.y[j] = y
         self.S[j] = S
         if not y * y <= gate * S:  # y^T S^-1 y > chi2 gate (or NaN)
