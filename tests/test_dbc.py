@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
+import random
 import re
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -157,3 +159,37 @@ def test_fallback_keeps_network_attributes_and_drops_other_messages_statements(b
     db = dbc.load_file(broken_dbc, ["Inertial"])
     assert [m.name for m in db.messages] == ["Inertial"]
     assert db.dbc is not None and "BusType" in db.dbc.attributes
+
+
+_JUNK = ['CM_ 145 "a comment without its BO_";', "BO_ 99 2bad: 8 X", "garbage !!",
+         'CM_ BO_ 999 "unterminated', '"', 'SG_ lone : 1|2@1+ (1,0) [0|1] "" X', "\x00\xff",
+         'VAL_TABLE_ T 0 "a" ;', "BA_DEF_ BO_ 7;",
+         'CM_ SG_ 304 "no signal name";', "}", "BO_"]
+
+
+@pytest.mark.parametrize("name", ["toyota_new_mc_pt_generated.dbc", "hyundai_can.dbc"])
+def test_damaged_real_dbc_loads_or_gives_one_line_dbc_error(dbc_dir: Path, tmp_path: Path, name: str) -> None:
+    lines = (dbc_dir / name).read_text(encoding="utf-8", errors="replace").splitlines()
+    needed = NEEDED[name]
+    outcomes: Counter[str] = Counter()
+    for seed in range(120):
+        rng = random.Random(seed)
+        damaged = list(lines)
+        for _ in range(rng.randint(1, 4)):
+            i = rng.randrange(len(damaged))
+            cut = damaged[rng.randrange(len(damaged))][: rng.randint(0, 30)]  # a line cut short
+            junk = rng.choice(_JUNK) if rng.random() < 0.7 else cut
+            if rng.random() < 0.5:
+                damaged.insert(i, junk)
+            else:
+                damaged[i] = junk
+        path = tmp_path / name
+        path.write_text("\n".join(damaged), encoding="utf-8")
+        try:
+            db = dbc.load_file(path, needed)
+        except DbcError as exc:
+            assert "\n" not in str(exc) and str(path) in str(exc)
+            outcomes["error"] += 1
+        else:
+            outcomes["loaded"] += 1 if {m.name for m in db.messages} >= set(needed) else 0
+    assert outcomes["loaded"] > 60  # most damage is elsewhere in the file: the configured blocks still load
