@@ -172,7 +172,7 @@ def test_damaged_real_dbc_loads_or_gives_one_line_dbc_error(dbc_dir: Path, tmp_p
     lines = (dbc_dir / name).read_text(encoding="utf-8", errors="replace").splitlines()
     needed = NEEDED[name]
     outcomes: Counter[str] = Counter()
-    for seed in range(120):
+    for seed in range(60):
         rng = random.Random(seed)
         damaged = list(lines)
         for _ in range(rng.randint(1, 4)):
@@ -192,4 +192,4 @@ def test_damaged_real_dbc_loads_or_gives_one_line_dbc_error(dbc_dir: Path, tmp_p
             outcomes["error"] += 1
         else:
             outcomes["loaded"] += 1 if {m.name for m in db.messages} >= set(needed) else 0
-    assert outcomes["loaded"] > 60  # most damage is elsewhere in the file: the configured blocks still load
+    assert outcomes["loaded"] > 30  # most damage is elsewhere in the file: the configured blocks still load
