@@ -29,7 +29,10 @@ guest_mounts() {
     export PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
     mount -t proc proc /proc || guest_fail "mount /proc"
     mount -t sysfs sysfs /sys || guest_fail "mount /sys"
-    mount -t devtmpfs devtmpfs /dev 2>/dev/null || mount -t tmpfs -o mode=755 tmpfs /dev || guest_fail "mount /dev"
+    # The kernel mounts devtmpfs on /dev itself (CONFIG_DEVTMPFS_MOUNT): keep it; mount it only if missing.
+    if [ "$(awk '$2 == "/dev" { t = $3 } END { print t }' /proc/mounts)" != devtmpfs ]; then
+        mount -t devtmpfs devtmpfs /dev 2>/dev/null || mount -t tmpfs -o mode=755 tmpfs /dev || guest_fail "mount /dev"
+    fi
     [ -e /dev/null ] || mknod -m 666 /dev/null c 1 3
     [ -e /dev/zero ] || mknod -m 666 /dev/zero c 1 5
     [ -e /dev/urandom ] || mknod -m 666 /dev/urandom c 1 9
