@@ -286,7 +286,7 @@ def test_empty_candump_is_no_frames(tmp_path: Path) -> None:
 def test_reading_is_lazy_and_constant_memory(tmp_path: Path) -> None:
     path = tmp_path / "big.log"
     with path.open("w") as fh:
-        for i in range(100_000):
+        for i in range(30_000):
             fh.write(f"({i * 0.001:.6f}) can0 220#{i & 0xFF:02X}00000000000000\n")
     stats = ReadStats()
     tracemalloc.start()
@@ -297,8 +297,8 @@ def test_reading_is_lazy_and_constant_memory(tmp_path: Path) -> None:
         _current, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert count == 100_000 and stats.frames == 100_000
-    assert peak < 2_000_000  # bytes: a few frames and a line buffer, not the 4 MB file
+    assert count == 30_000 and stats.frames == 30_000
+    assert peak < 200_000  # bytes: a few frames and a line buffer, not the 1.1 MB file
 
 
 # --- property: damaged text logs never raise anything but LogError; every line is a frame or counted -------
