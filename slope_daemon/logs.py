@@ -10,9 +10,10 @@ are yielded one at a time.
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -35,8 +36,8 @@ class ReadStats:
     def summary(self) -> str:
         parts = [f"{self.frames} frames"]
         if self.skipped_lines:
-            parts.append(f"{self.skipped_lines} unreadable lines skipped "
-                         f"(first at line {self.first_bad_line})")
+            first = f" (first at line {self.first_bad_line})" if self.first_bad_line is not None else ""
+            parts.append(f"{self.skipped_lines} unreadable lines skipped{first}")
         if self.error:
             parts.append(f"read stopped early: {self.error}")
         return ", ".join(parts)
@@ -143,6 +144,30 @@ def read_log(path: Path, stats: ReadStats, channel: str | None = None) -> Iterat
             yield msg
 
 
+class _TolerantAscReader(can.ASCReader):
+    """python-can's ASC reader, but a damaged frame line is skipped and counted instead of ending the read
+    (its ``__iter__`` already skips a ``None`` from the frame parsers)."""
+
+    def __init__(self, file: str, stats: ReadStats) -> None:
+        super().__init__(file)
+        self._stats = stats
+
+    def _skip(self, parse: Callable[..., can.Message | None], *args: Any) -> can.Message | None:
+        try:
+            return parse(*args)
+        except (ValueError, IndexError, KeyError, TypeError):  # what int()/split()/Message() raise on junk
+            self._stats.skipped_lines += 1
+            return None
+
+    def _process_classic_can_frame(  # type: ignore[override]
+            self, line: str, msg_kwargs: dict[str, Any]) -> can.Message | None:
+        return self._skip(super()._process_classic_can_frame, line, msg_kwargs)
+
+    def _process_fd_can_frame(  # type: ignore[override]
+            self, line: str, msg_kwargs: dict[str, Any]) -> can.Message | None:
+        return self._skip(super()._process_fd_can_frame, line, msg_kwargs)
+
+
 _MAGIC = {".blf": b"LOGG", ".mf4": b"MDF "}  # binary formats: refuse a wrong file before python-can opens it
 _HEADER_BYTES = {".blf": 144, ".mf4": 64}  # python-can leaks the file handle when the header is cut short
 
@@ -159,7 +184,7 @@ def _read_python_can(path: Path, stats: ReadStats, channel: str | None) -> Itera
             raise LogError(f"{path}: truncated {suffix[1:].upper()} file ({len(head)} bytes, "
                            f"the header alone is {_HEADER_BYTES[suffix]})")
     try:
-        reader = can.LogReader(str(path))
+        reader = _TolerantAscReader(str(path), stats) if suffix == ".asc" else can.LogReader(str(path))
     except (ValueError, NotImplementedError) as exc:
         raise LogError(f"{path}: not a CAN log format this tool reads ({exc})") from exc
     except Exception as exc:
