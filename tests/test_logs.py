@@ -174,7 +174,7 @@ def test_python_can_formats(tmp_path: Path, ext: str) -> None:
     assert len(_read(path, "1")[0]) == 20  # python-can's own channel number works too
 
 
-def test_damaged_asc_stops_early_with_one_line_reason(tmp_path: Path) -> None:
+def test_damaged_asc_lines_are_skipped_and_counted(tmp_path: Path) -> None:
     path = tmp_path / "drive.asc"
     with can.Logger(str(path)) as writer:
         for m in _sample_messages()[:20]:
@@ -182,10 +182,14 @@ def test_damaged_asc_stops_early_with_one_line_reason(tmp_path: Path) -> None:
     lines = path.read_text().splitlines()
     first_frame = next(i for i, ln in enumerate(lines) if " Rx " in ln)
     lines.insert(first_frame + 5, " 0.055000 1  XYZ             Rx   d 8 zz 01 02 03 04 05 06 07")
-    path.write_text("\n".join(lines) + "\n")
+    lines.insert(first_frame + 9, " 0.085000 1  220             Rx   d 8 01 0G 03 04 05 06 07 08")
+    lines.insert(first_frame + 12, " 0.095000 1  220             Rx   d")
+    lines.insert(first_frame + 14, "some logger comment")  # python-can skips what is not a frame line
+    path.write_text("\n".join(lines) + "\n" + lines[first_frame + 15][:18])  # a truncated last line
     msgs, stats = _read(path)
-    assert len(msgs) == 5  # the frames before the damage
-    assert stats.error is not None and "\n" not in stats.summary() and "read stopped early" in stats.summary()
+    assert [bytes(m.data) for m in msgs] == [bytes(m.data) for m in _sample_messages()[:20]]
+    assert stats.error is None and stats.skipped_lines >= 3
+    assert stats.summary() == f"20 frames, {stats.skipped_lines} unreadable lines skipped"
 
 
 @pytest.mark.parametrize("keep", [0, 10, 100, 143])
