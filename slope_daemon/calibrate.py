@@ -25,6 +25,18 @@ speed gives ``u``), which leaves the linear model exact. Samples near the wheel-
 the offset. Refusals (:class:`CalibrationError`): too short, too little excitation (accelerations not
 spanning +-1 m/s^2), or not flat (the residual's slow part, a 4 s average, is larger than a flat road and
 the noise explain: a slope signal).
+
+There and back. A drive out and back over the same road, turning (with a stop) at half the distance, sees
+each slope once as ``+slope`` and once as ``-slope``, while offset and pitch keep their sign: when the flat
+fit is refused as not flat and the drive has a stop at half its distance, the road's slope profile (every
+25 m of position) is fitted as well (:func:`with_road`), and the calibration is accepted if the residual
+is then flat.
+
+The speed scale and the pitch gain cannot be told apart without a distance reference (both scale the
+accelerometer's response to dv/dt; only the pitch mode's lag differs, by a few ms, which the speed signal's
+own lag and the ECU clocks' drift swamp): the speed scale stays the configured one and the fitted gain is
+the effective one, ``(c (1 + g K) / c_cfg - 1) / g``. The pitch mode's frequency and damping are weakly
+determined (the residual changes by 0.1 % over 1.2-2 Hz); the speed lag is fitted and reported.
 """
 
 from __future__ import annotations
@@ -66,6 +78,9 @@ DAMP_RANGE = (0.05, 0.95)
 DELAY_RANGE_S = (-0.05, 0.15)
 HP_CORNER_HZ = 0.5  # velocity-domain whitening: below this the integrated accelerometer noise dominates
 HP_SETTLE_S = 6.0
+ROAD_KNOT_M = 25.0  # there-and-back: the road profile's resolution, m
+TURN_MARGIN_M = 30.0  # ... and the part around the turn left out, m
+MIN_KNOT_SAMPLES = 50  # a road knot needs this many fitted samples near it
 
 
 @dataclass(frozen=True)
@@ -190,6 +205,10 @@ class FitData:
     u: FloatArray
     use: NDArray[np.bool_]  # samples in the fit
     still: NDArray[np.bool_]  # ... of which standstill
+    dist: FloatArray  # distance travelled (reported speed integrated), m
+    road: FloatArray | None = None  # there-and-back: road columns (integrated, high-passed; fitted rows)
+    road_q: FloatArray | None = None  # ... their orthonormal basis (projected out of every solve)
+    road_acc: FloatArray | None = None  # ... and in the acceleration domain (sign * hat basis, all rows)
 
 
 def prepare(samples: Samples) -> FitData:
@@ -222,7 +241,33 @@ def prepare(samples: Samples) -> FitData:
         first = int(np.argmax(seg == k))
         settled[first: first + round(HP_SETTLE_S / GRID_DT_S)] = False
     hp = functools.partial(highpass, seg=seg, corner_hz=HP_CORNER_HZ, dt_s=GRID_DT_S)
-    return FitData(t, hp(v), hp(Y), seg, hp(t - t0), y, u, ok & settled & (moving | still), ok & still)
+    dist = np.cumsum(np.maximum(v, 0.0)) * GRID_DT_S
+    return FitData(t, hp(v), hp(Y), seg, hp(t - t0), y, u, ok & settled & (moving | still), ok & still, dist)
+
+
+def with_road(data: FitData) -> FitData:
+    """Add the road of a there-and-back drive as unknowns: the slope at position ``p`` (from the start, hat
+    functions every :data:`ROAD_KNOT_M`) is seen as ``+slope(p)`` going out and ``-slope(p)`` coming back,
+    the turn being half the distance; the turn itself (+-:data:`TURN_MARGIN_M`) is left out."""
+    half = 0.5 * float(data.dist[-1])
+    out = data.dist <= half
+    pos = np.where(out, data.dist, 2.0 * half - data.dist)
+    knots = np.linspace(0.0, half, max(2, round(half / ROAD_KNOT_M) + 1))
+    step = knots[1] - knots[0]
+    hats = np.clip(1.0 - np.abs(pos[:, None] - knots[None, :]) / step, 0.0, None)
+    acc = hats * np.where(out, 1.0, -1.0)[:, None]
+    use = data.use & (np.abs(data.dist - half) > TURN_MARGIN_M)
+    acc = acc[:, np.sum(hats[use] > 0.5, axis=0) >= MIN_KNOT_SAMPLES]  # knots the fitted samples pin
+    cols = np.column_stack([highpass(np.cumsum(acc[:, j]) * GRID_DT_S, data.seg, HP_CORNER_HZ, GRID_DT_S)
+                            for j in range(acc.shape[1])])[use]
+    q, _ = np.linalg.qr(cols)
+    return dataclasses.replace(data, use=use, road=cols, road_q=q, road_acc=acc)
+
+
+def looks_there_and_back(data: FitData) -> bool:
+    """A stop within :data:`TURN_MARGIN_M` of half the distance (where a there-and-back drive turns)."""
+    near = np.abs(data.dist - 0.5 * float(data.dist[-1])) <= TURN_MARGIN_M
+    return bool(np.any(data.still & near))
 
 
 def _shifted(t: FloatArray, x: FloatArray, d: float) -> FloatArray:
@@ -247,9 +292,25 @@ def _solve(data: FitData, hY: FloatArray, d: float, sign: float, scale: float) -
     else:
         X = np.column_stack((hY[m], data.tr[m]))
         z = scale * z - sign * data.Y[m]
+    if data.road_q is not None:  # the road profile's share projected out: z - Q Q^T z, X - Q Q^T X
+        q = data.road_q
+        z = z - q @ (q.T @ z)
+        X = X - q @ (q.T @ X)
     coef, *_ = np.linalg.lstsq(X, z, rcond=None)
     r = z - X @ coef
     return np.asarray(coef, dtype=np.float64), float(r @ r)
+
+
+def _road_coef(data: FitData, hY: FloatArray, d: float, sign: float, scale: float,
+               coef: FloatArray) -> FloatArray:
+    """The road columns' coefficients given the others (least squares on what the others leave)."""
+    if data.road is None:
+        return np.zeros(0)
+    m = data.use
+    rest = (scale * _shifted(data.t_s, data.v, d)[m] - sign * data.Y[m] - coef[0] * hY[m]
+            - coef[1] * data.tr[m])
+    beta, *_ = np.linalg.lstsq(data.road, rest, rcond=None)
+    return np.asarray(beta, dtype=np.float64)
 
 
 def highpass(x: FloatArray, seg: NDArray[np.int64], corner_hz: float, dt_s: float) -> FloatArray:
@@ -314,6 +375,7 @@ class CalibrationFit:
     still_s: float
     flat_rms_mps2: float  # RMS of the residual's slow part
     problems: tuple[str, ...]  # why the data cannot support it (empty: it can)
+    road_max_deg: float = math.nan  # there-and-back: the steepest fitted road slope (NaN: flat road assumed)
 
     def calibration(self) -> CalibrationConfig:
         return CalibrationConfig(
@@ -341,12 +403,15 @@ class CalibrationFit:
             ("excitation", f"{lo:+.2f} .. {hi:+.2f} m/s^2 (1st..99th percentile)"),
             ("samples", f"{self.samples} ({self.fit_s:.0f} s, of which {self.still_s:.0f} s standing)"),
             ("flatness", f"slow residual {self.flat_rms_mps2:.4f} m/s^2 RMS (limit {FLAT_LIMIT_MPS2})"),
+            ("road", "flat (assumed)" if math.isnan(self.road_max_deg) else
+                     f"there-and-back, cancelled (fitted slopes up to {self.road_max_deg:.2f} deg)"),
         ]
         width = max(len(r[0]) for r in rows)
         return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 
 
-def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None) -> CalibrationFit:
+def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None,
+        there_and_back: bool = False) -> CalibrationFit:
     """Fit the model of the module docstring; ``problems`` says why the data cannot support it, if so.
 
     Velocity domain (no differentiated speed, whose noise would bias the fit): with ``Y = integral a_meas``
@@ -355,16 +420,22 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     ``c v(t+d) - s Y = -kappa s H'Y - b (1 - kappa) t + const``, linear in ``kappa`` and ``b`` (the speed
     scale ``c`` is the configured one; the sign ``s`` comes from the unconstrained fit first). Both sides
     are high-passed alike (:func:`highpass`) so that the integrated accelerometer noise does not dominate.
+    ``there_and_back``: the road's slope profile is fitted too (:func:`with_road`); a slow slope passes the
+    pitch mode unchanged, so its columns enter as ``-g (1 - kappa) slope_j``.
     """
     data = prepare(samples)
+    if there_and_back:
+        data = with_road(data)
     n = int(data.use.sum())
     if n * GRID_DT_S < MIN_FIT_S:
         raise CalibrationError(f"too short: {n * GRID_DT_S:.1f} s of usable driving, need {MIN_FIT_S:.0f} s")
-    (l1, _, _), _ = _solve(data, data.Y, 0.0 if delay_s is None else delay_s, 0.0, 1.0)
+    l1 = _solve(data, data.Y, 0.0 if delay_s is None else delay_s, 0.0, 1.0)[0][0]
     sign = 1.0 if l1 >= 0.0 else -1.0
     c = speed_scale
     fp, zp, d = _search(data, sign, c, delay_s)
-    (l2, l3), _ = _solve(data, _mode_per_segment(data, data.Y, fp, zp), d, sign, c)
+    hY = _mode_per_segment(data, data.Y, fp, zp)
+    coef, _ = _solve(data, hY, d, sign, c)
+    l2, l3 = float(coef[0]), float(coef[1])
     kappa = -sign * l2
     gk = kappa / (1.0 - kappa) if kappa < 1.0 else math.inf
     root = math.sqrt(1.0 + gk) if gk > -1.0 else math.nan
@@ -374,7 +445,13 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     m = data.use
     ud = _shifted(data.t_s, data.u, d)
     pd = _shifted(data.t_s, pitch_mode(data.u, f, z, GRID_DT_S) if f > 0 else data.u, d)
-    resid = np.where(m, data.y - sign * (c * ud + c * gk * pd + offset), 0.0)
+    road = np.zeros_like(data.y)
+    road_deg = math.nan
+    if data.road_acc is not None:
+        slopes = -_road_coef(data, hY, d, sign, c, coef) / (G_MPS2 * (1.0 - kappa))  # rad at each knot
+        road = G_MPS2 * (data.road_acc @ slopes)
+        road_deg = math.degrees(float(np.max(np.abs(slopes))))
+    resid = np.where(m, data.y - sign * (c * ud + c * gk * pd + offset + road), 0.0)
     slow, weight = moving_mean(resid, m, round(FLAT_WINDOW_S / GRID_DT_S))
     judged = m & (weight > 0.5)
     flat_rms = float(np.sqrt(np.mean(slow[judged] ** 2))) if judged.any() else math.inf
@@ -397,7 +474,7 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
         accel_offset_mps2=offset, pitch_gain_rad_per_mps2=gk / G_MPS2, pitch_freq_hz=f, pitch_damping=z,
         accel_sign=sign, speed_scale=c, speed_delay_s=d, residual_rms_mps2=math.sqrt(rss / max(n, 1)), r2=r2,
         excitation_mps2=(lo, hi), samples=n, fit_s=n * GRID_DT_S, still_s=float(data.still.sum()) * GRID_DT_S,
-        flat_rms_mps2=flat_rms, problems=tuple(problems))
+        flat_rms_mps2=flat_rms, problems=tuple(problems), road_max_deg=road_deg)
 
 
 # -- the command -------------------------------------------------------------------------------------------
@@ -452,6 +529,10 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
         where = f" on channel {channel!r}" if channel else ""
         raise CalibrationError(f"{log_path}: no readable CAN frames{where}")
     result = fit(samples, speed_scale=cfg.calibration.speed_scale)
+    if any(p.startswith("not flat") for p in result.problems) and looks_there_and_back(prepare(samples)):
+        back = fit(samples, speed_scale=cfg.calibration.speed_scale, there_and_back=True)
+        if not back.problems:
+            result = back
     report = f"calibrate: {log_path}\n{result.format()}"
     if result.problems:
         raise CalibrationError(f"{log_path}: cannot calibrate: {'; '.join(result.problems)}")

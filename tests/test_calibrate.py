@@ -26,7 +26,10 @@ from slope_daemon.calibrate import (
 )
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.errors import CalibrationError
-from slope_daemon.sim import draw_car, messages, simulate, write_candump
+from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump
+from slope_daemon.sim import road as rd
+from slope_daemon.sim import vehicle as vh
+from slope_daemon.sim.scenarios import Plan
 from slope_daemon.units import G_MPS2
 
 
@@ -154,3 +157,51 @@ def test_sim_calibrator_is_the_fit_of_the_seeds_flat_drive() -> None:
     cal = sim_calibrator(4)
     assert cal.accel_offset_mps2 == pytest.approx(draw_car(4).accel_offset_mps2, abs=0.004)
     assert cal.speed_scale == 1.0 and cal.accel_sign == 1.0
+
+
+def _there_and_back(rng: np.random.Generator) -> Plan:
+    """Out over a 2-degree rolling road with accelerations and brakings, stop, back over it (reversed)."""
+    pts: list[tuple[float, float]] = [(0.0, 0.0), (5.0, 0.0)]
+    legs = ((50, 2.5, 5), (0, 3.0, 4), (30, 1.5, 3), (60, 2.0, 6), (20, 2.0, 3), (0, 4.0, 5))
+    for v_kmh, rate, hold in legs:
+        t, v = pts[-1]
+        t += abs(v_kmh - v) / 3.6 / rate
+        pts += [(t, v_kmh), (t + hold, v_kmh)]
+    out = vh.knots(pts)
+    d = vh.from_speed(np.concatenate((out, out[::-1][1:])))
+    total = float(d.dist_m[-1])
+    s = np.linspace(0.0, total, 2001)
+    p = np.where(s <= total / 2, s, total - s)
+    r = (math.radians(2.0) * np.sin(2 * np.pi * p / 350.0) * np.clip(p / 50.0, 0, 1)
+         * np.clip((total / 2 - p) / 50.0, 0, 1))
+    return Plan(d, rd.grade_table(s, np.tan(np.where(s <= total / 2, r, -r))))
+
+
+@pytest.fixture()
+def there_and_back(monkeypatch: pytest.MonkeyPatch) -> str:
+    monkeypatch.setitem(scenarios.SCENARIOS, "there-and-back",
+                        scenarios.Scenario("there-and-back", "test only", _there_and_back))
+    return "there-and-back"
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_there_and_back_over_a_hilly_road_cancels_the_road(tmp_path: Path, there_and_back: str,
+                                                          seed: int) -> None:
+    sim = simulate(there_and_back, seed)
+    samples = decode_frames(load_config(), messages(sim.frames))
+    assert any(p.startswith("not flat") for p in fit(samples).problems)  # as a flat drive: refused
+    log = tmp_path / "tab.log"
+    write_candump(sim.frames, log, "can0")
+    report = run_calibrate(load_config(), log, tmp_path / "cal.toml", None)
+    assert "there-and-back, cancelled" in report
+    cal = load_config(tmp_path / "cal.toml").calibration
+    assert cal.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)
+    assert math.degrees(cal.pitch_gain_rad_per_mps2) == pytest.approx(
+        math.degrees(effective_gain(seed)), abs=0.04)
+    result = fit(samples, there_and_back=True)
+    assert result.road_max_deg == pytest.approx(2.0, abs=0.3)
+
+
+def test_one_way_hilly_drive_fails_the_there_and_back_model_too() -> None:
+    samples = decode_frames(load_config(), messages(simulate("urban-bumps", 2).frames))
+    assert any(p.startswith("not flat") for p in fit(samples, there_and_back=True).problems)
