@@ -1,11 +1,12 @@
 """Latency benchmark (not a test): accel input frame kernel timestamp -> the ROAD_SLOPE frame it caused.
 
-    python tests/vcan/bench_latency.py [--seconds 35]
+    .venv/bin/python tests/vcan/bench_latency.py [--seconds 35]
 
-Runs natively where vcan0 exists, otherwise boots the user-mode Linux guest (tests/vcan/uml.py) and runs
-itself there. Uses the venv's installed `slope-daemon` (run tests/run once first). Prints p50/p99/p99.9 and
-the environment. Each accel frame (100 Hz) advances the estimator and triggers one output frame; its latency
-is the output's kernel timestamp minus the input's, both from one `candump -L any` capture.
+Use the venv's python (tests/run installs the package there): the `slope-daemon` next to that interpreter
+is measured. Runs natively where vcan0 exists, otherwise boots the user-mode Linux guest (tests/vcan/uml.py)
+and runs itself there. Prints p50/p99/p99.9 and the environment. Each accel frame (100 Hz) advances the
+estimator and triggers one output frame; its latency is the output's kernel timestamp minus the input's,
+both from one `candump -L any` capture.
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=35.0)
     a = p.parse_args()
     sys.path.insert(0, str(HERE))
+    # this interpreter's venv first, so `slope-daemon` is the one installed next to it
+    os.environ["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
     if Path("/sys/class/net/vcan0").exists():
         return measure(a.seconds)
     import uml
