@@ -61,7 +61,7 @@ R_ZUPT = 0.01**2  # standstill pseudo-measurements v = 0, a = 0
 R_ACCEL_FLOOR = 0.01**2  # accelerometer noise variance floor, m^2/s^4
 GATE = 16.0  # chi-square gate, 1 dof
 GAP_S = 1.0  # a hole longer than this splits the log into separate intervals
-SIGMA_FLOOR_RAD = math.radians(0.05)
+SIGMA_FLOOR_RAD = math.radians(0.1)  # model error (pitch, dropout) not in P, added in quadrature
 
 
 @dataclass(frozen=True)
