@@ -11,15 +11,17 @@ time constant of 4 samples (40 ms, corner ~4 Hz at 100 Hz): it takes the vibrati
 without adding delay comparable to the filter's own. No calibration is applied: it is the paper's algorithm.
 The paper's state starts at ``[v0, a0, 0]`` with ``P = I``; it reports INIT until the variance window is full.
 
-``default`` (:class:`DefaultEstimator`): a 3-state filter ``x = [v, a, s]`` (speed m/s, vehicle acceleration
-dv/dt m/s^2, ``s = sin(slope)``) on the samples' own timestamps. Every sample predicts the state to its own
+``default`` (:class:`DefaultEstimator`): a 4-state filter ``x = [v, a, s, c]`` (speed m/s, vehicle
+acceleration dv/dt m/s^2, ``s = sin(slope)``, its rate ``c = ds/dt`` 1/s) on the samples' own timestamps. Every sample predicts the state to its own
 time (``dt`` from the timestamps, clamped) and updates with what arrived:
 
 * speed ``z_v = v`` (times the calibrated tyre scale); accelerometer ``z_a = a + g*s`` after removing the
   calibrated offset and the body pitch of the calibrated suspension model (``g*cos(i)*theta``);
 * process noise in physical units: white jerk ``q_jerk`` (m^2/s^5) integrated over ``dt`` (the discrete
-  constant-acceleration ``Q``), and a slope random walk *per metre travelled* (``q_slope_per_m * |v| * dt``):
-  the road cannot change under a car that stands still, which makes standstill averaging automatic;
+  constant-acceleration ``Q``); the road's slope as a function of *distance* with white curvature
+  (``q_curv``, 1/m^3, so ``|v|^3`` in time: the slope-rate state lets rolling hills be followed with a long
+  averaging time, which the vibration needs) plus a small random walk per metre (``q_slope_per_m * |v|``).
+  The road cannot change under a car that stands still, which makes standstill averaging automatic;
 * the accelerometer noise variance (sensor + vibration, growing with speed) is measured on line from the
   sample-to-sample differences (:class:`.adaptive.VibrationNoise`);
 * a CUSUM on the normalised speed innovations (:class:`.adaptive.ManeuverDetector`) detects a grade change
@@ -97,8 +99,8 @@ class PaperEstimator(Estimator):
         self.adaptive = adaptive
         self.T_s = cfg.period_s
         self.window = cfg.window
-        self.q_scale = float(getattr(cfg, "fixed_q_scale", 1.0))  # paper-fixed Q = q_scale * I
-        self.r_scale = float(getattr(cfg, "fixed_r_scale", R3_GAIN))  # paper-fixed R = r_scale * R1
+        self.q_scale = float(cfg.fixed_q_scale)  # paper-fixed Q = q_scale * I
+        self.r_scale = float(cfg.fixed_r_scale)  # paper-fixed R = r_scale * R1
         self.kf = KalmanFilter(3, 2)
         self.kf.F[:] = paper_F(self.T_s, G_MPS2)  # A of eq. 4
         self.kf.H[:] = paper_H()  # H of eq. 4
@@ -178,7 +180,9 @@ class DefaultEstimator(Estimator):
 
     profile = "default"
     q_jerk = 4.0  # white jerk spectral density, (m/s^3)^2 * s = m^2/s^5
-    q_slope_per_m = 1e-6  # slope (sine) random-walk density per metre travelled, 1/m
+    q_slope_per_m = 1e-7  # slope (sine) random-walk density per metre travelled, 1/m
+    q_curv = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3
+    init_rate_var = 1e-6  # initial slope-rate variance, 1/s^2
     q_slope_floor = 1e-9  # ... and per second at standstill, 1/s
     r_speed = 0.012**2  # speed noise variance (sensor noise 0.01 m/s + 0.01 km/h quantisation), m^2/s^2
     r_accel0 = 0.03**2  # initial white-equivalent accelerometer noise variance, m^2/s^4 (then measured)
@@ -195,6 +199,7 @@ class DefaultEstimator(Estimator):
     quiet_var = 0.05**2  # accelerometer variance over the quiet window that allows standstill, m^2/s^4
     dropout_mps = 2.0 / 3.6  # wheel-speed sensors read 0 below this, m/s
     cusum_drift = 0.5  # manoeuvre detector on the normalised speed innovations: drift ...
+    cusum_drift_per_mps = 0.015  # ... growing above 10 m/s (vertical curves get longer with design speed)
     cusum_threshold = 6.0  # ... and threshold
     step_var = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
     step_speed_gain = 0.3  # ... and the speed variance added, times the squared speed innovation
@@ -207,15 +212,15 @@ class DefaultEstimator(Estimator):
 
     def __init__(self, cfg: FilterConfig, cal: CalibrationConfig) -> None:
         self.offset = float(cal.accel_offset_mps2)
-        offset_sigma = float(getattr(cal, "accel_offset_sigma_mps2", 0.0)) / G_MPS2  # as a slope sine
+        offset_sigma = float(cal.accel_offset_sigma_mps2) / G_MPS2  # as a slope sine
         self.sigma_sys2 = self.sigma_floor_rad**2 + offset_sigma * offset_sigma
-        self.accel_sign = float(getattr(cal, "accel_sign", 1.0))
-        self.speed_scale = float(getattr(cal, "speed_scale", 1.0))
+        self.accel_sign = float(cal.accel_sign)
+        self.speed_scale = float(cal.speed_scale)
         self.pitch = PitchModel(cal.pitch_gain_rad_per_mps2, cal.pitch_freq_hz, cal.pitch_damping)
-        delay = float(getattr(cfg, "speed_delay_s", 0.0))
-        self.kf = KalmanFilter(3, 2)
-        self.h_v = np.array([1.0, -delay, 0.0])  # z_v = v(t - delay) ~ v - delay * a
-        self.h_a = np.array([0.0, 1.0, G_MPS2])  # z_a = a + g * s
+        delay = float(cfg.speed_delay_s)
+        self.kf = KalmanFilter(4, 2)
+        self.h_v = np.array([1.0, -delay, 0.0, 0.0])  # z_v = v(t - delay) ~ v - delay * a
+        self.h_a = np.array([0.0, 1.0, G_MPS2, 0.0])  # z_a = a + g * s
         self.noise_a = VibrationNoise(self.r_accel0, self.vib_beta, self.vib_scale, self.r_accel_floor)
         self.quiet = RollingVariance(50)
         self.cusum = ManeuverDetector(self.cusum_drift, self.cusum_threshold)
@@ -224,9 +229,9 @@ class DefaultEstimator(Estimator):
     def reset(self) -> None:
         kf = self.kf
         kf.x[:] = 0.0
-        kf.P[:] = np.diag([1.0, 2.0**2, 0.2**2])
+        kf.P[:] = np.diag([1.0, 2.0**2, 0.2**2, self.init_rate_var])
         kf.Q[:] = 0.0
-        kf.F[:] = np.eye(3)
+        kf.F[:] = np.eye(4)
         self.pitch.reset()
         self.noise_a.reset()
         self.quiet.reset()
@@ -267,7 +272,8 @@ class DefaultEstimator(Estimator):
             self.t = self.t_start = t
             return True
         v = kf.x.item(0)
-        q_s = self.q_slope_per_m * (v if v > 0.0 else -v) + self.q_slope_floor
+        av = v if v > 0.0 else -v
+        q_s = self.q_slope_per_m * av + self.q_slope_floor
         if t < self.t_boost:  # a grade change is under way: let the slope follow it
             q_s *= self.boost_q
         qj = self.q_jerk
@@ -278,7 +284,11 @@ class DefaultEstimator(Estimator):
         Q[0, 0] = qj * dt2 * dt / 3.0  # Q = qj [[dt^3/3, dt^2/2], [dt^2/2, dt]] (white jerk) ...
         Q[0, 1] = Q[1, 0] = qj * dt2 / 2.0
         Q[1, 1] = qj * dt
-        Q[2, 2] = q_s * dt  # ... + slope random walk q_s dt
+        F[2, 3] = dt  # s(k) = s(k-1) + c(k-1) dt
+        qc = self.q_curv * av * av * av  # slope-rate noise: white slope curvature per metre, ~ |v|^3 in time
+        Q[2, 2] = q_s * dt + qc * dt2 * dt / 3.0  # ... + slope random walk q_s dt + integrated rate noise
+        Q[2, 3] = Q[3, 2] = qc * dt2 / 2.0
+        Q[3, 3] = qc * dt
         kf.predict()  # x = F x, P = F P F^T + Q
         self.pitch.step(dt, kf.x.item(1))
         self.t = t
@@ -315,6 +325,7 @@ class DefaultEstimator(Estimator):
                 kf.x[0] = v
                 kf.P[0, 0] = self.r_speed
             elif kf.update_row(self.h_v, v, self.r_speed, 0, self.gate * 4.0):
+                self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * max(v - 10.0, 0.0)
                 if self.cusum.push(kf.y.item(0) / math.sqrt(kf.S.item(0))):
                     # innovations biased: the grade changed. Let the slope move, and let the speed error that
                     # piled up go into the speed (not into an overshoot of the slope)
@@ -368,7 +379,7 @@ class DefaultEstimator(Estimator):
                 kf.P[1, 1] += kf.y.item(1) ** 2
                 kf.update_row(self.h_a, z, r, 1)
                 self.rejects = 0
-        if not (abs(x.item(2)) < 0.9 and abs(x.item(0)) < 1e3 and math.isfinite(kf.P.item(8))):
+        if not (abs(x.item(2)) < 0.9 and abs(x.item(0)) < 1e3 and math.isfinite(kf.P.item(10))):
             self.reset()  # numerically lost (cannot happen with plausible inputs): start again
         return True
 
@@ -378,7 +389,8 @@ class DefaultEstimator(Estimator):
         kf.x[1] = 0.0
         kf.x[2] = finite_or(z / G_MPS2, 0.0, 0.5)
         P = kf.P
-        P[0, 1] = P[1, 0] = P[0, 2] = P[2, 0] = 0.0
+        P[0, 1] = P[1, 0] = P[0, 2] = P[2, 0] = P[1, 3] = P[3, 1] = P[2, 3] = P[3, 2] = 0.0
+        kf.x[3] = 0.0
         P[1, 1] = sa2
         P[2, 2] = sa2 / G_MPS2**2 + 1e-6
         P[1, 2] = P[2, 1] = -sa2 / G_MPS2
@@ -389,7 +401,7 @@ class DefaultEstimator(Estimator):
         kf = self.kf
         s = finite_or(kf.x.item(2), 0.0, 0.7)
         slope = math.asin(s)
-        p_ss = kf.P.item(8)
+        p_ss = kf.P.item(10)
         var = p_ss / (1.0 - s * s) if p_ss == p_ss and p_ss > 0.0 else SIGMA_LIMIT_RAD**2
         lag = self.lag_s * self.s_rate  # while the grade changes the estimate lags: say so
         var += lag * lag
