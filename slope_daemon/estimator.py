@@ -12,8 +12,9 @@ without adding delay comparable to the filter's own. No calibration is applied: 
 The paper's state starts at ``[v0, a0, 0]`` with ``P = I``; it reports INIT until the variance window is full.
 
 ``default`` (:class:`DefaultEstimator`): a 4-state filter ``x = [v, a, s, c]`` (speed m/s, vehicle
-acceleration dv/dt m/s^2, ``s = sin(slope)``, its rate ``c = ds/dt`` 1/s) on the samples' own timestamps. Every sample predicts the state to its own
-time (``dt`` from the timestamps, clamped) and updates with what arrived:
+acceleration dv/dt m/s^2, ``s = sin(slope)``, its rate ``c = ds/dt`` 1/s) on the samples' own timestamps.
+Every sample predicts the state to its own time (``dt`` from the timestamps, clamped) and updates with what
+arrived:
 
 * speed ``z_v = v`` (times the calibrated tyre scale); accelerometer ``z_a = a + g*s`` after removing the
   calibrated offset and the body pitch of the calibrated suspension model (``g*cos(i)*theta``);
