@@ -72,6 +72,7 @@ class Pipeline:
         self.fault: str | None = None
         self._t_start = math.nan  # first time seen, for "never arrived" timeouts
         self._t_last = -math.inf  # latest frame time seen
+        self._t_present = -math.inf  # latest present time known in the current base (frames, timer, now_s)
         self._gravity_mps2 = 0.0  # gravity component of the last estimate, for the stuck-speed check
 
     @property
@@ -86,18 +87,27 @@ class Pipeline:
     def set_fault(self, reason: str | None) -> None:
         self.fault = reason
 
-    def _see_time(self, t: float) -> None:
-        """Track the frames' clock; a step back (NTP, SocketCAN stamps are wall-clock) rebases the ages."""
+    def _see_time(self, t: float, now_s: float | None) -> None:
+        """Track the frames' clock; a step back (NTP, SocketCAN stamps are wall-clock) rebases the ages.
+
+        Before the first frame the timer slots' clock is the reference (a grid started in another base
+        would never be due). The ages carry over from the latest present known in the old base (the last
+        frame, timer slot or ``now_s``): a silence before the step still counts, so a stale input cannot
+        look fresh after it."""
         if math.isnan(self._t_start):
             self._t_start = t
-        if t < self._t_last - BACKWARD_JUMP_S:  # clock went back: keep ages, shift references
-            delta = t - self._t_last
+        ref = self._t_last if self._t_last != -math.inf else self._t_present
+        if t < ref - BACKWARD_JUMP_S:  # clock went back: keep ages, shift references
+            present = max(ref, self._t_present, -math.inf if now_s is None else now_s)
+            delta = t - present
             self.speed.rebase(delta)
             self.accel.rebase(delta)
             self.schedule.rebase(delta)
             self._t_start += delta
+            self._t_present = t
             self.stats.time_jumps += 1
-        if t > self._t_last or t < self._t_last - BACKWARD_JUMP_S:
+            self._t_last = t
+        elif t > self._t_last:
             self._t_last = t
 
     def on_message(self, msg: Any, now_s: float | None = None) -> Estimate | None:
@@ -117,10 +127,10 @@ class Pipeline:
         if not math.isfinite(t):
             decoder.drops["bad timestamp"] += 1
             return None
-        if t > self._t_last and self._t_start == self._t_start:  # the usual case: time moves on
+        if t > self._t_last > -math.inf:  # the usual case: time moves on
             self._t_last = t
         else:
-            self._see_time(t)
+            self._see_time(t, now_s)
         data = msg.data
         estimator = self.estimator
         if not decoder.check_frame(key, data, msg.is_remote_frame, msg.is_fd):
@@ -171,8 +181,12 @@ class Pipeline:
     def on_timer(self, t_s: float) -> Estimate | None:
         """Serve the timer slot at ``t_s``. Only frames move the time base (see ``_see_time``): the caller's
         clock may lag a step of the frame clock for a moment without it counting as a jump."""
+        if not math.isfinite(t_s):
+            return None  # a broken caller clock must not move the grid to +-inf
         if math.isnan(self._t_start):
             self._t_start = t_s
+        if t_s > self._t_present:
+            self._t_present = t_s
         if not self.schedule.on_timer(t_s):
             return None
         return self._publish(t_s)
