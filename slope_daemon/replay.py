@@ -39,29 +39,34 @@ class ReplayResult:
 def estimates(pipeline: Pipeline, frames: Iterator[object]) -> Iterator[Estimate]:
     """Run ``frames`` (python-can Messages in time order) through ``pipeline``, yielding what it publishes."""
     last_t = -math.inf
+    next_deadline, on_timer, on_message = pipeline.next_deadline, pipeline.on_timer, pipeline.on_message
+    gridded = False  # the first timer slot was served (the deadline never goes back to -inf after it)
+    isfinite = math.isfinite
     for msg in frames:
         t = msg.timestamp  # type: ignore[attr-defined]
-        if math.isfinite(last_t) and t > last_t:
+        if t > last_t and isfinite(last_t):
             silent = t - last_t > MAX_SILENT_ROWS_S
             stop = last_t + MAX_SILENT_ROWS_S if silent else t
-            while (deadline := pipeline.next_deadline()) < stop:
-                est = pipeline.on_timer(deadline)
+            while (deadline := next_deadline()) < stop:
+                est = on_timer(deadline)
                 if est is None:
                     break
                 yield est
             if silent:  # skip the rest of the silence: one row as the traffic resumes
-                est = pipeline.on_timer(t)
+                est = on_timer(t)
                 if est is not None:
                     yield est
-        est = pipeline.on_message(msg)
+        est = on_message(msg)
         if est is not None:
             yield est
-        if math.isfinite(t):
-            last_t = max(last_t, t) if t >= last_t - 0.2 else t
-        if pipeline.next_deadline() == -math.inf and math.isfinite(t):
-            first = pipeline.on_timer(t)  # the first timer slot starts the grid
-            if first is not None:
-                yield first
+        if isfinite(t):
+            last_t = (t if t > last_t else last_t) if t >= last_t - 0.2 else t
+            if not gridded:
+                if next_deadline() == -math.inf:
+                    first = on_timer(t)  # the first timer slot starts the grid
+                    if first is not None:
+                        yield first
+                gridded = next_deadline() != -math.inf
 
 
 def run_replay(cfg: Config, log_path: Path, out: TextIO, channel: str | None = None,
