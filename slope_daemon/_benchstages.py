@@ -40,6 +40,8 @@ class LoopResult:
     speed: Timing
     sent: int
     gc_per_1000: float  # garbage collections (any generation) per 1000 frames during the loop
+    gc_pause_max_us: float  # longest collection during the loop (0 when none)
+    gc_full: int  # generation-2 collections during the loop
 
 
 def input_frames(n: int, seed: int = 1) -> list[can.Message]:
@@ -198,23 +200,24 @@ def _channel(tag: str) -> str:
 
 
 def _loop(msgs: Sequence[can.Message], per_frame: Callable[[can.BusABC], bool], filters: list[dict[str, Any]],
-          gc: str) -> LoopResult:
+          gc: str, clock: Callable[[], int] = clock_ns) -> LoopResult:
+    """Feed ``msgs`` one by one and time ``per_frame`` (``clock``: wall by default, or thread CPU time)."""
     ch = _channel("loop")
     feeder = can.Bus(interface="virtual", channel=ch, preserve_timestamps=True)
     rx = can.Bus(interface="virtual", channel=ch, can_filters=filters)
-    overhead = timer_overhead_ns()
+    overhead = timer_overhead_ns(clock)
     acc: list[int] = []
     spd: list[int] = []
     sent = 0
     accel_id = _accel_id()
-    collections = _collections()
+    pauses = GcPauses()
     try:
-        with gc_mode(gc):
+        with gc_mode(gc), pauses:
             for i, m in enumerate(msgs):
                 feeder.send(m)
-                a = clock_ns()
+                a = clock()
                 did_send = per_frame(rx)
-                dt = clock_ns() - a - overhead
+                dt = clock() - a - overhead
                 if i >= WARMUP_FRAMES:
                     sent += did_send
                     (acc if m.arbitration_id == accel_id else spd).append(dt)
@@ -225,11 +228,31 @@ def _loop(msgs: Sequence[can.Message], per_frame: Callable[[can.BusABC], bool], 
         rx.shutdown()
         feeder.shutdown()
     return LoopResult(summarize(acc + spd), summarize(acc), summarize(spd), sent,
-                      1000.0 * (_collections() - collections) / len(msgs))
+                      1000.0 * len(pauses.pauses_ns) / len(msgs),
+                      max(pauses.pauses_ns, default=0) / 1e3, pauses.full)
 
 
-def _collections() -> int:
-    return sum(int(g["collections"]) for g in gc_module.get_stats())
+class GcPauses:
+    """While inside: the duration of every garbage collection (``gc.callbacks``), ns, and the full ones."""
+
+    def __init__(self) -> None:
+        self.pauses_ns: list[int] = []
+        self.full = 0
+        self._t0 = 0
+
+    def _cb(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = clock_ns()
+        else:
+            self.pauses_ns.append(clock_ns() - self._t0)
+            self.full += info["generation"] == 2
+
+    def __enter__(self) -> GcPauses:
+        gc_module.callbacks.append(self._cb)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        gc_module.callbacks.remove(self._cb)
 
 
 def _accel_id() -> int:
@@ -238,7 +261,8 @@ def _accel_id() -> int:
     return int(vehicle.find_message(cfg.accel.message, "accel").frame_id)
 
 
-def ours_loop(msgs: Sequence[can.Message], gc: str, profile: str = "default") -> tuple[LoopResult, Pipeline]:
+def ours_loop(msgs: Sequence[can.Message], gc: str, profile: str = "default",
+              clock: Callable[[], int] = clock_ns) -> tuple[LoopResult, Pipeline]:
     """The real path: recv -> Pipeline.on_message (decode, filter, publish decision) -> Encoder -> send."""
     pipeline = build_pipeline(config(profile))
     enc = Encoder()
@@ -253,10 +277,10 @@ def ours_loop(msgs: Sequence[can.Message], gc: str, profile: str = "default") ->
         bus.send(enc.encode(est), timeout=0.0)
         return True
 
-    return _loop(msgs, per_frame, pipeline.input_filters, gc), pipeline
+    return _loop(msgs, per_frame, pipeline.input_filters, gc, clock), pipeline
 
 
-def floor_loop(msgs: Sequence[can.Message], gc: str) -> LoopResult:
+def floor_loop(msgs: Sequence[can.Message], gc: str, clock: Callable[[], int] = clock_ns) -> LoopResult:
     """The unavoidable: recv, cantools decode of the input frame's signals, send of a pre-encoded frame per
     accelerometer frame (the same filters as ours, so python-can does the same filtering)."""
     cfg = config()
@@ -281,26 +305,26 @@ def floor_loop(msgs: Sequence[can.Message], gc: str) -> LoopResult:
         bus.send(frame, timeout=0.0)
         return True
 
-    return _loop(msgs, per_frame, filters, gc)
+    return _loop(msgs, per_frame, filters, gc, clock)
 
 
-def flood_filter_cost(n: int) -> Timing:
+def flood_filter_cost(n: int, clock: Callable[[], int] = clock_ns) -> Timing:
     """python-can's software filter on the virtual bus: one ``recv`` that rejects one frame of another ID."""
     pipeline = build_pipeline(config())
     ch = _channel("flood")
     feeder = can.Bus(interface="virtual", channel=ch)
     rx = can.Bus(interface="virtual", channel=ch, can_filters=pipeline.input_filters)
     other = can.Message(arbitration_id=0x555, is_extended_id=False, data=bytes(8), check=False)
-    overhead = timer_overhead_ns()
+    overhead = timer_overhead_ns(clock)
     out = []
     try:
         for _ in range(n // 500 + 1):
             for _ in range(500):
                 feeder.send(other)
             for _ in range(500):
-                a = clock_ns()
+                a = clock()
                 got = rx.recv(0.0)
-                out.append(clock_ns() - a - overhead)
+                out.append(clock() - a - overhead)
                 if got is not None:
                     raise RuntimeError("flood frame passed the input filters")
     finally:

@@ -71,19 +71,21 @@ def time_batch_ns(fn: Callable[[], object], n: int) -> float:
     return max(0.0, (total - loop) / n)
 
 
-_OVERHEAD: list[int] = []
+cpu_ns = time.thread_time_ns  # this thread's CPU time: not inflated when another process takes the core
+
+_OVERHEAD: dict[Callable[[], int], int] = {}
 
 
-def timer_overhead_ns() -> int:
-    """Median cost of one ``perf_counter_ns`` pair around nothing (subtracted from single-call timings)."""
-    if not _OVERHEAD:
+def timer_overhead_ns(clock: Callable[[], int] = clock_ns) -> int:
+    """Median cost of one ``clock`` pair around nothing (subtracted from single-call timings)."""
+    if clock not in _OVERHEAD:
         s = []
         for _ in range(20000):
-            a = clock_ns()
-            s.append(clock_ns() - a)
+            a = clock()
+            s.append(clock() - a)
         s.sort()
-        _OVERHEAD.append(s[len(s) // 2])
-    return _OVERHEAD[0]
+        _OVERHEAD[clock] = s[len(s) // 2]
+    return _OVERHEAD[clock]
 
 
 @contextmanager

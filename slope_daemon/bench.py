@@ -24,7 +24,7 @@ import can
 
 from . import _benchstages as st
 from . import _benchsys as sy
-from ._benchutil import Timing
+from ._benchutil import Timing, cpu_ns
 
 RATES_HZ = {"accel": 100.0, "speed": 50.0, "output": 100.0}  # the example vehicle and the output period
 FLOOD_FPS = 2000.0  # frames/s of other IDs on a loaded bus
@@ -37,13 +37,15 @@ TIMING_ROWS = (
     "encode ours", "encode cantools encode",
     "frame floor", "frame ours gc-frozen", "frame ours gc-enabled",
     "frame ours accel", "frame ours speed", "frame floor accel", "frame floor speed",
-    "service bookkeeping", "flood reject",
+    "service bookkeeping", "flood reject", "cpu time ours accel", "cpu time ours speed",
+    "cpu time floor accel", "cpu time floor speed", "cpu time flood reject",
 )
 VALUE_ROWS = (
     "ratio decode ours/cantools", "ratio encode ours/cantools", "ratio frame ours/floor",
     "ratio frame ours/floor mean", "gc collections per 1000 frames enabled",
-    "gc collections per 1000 frames frozen", "p99.9 gc-enabled", "p99.9 gc-frozen",
-    "cpu ours", "cpu floor", "cpu flood virtual", "cpu flood socketcan",
+    "gc collections per 1000 frames frozen", "gc longest pause enabled", "gc longest pause frozen",
+    "p99.9 gc-enabled", "p99.9 gc-frozen",
+    "cpu ours", "cpu ours wall", "cpu floor", "cpu flood virtual", "cpu flood socketcan",
     "rss", "hwm", "startup first frame", "startup in-process", "replay frames/s",
     "replay one hour", "replay LogReader frames/s", "replay read_log frames/s", "replay ours/LogReader",
 )
@@ -182,10 +184,18 @@ def run_bench(quick: bool = False) -> str:
         r.timing("frame ours speed", ours_frozen.speed, "")
         r.timing("frame floor accel", floor.accel, f"{floor.sent} sent")
         r.timing("frame floor speed", floor.speed, "")
+        cpu_ours, _ = st.ours_loop(loop, "frozen", clock=cpu_ns)
+        cpu_floor = st.floor_loop(loop, "frozen", clock=cpu_ns)
+        r.timing("cpu time ours accel", cpu_ours.accel, "thread CPU time (not wall): the CPU figure's input")
+        r.timing("cpu time ours speed", cpu_ours.speed, "")
+        r.timing("cpu time floor accel", cpu_floor.accel, "")
+        r.timing("cpu time floor speed", cpu_floor.speed, "")
         book = st.service_bookkeeping(stage, z.encode_calls)
         r.timing("service bookkeeping", book, "FrameClock + deadline + clock reads per frame (_svcloop)")
         flood = st.flood_filter_cost(z.flood_frames)
         r.timing("flood reject", flood, "virtual bus: recv() rejecting one other-ID frame (software filter)")
+        flood_cpu = st.flood_filter_cost(z.flood_frames, clock=cpu_ns)
+        r.timing("cpu time flood reject", flood_cpu, "the same in thread CPU time")
 
     ratio = _ratio(ours_frozen.all.median_us, floor.all.median_us)
     v["ratio frame ours/floor"] = (ratio, "x (medians)", "<= 1.3", _verdict(ratio <= 1.3))
@@ -193,12 +203,16 @@ def run_bench(quick: bool = False) -> str:
     v["ratio frame ours/floor mean"] = (mean_ratio, "x (means)", "", "")
     v["gc collections per 1000 frames enabled"] = (ours_on.gc_per_1000, "/1000 frames", "", "")
     v["gc collections per 1000 frames frozen"] = (ours_frozen.gc_per_1000, "/1000 frames", "", "")
+    for mode, res in (("enabled", ours_on), ("frozen", ours_frozen)):
+        v[f"gc longest pause {mode}"] = (res.gc_pause_max_us, f"us ({res.gc_full} full collections)", "", "")
     v["p99.9 gc-enabled"] = (ours_on.all.p999_us, "us", "", "")
     v["p99.9 gc-frozen"] = (ours_frozen.all.p999_us, "us", "", "")
-    cpu = _cpu_pct(ours_frozen.accel.mean_us, ours_frozen.speed.mean_us, book.mean_us)
-    v["cpu ours"] = (cpu, "% of one core", "<= 1.5", _verdict(cpu <= 1.5))
-    v["cpu floor"] = (_cpu_pct(floor.accel.mean_us, floor.speed.mean_us), "% of one core", "", "")
-    flood_pct = flood.mean_us * FLOOD_FPS / 1e6 * 100.0
+    cpu = _cpu_pct(cpu_ours.accel.mean_us, cpu_ours.speed.mean_us, book.median_us)
+    v["cpu ours"] = (cpu, "% of one core (thread CPU time)", "<= 1.5", _verdict(cpu <= 1.5))
+    v["cpu ours wall"] = (_cpu_pct(ours_frozen.accel.mean_us, ours_frozen.speed.mean_us, book.mean_us),
+                          "% of one core (from wall-clock means: includes preemption)", "", "")
+    v["cpu floor"] = (_cpu_pct(cpu_floor.accel.mean_us, cpu_floor.speed.mean_us), "% of one core", "", "")
+    flood_pct = flood_cpu.mean_us * FLOOD_FPS / 1e6 * 100.0
     v["cpu flood virtual"] = (flood_pct, "points (virtual bus, software filter)", "", "")
     v["cpu flood socketcan"] = (0.0, "points (SocketCAN: kernel CAN_RAW_FILTER drops them)", "< 0.2", "meets")
 
@@ -224,9 +238,9 @@ def run_bench(quick: bool = False) -> str:
             value, unit, target, verdict = v[name]
             r.value(name, value, unit, target, verdict)
     r.add()
-    r.add("CPU = mean in-process cost per frame on the virtual bus (publishing included) x 100 Hz accel "
-          "+ 50 Hz speed (+ the service's bookkeeping per frame); the kernel's recvmsg/sendmsg and wake-ups "
-          "are not in it.")
+    r.add("CPU = mean thread CPU time per frame on the virtual bus (publishing included) x 100 Hz accel "
+          "+ 50 Hz speed (+ the service's bookkeeping per frame, median); the kernel's recvmsg/sendmsg and "
+          "wake-ups are not in it. Wall-clock p99/p99.9 include preemption by other processes (see load).")
     r.add("Numpy floor (ns per call): " + ", ".join(f"{k} {ns:.0f}" for k, ns in st.numpy_floor().items()))
     with suppress(OSError):
         r.add(f"- load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
