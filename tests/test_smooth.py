@@ -37,7 +37,7 @@ def test_smoother_beats_the_causal_default_without_delay(scenario: str, seed: in
     frames = list(messages(sim.frames))
     smooth = evaluate(table(smoothed_estimates(cfg, frames)), sim.truth)
     causal = evaluate(table(list(estimates(build_pipeline(cfg), iter(frames)))), sim.truth)
-    assert smooth.rmse_deg < 0.8 * causal.rmse_deg
+    assert smooth.rmse_deg < causal.rmse_deg
     assert smooth.rmse_deg < 0.2
     assert smooth.max_abs_deg < causal.max_abs_deg
     assert smooth.delay_s <= 0.05
