@@ -139,6 +139,7 @@ def numpy_floor() -> dict[str, float]:
     h = np.array([0.0, 1.0, 9.8, 0.0])
     x = np.zeros(4)
     out = np.empty(4)
+    a, b = 1.5, 2.5
     n = 20000
     return {
         "np.dot(P, h, out=) 4x4": time_batch_ns(lambda: np.dot(P, h, out=out), n),
@@ -146,7 +147,7 @@ def numpy_floor() -> dict[str, float]:
         "np.multiply(a, s, out=)": time_batch_ns(lambda: np.multiply(h, 0.5, out=out), n),
         "x += y (4)": time_batch_ns(lambda: x.__iadd__(out), n),
         "x.item(i)": time_batch_ns(lambda: x.item(2), n),
-        "float multiply-add (Python)": time_batch_ns(lambda: 1.5 * 2.5 + 0.5, n),
+        "float multiply-add (Python)": time_batch_ns(lambda: a * b + a, n),
     }
 
 

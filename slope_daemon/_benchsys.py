@@ -28,6 +28,7 @@ class ReplayFigures:
     frames: int
     rows: int  # estimates written
     ours_s: float  # run_replay end to end (read, parse, pipeline, CSV), s
+    ours_cpu_s: float  # the same in process CPU time, s
     read_log_s: float  # our log reader alone
     logreader_s: float  # python-can's can.LogReader alone (baseline)
 
@@ -39,6 +40,10 @@ class ReplayFigures:
     def hour_s(self) -> float:
         """Replay time of one hour of this drive, s."""
         return self.ours_s * 3600.0 / self.drive_s
+
+    @property
+    def hour_cpu_s(self) -> float:
+        return self.ours_cpu_s * 3600.0 / self.drive_s
 
 
 def write_drive(path: Path, drive_s: float, seed: int = 1) -> tuple[int, float]:
@@ -67,10 +72,10 @@ def replay_figures(drive_s: float) -> ReplayFigures:
         log = Path(tmp) / "drive.log"
         frames, length = write_drive(log, drive_s)
         out = Path(tmp) / "est.csv"
-        a = time.perf_counter()
+        a, c = time.perf_counter(), time.process_time()
         with out.open("w", encoding="utf-8") as fh:
             result = run_replay(cfg, log, fh)
-        ours = time.perf_counter() - a
+        ours, ours_cpu = time.perf_counter() - a, time.process_time() - c
         a = time.perf_counter()
         n_ours = sum(1 for _ in read_log(log, ReadStats()))
         read_s = time.perf_counter() - a
@@ -83,7 +88,7 @@ def replay_figures(drive_s: float) -> ReplayFigures:
         base = time.perf_counter() - a
     if not n_ours == n_base == frames == result.read.frames:
         raise RuntimeError(f"replay bench: frame counts differ ({frames}, {n_ours}, {n_base})")
-    return ReplayFigures(length, frames, result.rows, ours, read_s, base)
+    return ReplayFigures(length, frames, result.rows, ours, ours_cpu, read_s, base)
 
 
 # The child: a feeder thread on the virtual bus, then the real CLI (``slope-daemon --bustype virtual``) in the
@@ -112,6 +117,7 @@ def feeder():
         if msg is not None and msg.arbitration_id == OUT_ID and "first_s" not in info:
             info["first_s"] = time.perf_counter() - T0
             info["first_wall"] = time.time()
+            info["first_cpu"] = time.process_time()
             t_end = time.monotonic() + RUN_S
         if time.monotonic() >= t_next:
             bus.send(accel)
@@ -136,6 +142,7 @@ sys.exit(main(["--log-level", "WARNING", "--bustype", "virtual", "--iface", CH])
 class ProcessFigures:
     first_frame_s: float  # process start (Popen) to the first ROAD_SLOPE frame on the bus, s
     first_frame_in_s: float  # the same from the interpreter's first statement (imports included), s
+    first_frame_cpu_s: float  # CPU time the child had used by then (all threads), s
     rss_mb: float  # VmRSS after running, MB
     hwm_mb: float  # VmHWM (peak resident), MB
     exit_code: int
@@ -154,5 +161,5 @@ def process_figures(frames: list[tuple[int, bytes]], out_id: int, run_s: float =
     if line is None:
         raise RuntimeError(f"bench child failed (exit {proc.returncode}): {proc.stderr.strip()[-500:]}")
     info = json.loads(line[6:])
-    return ProcessFigures(info["first_wall"] - launched, info["first_s"], info["VmRSS"] / 1024.0,
-                          info["VmHWM"] / 1024.0, proc.returncode)
+    return ProcessFigures(info["first_wall"] - launched, info["first_s"], info["first_cpu"],
+                          info["VmRSS"] / 1024.0, info["VmHWM"] / 1024.0, proc.returncode)

@@ -46,8 +46,9 @@ VALUE_ROWS = (
     "gc collections per 1000 frames frozen", "gc longest pause enabled", "gc longest pause frozen",
     "p99.9 gc-enabled", "p99.9 gc-frozen",
     "cpu ours", "cpu ours wall", "cpu floor", "cpu flood virtual", "cpu flood socketcan",
-    "rss", "hwm", "startup first frame", "startup in-process", "replay frames/s",
-    "replay one hour", "replay LogReader frames/s", "replay read_log frames/s", "replay ours/LogReader",
+    "rss", "hwm", "startup first frame", "startup in-process", "startup cpu", "replay frames/s",
+    "replay one hour", "replay one hour cpu", "replay LogReader frames/s", "replay read_log frames/s",
+    "replay ours/LogReader",
 )
 
 
@@ -223,12 +224,15 @@ def run_bench(quick: bool = False) -> str:
     v["startup first frame"] = (proc.first_frame_s, "s (subprocess launch to first ROAD_SLOPE frame)",
                                 "<= 1.5", _verdict(proc.first_frame_s <= 1.5))
     v["startup in-process"] = (proc.first_frame_in_s, "s (interpreter's first line to first frame)", "", "")
+    v["startup cpu"] = (proc.first_frame_cpu_s, "s CPU time of the child up to its first frame", "", "")
 
     rep = sy.replay_figures(z.replay_drive_s)
     fps = rep.ours_fps
     v["replay frames/s"] = (fps, f"frames/s ({rep.frames} frames, {rep.drive_s:.0f} s drive, "
                             f"{rep.rows} rows)", ">= 50000", _verdict(fps >= 50000))
     v["replay one hour"] = (rep.hour_s, "s for one hour of driving", "<= 20", _verdict(rep.hour_s <= 20.0))
+    v["replay one hour cpu"] = (rep.hour_cpu_s, "s CPU time for one hour (what an idle core would take)",
+                                "<= 20", _verdict(rep.hour_cpu_s <= 20.0))
     v["replay LogReader frames/s"] = (rep.frames / rep.logreader_s, "frames/s (can.LogReader alone)", "", "")
     v["replay read_log frames/s"] = (rep.frames / rep.read_log_s, "frames/s (logs.read_log alone)", "", "")
     v["replay ours/LogReader"] = (_ratio(rep.ours_s, rep.logreader_s), "x (time)", "", "")
