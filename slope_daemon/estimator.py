@@ -26,7 +26,10 @@ arrived:
 * the accelerometer noise variance (sensor + vibration, growing with speed) is measured on line from the
   sample-to-sample differences (:class:`.adaptive.VibrationNoise`);
 * a CUSUM on the normalised speed innovations (:class:`.adaptive.ManeuverDetector`) detects a grade change
-  the slow slope random walk lags behind and inflates the slope (and speed) covariance once;
+  the slow slope model lags behind and inflates the slope, slope-rate and speed covariance once (its drift
+  grows with speed: vertical curves are longer on fast roads, and highway vibration colours the innovations);
+* the reported sigma is ``sqrt(P_ss)`` plus, in quadrature, the calibration's offset uncertainty, a model
+  floor and the lag while the grade changes (0.2 s times the recent slope rate);
 * chi-square gating (1 dof) of both inputs; a burst of rejected accelerometer samples (speed bump) leaves the
   state to the prediction, whose covariance grows honestly; a long burst re-opens the gate;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
@@ -203,9 +206,8 @@ class DefaultEstimator(Estimator):
     cusum_drift_per_mps = 0.015  # ... growing above 10 m/s (vertical curves get longer with design speed)
     cusum_threshold = 6.0  # ... and threshold
     step_var = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
+    step_rate_var = 1e-4  # ... and slope-rate variance, 1/s^2
     step_speed_gain = 0.3  # ... and the speed variance added, times the squared speed innovation
-    boost_s = 0.5  # after a trip the slope random walk is boosted this long, s ...
-    boost_q = 30.0  # ... by this factor
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
     rate_beta = 0.05  # weight of the slope-rate average per accelerometer sample
     sigma_floor_rad = math.radians(0.05)  # model error not in P, added in quadrature (with the offset's)
@@ -250,7 +252,6 @@ class DefaultEstimator(Estimator):
         self.rejects = 0
         self.s_prev = 0.0
         self.s_rate = 0.0  # recent slope rate of the estimate, 1/s
-        self.t_boost = -math.inf  # slope process noise boosted until then
         self.t_bump = -math.inf  # last rejected accelerometer sample (a bump kick)
         self.valid_once = False
         self.standstill = False
@@ -275,8 +276,6 @@ class DefaultEstimator(Estimator):
         v = kf.x.item(0)
         av = v if v > 0.0 else -v
         q_s = self.q_slope_per_m * av + self.q_slope_floor
-        if t < self.t_boost:  # a grade change is under way: let the slope follow it
-            q_s *= self.boost_q
         qj = self.q_jerk
         dt2 = dt * dt
         F = kf.F
@@ -328,10 +327,10 @@ class DefaultEstimator(Estimator):
             elif kf.update_row(self.h_v, v, self.r_speed, 0, self.gate * 4.0):
                 self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * max(v - 10.0, 0.0)
                 if self.cusum.push(kf.y.item(0) / math.sqrt(kf.S.item(0))):
-                    # innovations biased: the grade changed. Let the slope move, and let the speed error that
-                    # piled up go into the speed (not into an overshoot of the slope)
+                    # innovations biased: the grade changed. Let the slope and its rate move, and the speed
+                    # error that piled up go into the speed (not into an overshoot of the slope)
                     kf.P[2, 2] += self.step_var
-                    self.t_boost = t_s + self.boost_s
+                    kf.P[3, 3] += self.step_rate_var
                     kf.P[0, 0] += self.step_speed_gain * kf.y.item(0) ** 2
             else:
                 kf.P[0, 0] += kf.y.item(0) ** 2  # a jump the model did not expect: trust the sensor
