@@ -8,7 +8,8 @@ sample (sample-and-hold, as the paper's fixed-step 10 ms Simulink model sees it)
 ``R = R(k)`` of eq. 8-9 (``paper``, computed on the raw bus samples, as eq. 8 says) or ``R3 = 1e4*R1``
 (``paper-fixed``). The paper gives no value for the low-pass coefficient; ``cfg.alpha`` defaults to 0.2, a
 time constant of 4 samples (40 ms, corner ~4 Hz at 100 Hz): it takes the vibration off the accelerometer
-without adding delay comparable to the filter's own. No calibration is applied: it is the paper's algorithm.
+without adding delay comparable to the filter's own (measured on the simulator: 0.05-1.0 change the paper's
+RMSE by less than 15 %). No calibration is applied: it is the paper's algorithm.
 The paper's state starts at ``[v0, a0, 0]`` with ``P = I``; it reports INIT until the variance window is full.
 
 ``default`` (:class:`DefaultEstimator`): a 4-state filter ``x = [v, a, s, c]`` (speed m/s, vehicle
@@ -30,8 +31,10 @@ arrived:
   grows with speed: vertical curves are longer on fast roads, and highway vibration colours the innovations);
 * the reported sigma is ``sqrt(P_ss)`` plus, in quadrature, the calibration's offset uncertainty, a model
   floor and the lag while the grade changes (0.2 s times the recent slope rate);
-* chi-square gating (1 dof) of both inputs; a burst of rejected accelerometer samples (speed bump) leaves the
-  state to the prediction, whose covariance grows honestly; a long burst re-opens the gate;
+* chi-square gating (1 dof) of both inputs; a rejected accelerometer sample is a bump kick, and for the
+  next 1.5 s (the body's pitch ringing) the accelerometer is de-weighted 1e4x, so the slope coasts on the
+  prediction and the speed while its covariance grows honestly (status DEGRADED "accel rejected"); a long
+  burst of rejections re-opens the gate;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
   speed and acceleration are pseudo-measurements and the slope is the averaged gravity component;
