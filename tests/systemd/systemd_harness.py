@@ -56,6 +56,9 @@ Wants=slope-tier-scenario.service
 SCENARIO_UNIT = """[Unit]
 Description=slope-daemon systemd tier scenario (tests/systemd/scenario.py)
 After=systemd-journald.service systemd-udevd.service systemd-udev-trigger.service
+# A reference (no job is ever ordered by it) that keeps the stopped daemon unit loaded, so that systemctl show
+# still has its ExecMainStatus/Result after `systemctl stop` instead of a garbage-collected blank unit.
+After=slope-daemon@vcan0.service
 
 [Service]
 Type=oneshot

@@ -186,7 +186,8 @@ def test_systemctl_stop_ends_it_within_a_second_with_status_0(tier: h.Results) -
     stop = tier.props("stop")
     assert tier.ev("stop")["rc"] == 0, tier.ev("stop")
     assert (stop["ActiveState"], stop["Result"]) == ("inactive", "success"), stop
-    # ExecMain* are gone once the stopped unit is garbage-collected: the journal has the exit status.
+    assert (stop["ExecMainCode"], stop["ExecMainStatus"]) == ("1", "0"), stop  # CLD_EXITED with status 0
+    assert stop["ExecMainPID"] == pid, stop
     requested = tier.ev("stop")["requested_mono"]
     t_stopping = first(tier, rf"Got notification message from PID {pid} \(STOPPING=1", requested)
     t_exit = first(tier, r"Main process exited, code=exited, status=0/SUCCESS", requested)
