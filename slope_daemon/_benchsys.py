@@ -127,6 +127,14 @@ def feeder():
             t_next += 0.01
     info.update(status())
     info["frames_in"] = k
+    import gc
+    gc.collect()  # start-up garbage out of the way: what follows is the traversal alone
+    info["gc_objects"] = len(gc.get_objects())
+    for key in ("gc_full_s", "gc_full_frozen_s"):  # the daemon's heap: a full collection, then frozen
+        t = time.perf_counter()
+        gc.collect()
+        info[key] = time.perf_counter() - t
+        gc.freeze()
     print("BENCH " + json.dumps(info), flush=True)
     bus.shutdown()
     os.kill(os.getpid(), signal.SIGTERM)
@@ -146,6 +154,9 @@ class ProcessFigures:
     rss_mb: float  # VmRSS after running, MB
     hwm_mb: float  # VmHWM (peak resident), MB
     exit_code: int
+    gc_objects: int  # objects the collector tracks in the running daemon
+    gc_full_s: float  # one full collection of that heap, s (what the service risks without gc.freeze())
+    gc_full_frozen_s: float  # the same after gc.freeze()
 
 
 def process_figures(frames: list[tuple[int, bytes]], out_id: int, run_s: float = 2.0,
@@ -162,4 +173,5 @@ def process_figures(frames: list[tuple[int, bytes]], out_id: int, run_s: float =
         raise RuntimeError(f"bench child failed (exit {proc.returncode}): {proc.stderr.strip()[-500:]}")
     info = json.loads(line[6:])
     return ProcessFigures(info["first_wall"] - launched, info["first_s"], info["first_cpu"],
-                          info["VmRSS"] / 1024.0, info["VmHWM"] / 1024.0, proc.returncode)
+                          info["VmRSS"] / 1024.0, info["VmHWM"] / 1024.0, proc.returncode, info["gc_objects"],
+                          info["gc_full_s"], info["gc_full_frozen_s"])
