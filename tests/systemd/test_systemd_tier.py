@@ -24,7 +24,9 @@ from slope_daemon.encode import FrameChecker, SlopeFrame
 from slope_daemon.records import Status
 
 REQUIRE = os.environ.get("SLOPE_REQUIRE_VCAN") == "1"
-RESULTS = Path(os.environ.get("SLOPE_SYSTEMD_RESULTS", str(h.REPO / "tests" / ".results" / "systemd")))
+# tests/run's SLOPE_RESULTS (default tests/.results) + /systemd, unless SLOPE_SYSTEMD_RESULTS names the folder
+RESULTS = Path(os.environ.get("SLOPE_SYSTEMD_RESULTS")
+               or Path(os.environ.get("SLOPE_RESULTS") or h.REPO / "tests" / ".results") / "systemd")
 RESTART_S = 2.0  # RestartSec= of the shipped unit
 WATCHDOG_S = 5.0  # WatchdogSec= of the shipped unit
 _LINE = re.compile(r"^\((\d+\.\d+)\)\s+(\S+)\s+([0-9A-Fa-f]+)#([0-9A-Fa-f]*)\s*$")
