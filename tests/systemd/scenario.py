@@ -156,16 +156,18 @@ def debug(on: bool) -> None:
     step_log(f"systemd log level {'debug' if on else 'info'}")
 
 
-def kill_main(sig: signal.Signals) -> str:
+def kill_main(sig: signal.Signals) -> tuple[str, float]:
+    """Send sig to the unit's main process; its PID and the monotonic time just before the kill."""
     pid = show(props=("MainPID",))["MainPID"]
+    sent = time.monotonic()
     os.kill(int(pid), sig)
-    return pid
+    return pid, sent
 
 
 def kill_and_wait_for_restart(sig: signal.Signals, step: str, name: str, timeout_s: float) -> None:
     """Signal the main process, wait until systemd runs a new one, let it publish for 3 s."""
-    old = kill_main(sig)
-    event(step, pid=old)
+    old, sent = kill_main(sig)
+    event(step, pid=old, sent_mono=sent)
     waited = wait_for(lambda: active_new_pid(old), timeout_s)
     event(f"after-{name}", waited_s=waited)
     time.sleep(3.0)

@@ -154,7 +154,7 @@ def test_hardened_sandbox_still_reads_the_config_and_opens_can(tier: h.Results) 
 
 def test_watchdog_kills_a_hung_daemon_and_restarts_it(tier: h.Results) -> None:
     before, after = tier.props("sigstop"), tier.props("after-watchdog")
-    stop_mono = tier.ev("sigstop")["mono"]
+    stop_mono = tier.ev("sigstop")["sent_mono"]
     t_wd = first(tier, r"Watchdog timeout \(limit 5s\)!", stop_mono)
     assert t_wd - stop_mono <= WATCHDOG_S + 0.5
     back = tier.ev("after-watchdog")["waited_s"]
@@ -170,7 +170,7 @@ def test_watchdog_kills_a_hung_daemon_and_restarts_it(tier: h.Results) -> None:
 
 def test_crash_is_restarted_after_restart_sec(tier: h.Results) -> None:
     before, after = tier.props("sigkill"), tier.props("after-crash")
-    kill_mono = tier.ev("sigkill")["mono"]
+    kill_mono = tier.ev("sigkill")["sent_mono"]
     t_exit = first(tier, r"Main process exited, code=killed, status=9/KILL", kill_mono)
     t_sched = first(tier, r"Scheduled restart job", t_exit)
     assert RESTART_S - 0.1 <= t_sched - t_exit <= RESTART_S + 1.0, (t_exit, t_sched)
