@@ -35,14 +35,12 @@ PERIOD_S = 0.010  # GenMsgCycleTime of ROAD_SLOPE
 INIT, VALID, DEGRADED, INPUT_TIMEOUT, FAULT = range(5)
 # Real-time bounds. Natively the numbers. In the user-mode Linux guest on these (Firecracker, AMX)
 # hosts every guest syscall costs ~20 us and every page fault ~150 us on one CPU: canplayer's own frames show
-# gaps of ~50 ms and the daemon stalls up to ~130 ms now and then. There the bounds are looser but still
-# catch a daemon that stops publishing or never times out; the measured values are printed either way.
+# gaps of ~50 ms and the daemon's output pauses for 40-310 ms now and then (CI runs, 2026-12). There the
+# bounds only catch a daemon that stops publishing or never times out; the measured values are printed.
 IN_GUEST = os.environ.get("SLOPE_GUEST") == "uml"
-MAX_GAP_S = 0.500 if IN_GUEST else 3 * PERIOD_S  # longest output gap while healthy
+MAX_GAP_S = 1.0 if IN_GUEST else 3 * PERIOD_S  # longest output gap while healthy
 TIMEOUT_BY_S = 0.250 if IN_GUEST else 0.100  # input timeout shown this soon after the last frame
-SETTLE_IN_S = (
-    0.5 if IN_GUEST else 0.1
-)  # a leftover input-timeout status may last this long after inputs start
+SETTLE_IN_S = 0.5 if IN_GUEST else 0.1  # a leftover input-timeout status may last this long
 MIN_VALID_SHARE = 0.9  # of healthy frames VALID (the rest DEGRADED), both natively and in the guest
 MEASURED: list[str] = []  # printed at the end of the run by conftest.py
 

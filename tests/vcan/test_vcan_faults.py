@@ -4,6 +4,7 @@ IDs, and a second interface carrying garbage on the same IDs."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import threading
 import time
@@ -13,11 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from livedrive import (
+    ACCEL_ID,
     CAN_UTILS,
     DEGRADED,
     MAX_GAP_S,
     MIN_VALID_SHARE,
     PERIOD_S,
+    SPEED_ID,
     VALID,
     Output,
     Player,
@@ -116,25 +119,35 @@ def test_flood_of_other_ids_does_not_disturb_cadence(drive_log: Path, tmp_path: 
     with capture(tmp_path) as cap, daemon(tmp_path) as d:
         player = threading.Thread(target=canplayer, args=(drive_log,), daemon=True)
         player.start()
-        time.sleep(3.0)
-        t0 = time.time()
-        flood = subprocess.run(
-            ["timeout", "-s", "INT", "3", "cangen", "vcan0", "-g", FLOOD_GAP_MS, "-I", "100", "-i"],
-            capture_output=True,
-            check=False,
+        time.sleep(2.0)
+        flood = subprocess.Popen(
+            ["cangen", "vcan0", "-g", FLOOD_GAP_MS, "-I", "100", "-i"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
         )
-        t1 = time.time()
+        try:
+            time.sleep(1.0)  # starting a process costs the guest's CPU for a while: judge the steady flood
+            t0 = time.time()
+            time.sleep(4.0)
+            t1 = time.time()
+        finally:
+            flood.send_signal(signal.SIGINT)
+            flood.wait(timeout=5)
         player.join(timeout=30)
         assert d.alive(), d.log_text()
         d.stop()
-    frames = read_candump(cap, "vcan0")
+    frames = [f for f in read_candump(cap, "vcan0") if t0 <= f.t <= t1]
     n_flood = sum(f.can_id == 0x100 for f in frames)
-    assert n_flood > 1000, f"flood too small ({n_flood} frames; cangen rc {flood.returncode})"
-    during = [o for o in decode_outputs(frames) if t0 <= o.t <= t1]
+    n_in = sum(f.can_id in (ACCEL_ID, SPEED_ID) for f in frames)
+    assert n_flood > 2 * n_in, f"flood too small: {n_flood} flood frames, {n_in} input frames"
+    during = decode_outputs(frames)
     p = periods(during)
     assert len(p) > 100
+    report(
+        f"flood: {n_flood / (t1 - t0):.0f} frames/s (inputs {n_in / (t1 - t0):.0f}/s); output median "
+        f"{np.median(p) * 1e3:.2f} ms, max {p.max() * 1e3:.1f} ms"
+    )
     assert abs(float(np.median(p)) - PERIOD_S) <= 0.1 * PERIOD_S, f"median {np.median(p) * 1e3:.2f} ms"
-    report(f"flood: {n_flood} frames; output median {np.median(p) * 1e3:.2f} ms, max {p.max() * 1e3:.1f} ms")
     assert float(p.max()) <= MAX_GAP_S, f"gap {p.max() * 1e3:.1f} ms with {n_flood} flood frames"
     judged = not_starved(during, frames)
     assert len(judged) > 0.5 * len(during)

@@ -69,9 +69,13 @@ _GLIBC_NO_AVX512 = ",".join(
 )
 
 
+def _cc() -> str | None:
+    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+
+
 def build_xstate_shim(dest_dir: Path) -> Path:
     """Compile uml_xstate.c into dest_dir (needs a C compiler: apt-get install gcc libc6-dev)."""
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    cc = _cc()
     if cc is None:
         raise RuntimeError("no C compiler for the UML xstate shim (apt-get install gcc libc6-dev)")
     so = dest_dir / "uml_xstate.so"
@@ -120,6 +124,8 @@ def unavailable_reason() -> str | None:
         return f"no UML kernel at {KERNEL} (apt-get install user-mode-linux)"
     if not MODULES.is_dir() or not any(MODULES.glob("*/kernel/drivers/net/can/vcan.ko")):
         return f"no vcan.ko under {MODULES}/*/kernel (apt-get install user-mode-linux)"
+    if _cc() is None:
+        return "no C compiler for the UML xstate shim (apt-get install gcc libc6-dev)"
     return None
 
 
