@@ -1,0 +1,169 @@
+"""The calibration's inputs: CAN frames decoded as the daemon decodes them (:class:`Samples`), then put on
+the fit grid, integrated, smoothed and masked (:class:`FitData`, :func:`prepare`), optionally with a
+there-and-back drive's road profile as extra unknowns (:func:`with_road`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._calsignal import FloatArray, erode, gaussian, highpass, resample
+from .config import Config
+from .dbc import VehicleDbc, load_vehicle
+from .decode import build_decoder
+from .errors import CalibrationError
+from .logs import ReadStats, read_log
+from .records import Kind
+
+GRID_DT_S = 0.01  # fit grid, s
+SMOOTH_SIGMA_S = 0.06  # Gaussian smoothing of both sides, s
+V_MIN_MPS = 1.0  # below this the wheel-speed dropout makes dv/dt unreliable
+DROPOUT_MARGIN_S = 1.0  # ... and this long around it
+STANDSTILL_MARGIN_S = 2.0  # standstill samples count from this long after stopping until this before moving
+MIN_FIT_S = 30.0  # fitted samples needed, s
+HP_CORNER_HZ = 0.5  # velocity-domain whitening: below this the integrated accelerometer noise dominates
+HP_SETTLE_S = 6.0
+ROAD_KNOT_M = 25.0  # there-and-back: the road profile's resolution, m
+TURN_MARGIN_M = 30.0  # ... and the part around the turn left out, m
+MIN_KNOT_SAMPLES = 50  # a road knot needs this many fitted samples near it
+
+
+@dataclass(frozen=True)
+class Samples:
+    """The inputs as the daemon decodes them (SI, after the config's unit and scale, before calibration)."""
+
+    t_speed_s: FloatArray
+    speed_mps: FloatArray
+    t_accel_s: FloatArray
+    accel_mps2: FloatArray
+    frames: int
+    drops: Counter[str]
+
+
+def decode_frames(cfg: Config, frames: Iterable[Any], vehicle: VehicleDbc | None = None) -> Samples:
+    """Decode ``frames`` (python-can Messages) exactly as the pipeline does: same routing, frame checks,
+    validity, SNA and plausibility rules, drops counted by reason. Samples are returned in time order."""
+    if vehicle is None:
+        vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
+    decoder = build_decoder(cfg, vehicle)
+    out: dict[Kind, tuple[list[float], list[float]]] = {Kind.SPEED: ([], []), Kind.ACCEL: ([], [])}
+    n = 0
+    for msg in frames:
+        n += 1
+        if msg.is_error_frame:
+            continue
+        key = (msg.arbitration_id, msg.is_extended_id)
+        decs = decoder.route(*key)
+        t = float(msg.timestamp)
+        if decs is None or not math.isfinite(t):
+            continue
+        if not decoder.check_frame(key, msg.data, msg.is_remote_frame, msg.is_fd):
+            continue
+        for dec in decs:
+            value = dec.decode(msg.data, decoder.drops)
+            if value == value:
+                ts, vs = out[dec.kind]
+                ts.append(t)
+                vs.append(value)
+
+    def arrays(kind: Kind) -> tuple[FloatArray, FloatArray]:
+        t_arr, v_arr = np.array(out[kind][0]), np.array(out[kind][1])
+        order = np.argsort(t_arr, kind="stable")
+        return t_arr[order], v_arr[order]
+
+    (ts_, vs_), (ta_, va_) = arrays(Kind.SPEED), arrays(Kind.ACCEL)
+    return Samples(ts_, vs_, ta_, va_, n, decoder.drops)
+
+
+def decode_log(cfg: Config, log_path: Path, channel: str | None) -> Samples:
+    """:func:`decode_frames` on a log file read by the daemon's tolerant reader."""
+    return decode_frames(cfg, read_log(log_path, ReadStats(), channel))
+
+
+@dataclass(frozen=True)
+class FitData:
+    """The inputs on the fit grid. Velocity domain: ``v`` (speed) and ``Y`` (the accelerometer integrated
+    per segment without holes, ``seg``); acceleration domain: ``y`` (smoothed accelerometer) and ``u``
+    (smoothed dv/dt), for the fit quality and the flatness test."""
+
+    t_s: FloatArray
+    v: FloatArray
+    Y: FloatArray
+    seg: NDArray[np.int64]
+    tr: FloatArray  # the time ramp (for the offset), high-passed like v and Y
+    y: FloatArray
+    u: FloatArray
+    use: NDArray[np.bool_]  # samples in the fit
+    still: NDArray[np.bool_]  # ... of which standstill
+    dist: FloatArray  # distance travelled (reported speed integrated), m
+    road: FloatArray | None = None  # there-and-back: road columns (integrated, high-passed; fitted rows)
+    road_q: FloatArray | None = None  # ... their orthonormal basis (projected out of every solve)
+    road_acc: FloatArray | None = None  # ... and in the acceleration domain (sign * hat basis, all rows)
+
+
+def prepare(samples: Samples) -> FitData:
+    """Resample both inputs to the fit grid, integrate and smooth them, and choose the samples to fit."""
+    if len(samples.t_speed_s) < 2 or len(samples.t_accel_s) < 2:
+        raise CalibrationError("too short: the log has fewer than 2 speed or accelerometer samples")
+    t0 = max(samples.t_speed_s[0], samples.t_accel_s[0])
+    t1 = min(samples.t_speed_s[-1], samples.t_accel_s[-1])
+    if t1 - t0 < MIN_FIT_S:
+        raise CalibrationError(f"too short: {max(t1 - t0, 0.0):.1f} s with both inputs, "
+                               f"need {MIN_FIT_S:.0f} s")
+    t = t0 + np.arange(int((t1 - t0) / GRID_DT_S) + 1) * GRID_DT_S
+    a, ok_a = resample(t, samples.t_accel_s, samples.accel_mps2)
+    v, ok_v = resample(t, samples.t_speed_s, samples.speed_mps)
+    seg = np.cumsum(np.concatenate(([0], (~ok_a[1:] & ok_a[:-1]).astype(np.int64))))
+    Y = np.empty_like(a)
+    for k in np.unique(seg):
+        sel = seg == k
+        Y[sel] = np.cumsum(np.where(ok_a[sel], a[sel], 0.0)) * GRID_DT_S  # Y = integral of a_meas dt
+    g, dg = gaussian(SMOOTH_SIGMA_S, GRID_DT_S), gaussian(SMOOTH_SIGMA_S, GRID_DT_S, derivative=True)
+    y = np.convolve(a, g, mode="same")  # G * a_meas
+    u = np.convolve(v, dg, mode="same")  # G' * v = G * dv/dt
+    half = len(g) // 2
+    ok = erode(ok_a & ok_v, half)
+    ok[:half] = ok[len(ok) - half:] = False
+    moving = erode(v >= V_MIN_MPS, round(DROPOUT_MARGIN_S / GRID_DT_S))
+    still = erode(v <= 0.0, round(STANDSTILL_MARGIN_S / GRID_DT_S))
+    settled = np.ones(len(t), dtype=bool)
+    for k in np.unique(seg):  # the high-pass's start transient
+        first = int(np.argmax(seg == k))
+        settled[first: first + round(HP_SETTLE_S / GRID_DT_S)] = False
+    hp = functools.partial(highpass, seg=seg, corner_hz=HP_CORNER_HZ, dt_s=GRID_DT_S)
+    dist = np.cumsum(np.maximum(v, 0.0)) * GRID_DT_S
+    return FitData(t, hp(v), hp(Y), seg, hp(t - t0), y, u, ok & settled & (moving | still), ok & still, dist)
+
+
+def with_road(data: FitData) -> FitData:
+    """Add the road of a there-and-back drive as unknowns: the slope at position ``p`` (from the start, hat
+    functions every :data:`ROAD_KNOT_M`) is seen as ``+slope(p)`` going out and ``-slope(p)`` coming back,
+    the turn being half the distance; the turn itself (+-:data:`TURN_MARGIN_M`) is left out."""
+    half = 0.5 * float(data.dist[-1])
+    out = data.dist <= half
+    pos = np.where(out, data.dist, 2.0 * half - data.dist)
+    knots = np.linspace(0.0, half, max(2, round(half / ROAD_KNOT_M) + 1))
+    step = knots[1] - knots[0]
+    hats = np.clip(1.0 - np.abs(pos[:, None] - knots[None, :]) / step, 0.0, None)
+    acc = hats * np.where(out, 1.0, -1.0)[:, None]
+    use = data.use & (np.abs(data.dist - half) > TURN_MARGIN_M)
+    acc = acc[:, np.sum(hats[use] > 0.5, axis=0) >= MIN_KNOT_SAMPLES]  # knots the fitted samples pin
+    cols = np.column_stack([highpass(np.cumsum(acc[:, j]) * GRID_DT_S, data.seg, HP_CORNER_HZ, GRID_DT_S)
+                            for j in range(acc.shape[1])])[use]
+    q, _ = np.linalg.qr(cols)
+    return dataclasses.replace(data, use=use, road=cols, road_q=q, road_acc=acc)
+
+
+def looks_there_and_back(data: FitData) -> bool:
+    """A stop within :data:`TURN_MARGIN_M` of half the distance (where a there-and-back drive turns)."""
+    near = np.abs(data.dist - 0.5 * float(data.dist[-1])) <= TURN_MARGIN_M
+    return bool(np.any(data.still & near))
