@@ -7,6 +7,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+from . import _resources
 from .config import CalibrationConfig, Config, ValidRule
 
 
@@ -39,13 +40,29 @@ def _table(obj: Any) -> dict[str, Any]:
     return out
 
 
+def uses_shipped_dbc(cfg: Config) -> bool:
+    """Whether ``cfg`` decodes with the built-in default, the shipped example vehicle DBC alone (what
+    :func:`load_config` gives when no file or command line names DBC files)."""
+    if len(cfg.dbc_files) != 1 or cfg.dbc_files[0].name != _resources.EXAMPLE_DBC:
+        return False
+    try:
+        shipped = _resources.dbc_path(_resources.EXAMPLE_DBC)
+    except FileNotFoundError:  # not installed: a file of that name is the user's own
+        return False
+    return cfg.dbc_files[0].resolve() == shipped.resolve()
+
+
 def config_toml(cfg: Config, calibration: CalibrationConfig, header: str = "") -> str:
     """The whole effective configuration ``cfg`` (every key explicit, DBC paths absolute) with
-    ``calibration`` as its [calibration] table, as TOML text that :func:`load_config` reads back."""
+    ``calibration`` as its [calibration] table, as TOML text that :func:`load_config` reads back.
+
+    No [dbc] table when ``cfg`` uses the shipped default DBC: its installed path is no part of the car's
+    configuration (it changes with the installation), and the written config loads the same DBC without it."""
     tables: dict[str, dict[str, Any]] = {
         "bus": _table(cfg.bus), "speed": _table(cfg.speed), "accel": _table(cfg.accel),
-        "output": _table(cfg.output), "filter": _table(cfg.filter), "calibration": _table(calibration),
-        "dbc": {"files": [str(p.resolve()) for p in cfg.dbc_files]}}
+        "output": _table(cfg.output), "filter": _table(cfg.filter), "calibration": _table(calibration)}
+    if not uses_shipped_dbc(cfg):
+        tables["dbc"] = {"files": [str(p.resolve()) for p in cfg.dbc_files]}
     lines = [f"# {line}" if line else "#" for line in header.splitlines()]
     for name, table in tables.items():
         lines += ["", f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]

@@ -99,6 +99,7 @@ def test_written_config_loads_back_with_the_fit_and_is_used(tmp_path: Path) -> N
     assert cfg.calibration.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)
     assert cfg.calibration.pitch_gain_rad_per_mps2 > 0.003
     assert cfg.dbc_files == load_config().dbc_files
+    assert "dbc" not in tomllib.loads(out.read_text(encoding="utf-8"))  # the shipped DBC: no installed path
     assert not list(out.parent.glob("*.tmp"))
 
 
@@ -135,6 +136,24 @@ def test_config_toml_round_trips_defaults() -> None:
     doc = tomllib.loads(text)
     assert doc["calibration"]["accel_sign"] == -1.0
     assert doc["accel"]["valid"] == {"signal": "LongAccelValid", "equals": 1}
+
+
+def test_config_toml_writes_dbc_files_only_when_not_the_shipped_default(tmp_path: Path) -> None:
+    default = load_config()
+    assert "dbc" not in tomllib.loads(config_toml(default, default.calibration))
+    assert "example_vehicle.dbc" not in config_toml(default, default.calibration)
+    own = tmp_path / "cars" / default.dbc_files[0].name  # the same name and content, the user's own file
+    own.parent.mkdir()
+    own.write_bytes(default.dbc_files[0].read_bytes())
+    cfg = load_config(overrides={"dbc": {"files": [str(own)]}})
+    doc = tomllib.loads(config_toml(cfg, cfg.calibration))
+    assert doc["dbc"] == {"files": [str(own.resolve())]}
+    written = tmp_path / "cal.toml"
+    written.write_text(config_toml(cfg, cfg.calibration), encoding="utf-8")
+    assert load_config(written).dbc_files == (own.resolve(),)
+    both = load_config(overrides={"dbc": {"files": [str(default.dbc_files[0]), str(own)]}})
+    assert tomllib.loads(config_toml(both, both.calibration))["dbc"]["files"] == [
+        str(default.dbc_files[0].resolve()), str(own.resolve())]
 
 
 def test_pitch_mode_settles_at_unit_gain_and_rings_like_a_second_order_mode() -> None:
