@@ -18,6 +18,7 @@ The pipeline decides *what* is due; this module drives it and keeps the process 
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import sys
@@ -118,6 +119,7 @@ class Service:
     def run(self) -> None:
         self.runtime = self._build()
         self._open_bus(time.monotonic())
+        _freeze_heap()
         self.notifier.ready(self._status.text())
         clean = False
         try:
@@ -292,6 +294,7 @@ class Service:
         if self.bus is not None and new.bus == old.bus:
             self.bus.set_filters(new.pipeline.input_filters)  # type: ignore[arg-type]
         log.info("configuration reloaded")
+        _freeze_heap()
         self.notifier.ready(self._status.text())
 
     def _switch_bus(self, new: Runtime) -> None:
@@ -309,3 +312,11 @@ class Service:
             self._outage(time.monotonic(), problem)
         else:
             self.stats.bus_opens += 1
+
+
+def _freeze_heap() -> None:
+    """Move everything built so far (DBC databases, numpy, the pipeline) out of the collector's reach: a full
+    collection of the start-up heap costs about three output periods, after ``gc.freeze()`` microseconds
+    (``slope-daemon bench`` measures both). Per-frame garbage still goes through the young generations."""
+    gc.collect()
+    gc.freeze()
