@@ -210,7 +210,7 @@ class DefaultEstimator(Estimator):
     cusum_threshold = 6.0  # ... and threshold
     step_var = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
     step_rate_var = 1e-4  # ... and slope-rate variance, 1/s^2
-    step_speed_gain = 0.3  # ... and the speed variance added, times the squared speed innovation
+    step_speed_gain = 0.6  # ... and the speed variance added, times the squared speed innovation
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
     rate_beta = 0.05  # weight of the slope-rate average per accelerometer sample
     sigma_floor_rad = math.radians(0.05)  # model error not in P, added in quadrature (with the offset's)
