@@ -22,7 +22,8 @@ def test_cars_are_deterministic_and_realistic() -> None:
 def test_calibration_keys_are_the_config_fields() -> None:
     car = CarParams(tyre_scale=1.02)
     cal = car.calibration()
-    assert set(cal) == {f.name for f in dataclasses.fields(CalibrationConfig)}
+    fields = {f.name for f in dataclasses.fields(CalibrationConfig)}
+    assert set(cal) == {f for f in fields if "_sigma_" not in f}  # uncertainties are the calibrator's say
     assert cal["speed_scale"] * 1.02 == 1.0
     clean = clean_car(draw_car(1))
     assert (clean.accel_offset_mps2, clean.pitch_gain_rad_per_mps2, clean.tyre_scale) == (0.0, 0.0, 1.0)
