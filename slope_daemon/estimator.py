@@ -323,7 +323,9 @@ class DefaultEstimator(Estimator):
             elif xv < 0.0:
                 kf.update_state(0, 0.0, self.r_speed)
         else:
-            self.t_zero = math.nan
+            if self.t_zero == self.t_zero:  # moving again: the next stop starts a new quiet window
+                self.quiet.reset()
+                self.t_zero = math.nan
             if not self.have_speed:
                 kf.x[0] = v
                 kf.P[0, 0] = self.r_speed
@@ -355,13 +357,16 @@ class DefaultEstimator(Estimator):
         c2 = 1.0 - s * s  # cos^2(slope); remove offset and pitch: f = a + g sin(i + theta) + offset
         g_cos = G_MPS2 * math.sqrt(c2) if c2 > 0.0 else 0.0
         z = self.accel_sign * accel_mps2 - self.offset - g_cos * self.pitch.theta
-        var = self.quiet.push(z)
+        zero = self.t_zero
+        if zero == zero:  # speed reads 0: standing or creeping? (the quiet window runs only meanwhile)
+            var = self.quiet.push(z)
+            self.standstill = (t_s - zero >= STANDSTILL_S and var < self.quiet_var
+                               and abs(x.item(1)) < A_STILL_MPS2)
+        else:
+            self.standstill = False
         if not self.have_accel:  # first sample: a + g*s = z is known, the split is not
             self._init_accel(z)
             return True
-        zero = self.t_zero
-        self.standstill = (zero == zero and t_s - zero >= STANDSTILL_S and var < self.quiet_var
-                           and abs(x.item(1)) < A_STILL_MPS2)
         if self.standstill:
             kf.update_state(0, 0.0, self.r_zupt_v)  # standing: v = 0 ...
             kf.update_state(1, 0.0, self.r_zupt_a)  # ... and a = 0
