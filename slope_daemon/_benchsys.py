@@ -128,13 +128,16 @@ def feeder():
     info.update(status())
     info["frames_in"] = k
     import gc
-    gc.collect()  # start-up garbage out of the way: what follows is the traversal alone
+    info["gc_frozen_objects"] = gc.get_freeze_count()  # what the service froze after start-up
+    t = time.perf_counter()
+    gc.collect()  # a full collection as the running daemon would see one
+    info["gc_full_s"] = time.perf_counter() - t
+    gc.unfreeze()  # the same heap without the freeze (what it costs when nothing is frozen)
+    gc.collect()
     info["gc_objects"] = len(gc.get_objects())
-    for key in ("gc_full_s", "gc_full_frozen_s"):  # the daemon's heap: a full collection, then frozen
-        t = time.perf_counter()
-        gc.collect()
-        info[key] = time.perf_counter() - t
-        gc.freeze()
+    t = time.perf_counter()
+    gc.collect()
+    info["gc_unfrozen_s"] = time.perf_counter() - t
     print("BENCH " + json.dumps(info), flush=True)
     bus.shutdown()
     os.kill(os.getpid(), signal.SIGTERM)
@@ -154,9 +157,10 @@ class ProcessFigures:
     rss_mb: float  # VmRSS after running, MB
     hwm_mb: float  # VmHWM (peak resident), MB
     exit_code: int
-    gc_objects: int  # objects the collector tracks in the running daemon
-    gc_full_s: float  # one full collection of that heap, s (what the service risks without gc.freeze())
-    gc_full_frozen_s: float  # the same after gc.freeze()
+    gc_frozen_objects: int  # objects the service froze (gc.freeze()) after start-up
+    gc_full_s: float  # one full collection in the running daemon, s
+    gc_objects: int  # objects the collector tracks in the daemon when nothing is frozen
+    gc_unfrozen_s: float  # one full collection of all of them, s (the spike a daemon without freeze risks)
 
 
 def process_figures(frames: list[tuple[int, bytes]], out_id: int, run_s: float = 2.0,
@@ -173,5 +177,5 @@ def process_figures(frames: list[tuple[int, bytes]], out_id: int, run_s: float =
         raise RuntimeError(f"bench child failed (exit {proc.returncode}): {proc.stderr.strip()[-500:]}")
     info = json.loads(line[6:])
     return ProcessFigures(info["first_wall"] - launched, info["first_s"], info["first_cpu"],
-                          info["VmRSS"] / 1024.0, info["VmHWM"] / 1024.0, proc.returncode, info["gc_objects"],
-                          info["gc_full_s"], info["gc_full_frozen_s"])
+                          info["VmRSS"] / 1024.0, info["VmHWM"] / 1024.0, proc.returncode,
+                          info["gc_frozen_objects"], info["gc_full_s"], info["gc_objects"], info["gc_unfrozen_s"])

@@ -44,7 +44,7 @@ VALUE_ROWS = (
     "ratio decode ours/cantools", "ratio encode ours/cantools", "ratio frame ours/floor",
     "ratio frame ours/floor mean", "gc collections per 1000 frames enabled",
     "gc collections per 1000 frames frozen", "gc longest pause enabled", "gc longest pause frozen",
-    "p99.9 gc-enabled", "p99.9 gc-frozen", "gc full collection daemon", "gc full collection daemon frozen",
+    "p99.9 gc-enabled", "p99.9 gc-frozen", "gc full collection daemon", "gc full collection daemon unfrozen",
     "cpu ours", "cpu ours wall", "cpu floor", "cpu flood virtual", "cpu flood socketcan",
     "rss", "hwm", "startup first frame", "startup in-process", "startup cpu", "replay frames/s",
     "replay one hour", "replay one hour cpu", "replay LogReader frames/s", "replay read_log frames/s",
@@ -224,9 +224,10 @@ def run_bench(quick: bool = False) -> str:
     v["startup first frame"] = (proc.first_frame_s, "s (subprocess launch to first ROAD_SLOPE frame)",
                                 "<= 1.5", _verdict(proc.first_frame_s <= 1.5))
     v["startup in-process"] = (proc.first_frame_in_s, "s (interpreter's first line to first frame)", "", "")
-    v["gc full collection daemon"] = (proc.gc_full_s * 1e6, f"us (the daemon's {proc.gc_objects} tracked "
-                                      "objects, not frozen: a possible spike)", "", "")
-    v["gc full collection daemon frozen"] = (proc.gc_full_frozen_s * 1e6, "us (after gc.freeze())", "", "")
+    v["gc full collection daemon"] = (proc.gc_full_s * 1e6, f"us (as it runs: {proc.gc_frozen_objects} "
+                                      "objects frozen after start-up)", "", "")
+    v["gc full collection daemon unfrozen"] = (proc.gc_unfrozen_s * 1e6, f"us (the same {proc.gc_objects} "
+                                               "objects not frozen: the spike freeze avoids)", "", "")
     v["startup cpu"] = (proc.first_frame_cpu_s, "s CPU time of the child up to its first frame", "", "")
 
     rep = sy.replay_figures(z.replay_drive_s)
