@@ -178,4 +178,5 @@ def process_figures(frames: list[tuple[int, bytes]], out_id: int, run_s: float =
     info = json.loads(line[6:])
     return ProcessFigures(info["first_wall"] - launched, info["first_s"], info["first_cpu"],
                           info["VmRSS"] / 1024.0, info["VmHWM"] / 1024.0, proc.returncode,
-                          info["gc_frozen_objects"], info["gc_full_s"], info["gc_objects"], info["gc_unfrozen_s"])
+                          info["gc_frozen_objects"], info["gc_full_s"], info["gc_objects"],
+                          info["gc_unfrozen_s"])
