@@ -9,17 +9,8 @@
 set -u
 . "$(dirname "$0")/../vcan/guest-lib.sh"
 guest_mounts /var
-# The kernel mounted devtmpfs on /dev itself; guest_mounts' second devtmpfs mount then fails and its fallback
-# tmpfs hides the real /dev (no /dev/tty, /dev/full, ...). systemd only listens to udev when /dev is
-# devtmpfs (or udev already runs), so bring the kernel's devtmpfs back.
+# systemd listens to udev only when /dev is devtmpfs (or udev already runs): no vcan0 device unit otherwise.
 dev_fstype() { awk '$5 == "/dev" { split($0, a, " - "); split(a[2], b, " "); t = b[1] } END { print t }' /proc/self/mountinfo; }
-if [ "$(dev_fstype)" = tmpfs ]; then
-    umount /dev/pts 2>/dev/null
-    umount /dev/shm && umount /dev || guest_fail "unmount the tmpfs over /dev"
-    mkdir -p /dev/shm /dev/pts
-    mount -t tmpfs -o mode=1777 tmpfs /dev/shm || guest_fail "mount /dev/shm"
-    mount -t devpts devpts /dev/pts 2>/dev/null
-fi
 [ "$(dev_fstype)" = devtmpfs ] || guest_fail "/dev is not devtmpfs: $(grep " /dev " /proc/self/mountinfo)"
 mkdir -p /var/lib /var/log /var/tmp /var/cache
 chmod 1777 /var/tmp
