@@ -76,7 +76,8 @@ class FilterConfig:
     alpha: float = field(default=0.2, metadata={"positive": True, "max": 1.0})  # paper eq. 5 low-pass
     window: int = field(default=100, metadata={"min": 2, "max": 100_000})  # paper eq. 8 N, samples
     gain: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # paper eq. 9 p
-    speed_delay_s: float = field(default=0.0, metadata={"min": 0.0, "max": 0.5})  # speed signal lag, s (default)
+    # default profile: how much the speed signal lags the accelerometer, s
+    speed_delay_s: float = field(default=0.0, metadata={"min": 0.0, "max": 0.5})
     # paper-fixed profile: R = fixed_r_scale * R1 (the paper's R1 of eq. 7), Q = fixed_q_scale * I
     fixed_r_scale: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # 1e4: R3
     fixed_q_scale: float = field(default=1.0, metadata={"positive": True, "max": 1e12})  # 1: Q2 = I
