@@ -76,8 +76,14 @@ def run_suite(cases: Sequence[Case], calibrator: Calibrator | None = None, jobs:
 
 
 def _mean(values: Sequence[float]) -> float:
-    finite = [v for v in values if not math.isnan(v)]
-    return float(np.mean(finite)) if finite else math.nan
+    """Mean over the seeds that have the metric (NaN: not applicable, e.g. no step in the drive)."""
+    have = [v for v in values if not math.isnan(v)]
+    return float(np.mean(have)) if have else math.nan
+
+
+def _never(values: Sequence[float]) -> float:
+    """How many seeds never reached the level (t90 = inf)."""
+    return float(sum(1 for v in values if math.isinf(v)))
 
 
 def summarise(cases: Sequence[Case], results: Sequence[Metrics]) -> dict[tuple[str, str], dict[str, float]]:
@@ -86,7 +92,14 @@ def summarise(cases: Sequence[Case], results: Sequence[Metrics]) -> dict[tuple[s
     for case, m in zip(cases, results, strict=True):
         label = case.profile + (" +cal" if case.calibrated else "")
         groups.setdefault((case.scenario, label), []).append(m)
-    return {key: {f: _mean([getattr(m, f) for m in ms]) for f in FIELDS} for key, ms in groups.items()}
+    out = {}
+    for key, ms in groups.items():
+        row = {f: _mean([getattr(m, f) for m in ms]) for f in FIELDS}
+        t90 = [m.t90_s for m in ms]
+        row["t90_s"] = _mean([v for v in t90 if not math.isinf(v)])
+        row["t90_never"] = _never(t90)
+        out[key] = row
+    return out
 
 
 def _fmt(value: float, digits: int = 2) -> str:
@@ -97,14 +110,23 @@ def _fmt(value: float, digits: int = 2) -> str:
     return f"{value:.{digits}f}"
 
 
+def _t90(m: dict[str, float]) -> str:
+    never = int(m["t90_never"])
+    if never == 0:
+        return _fmt(m["t90_s"])
+    return f"{_fmt(m['t90_s'])} ({never}× never)" if not math.isnan(m["t90_s"]) else "never"
+
+
 def markdown(summary: dict[tuple[str, str], dict[str, float]], seeds: int) -> str:
     head = ("| scenario | profile | RMSE deg | p95 deg | max deg | t90 s | overshoot % | delay s | "
             "error range deg | error var deg² | standstill deg | within ±2σ |")
-    lines = [f"Mean over {seeds} seed(s); errors after settling.", "", head, "|---" * 12 + "|"]
+    lines = [f"Mean over {seeds} seed(s); errors after settling; t90 over the seeds that reach 90 % of the "
+             "step (\"never\": a seed whose estimate never got there, e.g. an offset against the step).", "",
+             head, "|---" * 12 + "|"]
     for (scenario, label), m in summary.items():
         lines.append(
             f"| {scenario} | {label} | {_fmt(m['rmse_deg'], 3)} | {_fmt(m['p95_deg'])} | "
-            f"{_fmt(m['max_abs_deg'])} | {_fmt(m['t90_s'])} | {_fmt(m['overshoot_pct'], 0)} | "
+            f"{_fmt(m['max_abs_deg'])} | {_t90(m)} | {_fmt(m['overshoot_pct'], 0)} | "
             f"{_fmt(m['delay_s'])} | [{_fmt(m['err_min_deg'])}, {_fmt(m['err_max_deg'])}] | "
             f"{_fmt(m['err_var_deg2'], 3)} | {_fmt(m['standstill_err_deg'], 3)} | "
             f"{_fmt(100 * m['sigma2_fraction'], 0)} % |")
