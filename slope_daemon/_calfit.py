@@ -21,6 +21,8 @@ FLAT_LIMIT_MPS2 = 0.03  # its RMS above this is a slope signal (0.18 deg), not a
 FREQ_RANGE_HZ = (0.5, 4.0)
 DAMP_RANGE = (0.05, 0.95)
 DELAY_RANGE_S = (-0.05, 0.15)
+OFFSET_SIGMA_FLOOR_MPS2 = 0.005  # the offset's reported 1-sigma is at least this (model error the fit misses)
+TAU_WINDOW_C = 5.0  # integrated autocorrelation time summed up to the first lag M >= this * tau(M) (Sokal)
 
 
 def _shifted(t: FloatArray, x: FloatArray, d: float) -> FloatArray:
@@ -35,9 +37,9 @@ def _mode_per_segment(data: FitData, x: FloatArray, freq_hz: float, damping: flo
     return out
 
 
-def _solve(data: FitData, hY: FloatArray, d: float, sign: float, scale: float) -> tuple[FloatArray, float]:
-    """Least squares ``scale v(t+d) - sign Y = l2 H'Y + l3 t`` (all high-passed alike): (l2, l3), RSS.
-    ``sign = 0``: the unconstrained ``v(t+d) = l1 Y + l2 H'Y + l3 t`` instead, (l1, l2, l3)."""
+def _design(data: FitData, hY: FloatArray, d: float, sign: float,
+            scale: float) -> tuple[FloatArray, FloatArray]:
+    """The least-squares problem of :func:`_solve` on the fitted rows: design matrix ``X``, target ``z``."""
     m = data.use
     z = _shifted(data.t_s, data.v, d)[m]
     if sign == 0.0:
@@ -49,6 +51,13 @@ def _solve(data: FitData, hY: FloatArray, d: float, sign: float, scale: float) -
         q = data.road_q
         z = z - q @ (q.T @ z)
         X = X - q @ (q.T @ X)
+    return X, z
+
+
+def _solve(data: FitData, hY: FloatArray, d: float, sign: float, scale: float) -> tuple[FloatArray, float]:
+    """Least squares ``scale v(t+d) - sign Y = l2 H'Y + l3 t`` (all high-passed alike): (l2, l3), RSS.
+    ``sign = 0``: the unconstrained ``v(t+d) = l1 Y + l2 H'Y + l3 t`` instead, (l1, l2, l3)."""
+    X, z = _design(data, hY, d, sign, scale)
     coef, *_ = np.linalg.lstsq(X, z, rcond=None)
     r = z - X @ coef
     return np.asarray(coef, dtype=np.float64), float(r @ r)
@@ -64,6 +73,44 @@ def _road_coef(data: FitData, hY: FloatArray, d: float, sign: float, scale: floa
             - coef[1] * data.tr[m])
     beta, *_ = np.linalg.lstsq(data.road, rest, rcond=None)
     return np.asarray(beta, dtype=np.float64)
+
+
+def _autocorr_time(r: FloatArray) -> float:
+    """Integrated autocorrelation time of ``r`` in samples, ``tau = 1 + 2 sum_k rho_k`` (>= 1), summed up to
+    the first lag ``M >= TAU_WINDOW_C * tau(M)``: ``n / tau`` samples are as good as independent ones."""
+    n = len(r)
+    if n < 4:
+        return 1.0
+    x = r - r.mean()
+    f = np.fft.rfft(x, 2 * n)  # zero-padded: the linear (not circular) autocovariance
+    acov = np.fft.irfft(f * np.conj(f))[:n]
+    if not acov[0] > 0.0:
+        return 1.0
+    taus = 1.0 + 2.0 * np.cumsum(acov[1:] / acov[0])  # tau(M) for M = 1 .. n-1
+    ok = np.flatnonzero(np.arange(1, n) >= TAU_WINDOW_C * taus)
+    tau = float(taus[ok[0]]) if ok.size else float(taus[-1])
+    return max(tau, 1.0)
+
+
+def _offset_sigma(data: FitData, hY: FloatArray, d: float, sign: float, scale: float) -> float:
+    """1-sigma of the fitted offset ``b = -l3 / (1 - kappa)``, ``kappa = -sign l2`` (m/s^2): the least-squares
+    covariance ``s^2 (X^T X)^-1`` (``s^2 = RSS / (n - p)``, ``p`` counting the road columns projected out),
+    inflated by the residual's integrated autocorrelation time (the velocity-domain residual is integrated
+    noise, strongly correlated: ``n / tau`` effective samples), through the delta method; at least
+    :data:`OFFSET_SIGMA_FLOOR_MPS2`."""
+    X, z = _design(data, hY, d, sign, scale)
+    coef, *_ = np.linalg.lstsq(X, z, rcond=None)
+    r = z - X @ coef
+    n, p = X.shape
+    p += 0 if data.road_q is None else data.road_q.shape[1]
+    if n <= p:
+        return math.inf
+    cov = float(r @ r) / (n - p) * _autocorr_time(r) * np.linalg.pinv(X.T @ X)
+    l2, l3 = float(coef[0]), float(coef[1])
+    one_k = 1.0 + sign * l2  # 1 - kappa
+    grad = np.array([sign * l3 / one_k**2, -1.0 / one_k])  # d b / d (l2, l3)
+    var = float(grad @ cov @ grad)
+    return max(math.sqrt(var), OFFSET_SIGMA_FLOOR_MPS2) if var == var and var >= 0.0 else math.inf
 
 
 def _clamp(x: float, lo_hi: tuple[float, float]) -> float:
@@ -104,6 +151,7 @@ class CalibrationFit:
     """The fitted car, and how well the data supports it."""
 
     accel_offset_mps2: float
+    accel_offset_sigma_mps2: float  # its 1-sigma uncertainty (least squares, residual correlation), m/s^2
     pitch_gain_rad_per_mps2: float
     pitch_freq_hz: float
     pitch_damping: float
@@ -123,6 +171,7 @@ class CalibrationFit:
     def calibration(self) -> CalibrationConfig:
         return CalibrationConfig(
             accel_offset_mps2=round(float(self.accel_offset_mps2), 5),
+            accel_offset_sigma_mps2=round(float(self.accel_offset_sigma_mps2), 5),
             pitch_gain_rad_per_mps2=round(float(self.pitch_gain_rad_per_mps2), 7),
             pitch_freq_hz=round(float(self.pitch_freq_hz), 3),
             pitch_damping=round(float(self.pitch_damping), 3),
@@ -132,8 +181,10 @@ class CalibrationFit:
         lo, hi = self.excitation_mps2
         rows = [
             ("accelerometer sign", "reversed (-1)" if self.accel_sign < 0 else "as configured (+1)"),
-            ("mounting offset", f"{self.accel_offset_mps2:+.4f} m/s^2 "
-                                f"({math.degrees(self.accel_offset_mps2 / G_MPS2):+.3f} deg of slope)"),
+            ("mounting offset", f"{self.accel_offset_mps2:+.4f} +- {self.accel_offset_sigma_mps2:.4f} m/s^2 "
+                                f"({math.degrees(self.accel_offset_mps2 / G_MPS2):+.3f} +- "
+                                f"{math.degrees(self.accel_offset_sigma_mps2 / G_MPS2):.3f} deg of slope, "
+                                "1 sigma)"),
             ("pitch gain", f"{math.degrees(self.pitch_gain_rad_per_mps2):.3f} deg per m/s^2"),
             ("pitch mode", f"{self.pitch_freq_hz:.2f} Hz, damping {self.pitch_damping:.2f} "
                            "(weakly determined)"),
@@ -184,6 +235,7 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     gk = kappa / (1.0 - kappa) if kappa < 1.0 else math.inf
     root = math.sqrt(1.0 + gk) if gk > -1.0 else math.nan
     offset = -l3 / (1.0 - kappa)
+    offset_sigma = _offset_sigma(data, hY, d, sign, c)
     f, z = fp / root, zp * root
     # acceleration domain: quality and flatness, a_meas = s (c u(t+d) + c g K H u(t+d) + b)
     m = data.use
@@ -212,10 +264,11 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     if flat_rms > FLAT_LIMIT_MPS2:
         problems.append(f"not flat (the residual has a slow part of {flat_rms:.3f} m/s^2 RMS = "
                         f"{math.degrees(flat_rms / G_MPS2):.2f} deg of slope, limit {FLAT_LIMIT_MPS2})")
-    if not (math.isfinite(c) and math.isfinite(f) and math.isfinite(gk)):
+    if not (math.isfinite(c) and math.isfinite(f) and math.isfinite(gk) and math.isfinite(offset_sigma)):
         problems.append("the fit is degenerate (no relation between speed and accelerometer)")
     return CalibrationFit(
-        accel_offset_mps2=offset, pitch_gain_rad_per_mps2=gk / G_MPS2, pitch_freq_hz=f, pitch_damping=z,
+        accel_offset_mps2=offset, accel_offset_sigma_mps2=offset_sigma, pitch_gain_rad_per_mps2=gk / G_MPS2,
+        pitch_freq_hz=f, pitch_damping=z,
         accel_sign=sign, speed_scale=c, speed_delay_s=d, residual_rms_mps2=math.sqrt(rss / max(n, 1)), r2=r2,
         excitation_mps2=(lo, hi), samples=n, fit_s=n * GRID_DT_S, still_s=float(data.still.sum()) * GRID_DT_S,
         flat_rms_mps2=flat_rms, problems=tuple(problems), road_max_deg=road_deg)

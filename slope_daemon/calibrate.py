@@ -26,6 +26,12 @@ the offset. Refusals (:class:`CalibrationError`): too short, too little excitati
 spanning +-1 m/s^2), or not flat (the residual's slow part, a 4 s average, is larger than a flat road and
 the noise explain: a slope signal).
 
+Offset uncertainty. The offset's 1-sigma comes from the least-squares covariance, inflated by the
+residual's integrated autocorrelation time (``n / tau`` effective samples) and carried through the delta
+method, with a floor of 0.005 m/s^2 (0.03 deg: on the simulated cars the inflated covariance alone says
+about 0.001, which does not always cover the fit's actual error, e.g. 0.0028 on car 1). It is written as
+``accel_offset_sigma_mps2``, which the ``default`` estimator adds to its published sigma.
+
 There and back. A drive out and back over the same road, turning (with a stop) at half the distance, sees
 each slope once as ``+slope`` and once as ``-slope``, while offset and pitch keep their sign: when the flat
 fit is refused as not flat and the drive has a stop at half its distance, the road's slope profile (every

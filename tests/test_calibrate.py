@@ -15,6 +15,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from slope_daemon._calfit import OFFSET_SIGMA_FLOOR_MPS2, _autocorr_time
 from slope_daemon.calibrate import (
     config_toml,
     decode_frames,
@@ -49,6 +50,8 @@ def test_offset_and_gain_match_the_simulated_car(seed: int) -> None:
     assert result.problems == ()
     assert result.accel_sign == 1.0
     assert result.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)  # 0.02 deg
+    assert OFFSET_SIGMA_FLOOR_MPS2 <= result.accel_offset_sigma_mps2 < 0.02  # far below the uncalibrated 0.08
+    assert abs(result.accel_offset_mps2 - sim.car.accel_offset_mps2) <= 2.0 * result.accel_offset_sigma_mps2
     assert math.degrees(result.pitch_gain_rad_per_mps2) == pytest.approx(
         math.degrees(effective_gain(seed)), abs=0.015)
     assert 0.8 < result.pitch_freq_hz < 3.0
@@ -59,12 +62,37 @@ def test_offset_and_gain_match_the_simulated_car(seed: int) -> None:
     assert 0.015 <= result.speed_delay_s <= 0.035  # the simulated ECU's 20 ms (+ sampling)
 
 
+@pytest.mark.parametrize("seed", [5, 6, 7, 8, 9, 10])
+def test_offset_sigma_covers_the_true_offset(seed: int) -> None:
+    """More cars: the true offset within 3 of the fitted 1-sigma (the sigma the estimator publishes)."""
+    sim = simulate("flat-calibration", seed)
+    result = fit(decode_frames(load_config(), messages(sim.frames)))
+    assert result.problems == ()
+    assert OFFSET_SIGMA_FLOOR_MPS2 <= result.accel_offset_sigma_mps2 < 0.02
+    assert abs(result.accel_offset_mps2 - sim.car.accel_offset_mps2) <= 3.0 * result.accel_offset_sigma_mps2
+    assert result.calibration().accel_offset_sigma_mps2 == round(result.accel_offset_sigma_mps2, 5)
+
+
+def test_autocorr_time_counts_effective_samples() -> None:
+    rng = np.random.default_rng(7)
+    white = rng.standard_normal(20_000)
+    assert _autocorr_time(white) == pytest.approx(1.0, abs=0.15)
+    ar = np.empty_like(white)  # AR(1), phi = 0.9: tau = (1 + phi) / (1 - phi) = 19
+    acc = 0.0
+    for k, e in enumerate(white.tolist()):
+        acc = 0.9 * acc + e
+        ar[k] = acc
+    assert _autocorr_time(ar) == pytest.approx(19.0, rel=0.2)
+    assert _autocorr_time(np.zeros(10)) == 1.0
+
+
 def test_reversed_sensor_is_detected_and_offset_kept_in_the_sensor_frame() -> None:
     car = replace(draw_car(3), accel_sign=-1.0)
     sim = simulate("flat-calibration", 3, car=car)
     result = fit(decode_frames(load_config(), messages(sim.frames)))
     assert result.accel_sign == -1.0
     assert result.accel_offset_mps2 == pytest.approx(car.accel_offset_mps2, abs=0.004)
+    assert abs(result.accel_offset_mps2 - car.accel_offset_mps2) <= 3.0 * result.accel_offset_sigma_mps2
     assert math.degrees(result.pitch_gain_rad_per_mps2) == pytest.approx(
         math.degrees(effective_gain(3)), abs=0.015)
 
@@ -93,10 +121,14 @@ def test_written_config_loads_back_with_the_fit_and_is_used(tmp_path: Path) -> N
     out = tmp_path / "sub" / "cal.toml"
     out.parent.mkdir()
     report = run_calibrate(load_config(), log, out, "can0")
-    for word in ("residual RMS", "R^2", "excitation", "samples", "deg per m/s^2"):
+    for word in ("residual RMS", "R^2", "excitation", "samples", "deg per m/s^2", "m/s^2 (", "1 sigma"):
         assert word in report
     cfg = load_config(out)
     assert cfg.calibration.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)
+    written = tomllib.loads(out.read_text(encoding="utf-8"))["calibration"]["accel_offset_sigma_mps2"]
+    assert cfg.calibration.accel_offset_sigma_mps2 == written
+    assert OFFSET_SIGMA_FLOOR_MPS2 <= written < 0.02  # the fit's own, not the uncalibrated default 0.08
+    assert abs(cfg.calibration.accel_offset_mps2 - sim.car.accel_offset_mps2) <= 3.0 * written
     assert cfg.calibration.pitch_gain_rad_per_mps2 > 0.003
     assert cfg.dbc_files == load_config().dbc_files
     assert "dbc" not in tomllib.loads(out.read_text(encoding="utf-8"))  # the shipped DBC: no installed path
@@ -175,6 +207,7 @@ def test_gaussian_derivative_differentiates_a_ramp() -> None:
 def test_sim_calibrator_is_the_fit_of_the_seeds_flat_drive() -> None:
     cal = sim_calibrator(4)
     assert cal.accel_offset_mps2 == pytest.approx(draw_car(4).accel_offset_mps2, abs=0.004)
+    assert OFFSET_SIGMA_FLOOR_MPS2 <= cal.accel_offset_sigma_mps2 < 0.02
     assert cal.speed_scale == 1.0 and cal.accel_sign == 1.0
 
 
@@ -215,6 +248,7 @@ def test_there_and_back_over_a_hilly_road_cancels_the_road(tmp_path: Path, there
     assert "there-and-back, cancelled" in report
     cal = load_config(tmp_path / "cal.toml").calibration
     assert cal.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)
+    assert abs(cal.accel_offset_mps2 - sim.car.accel_offset_mps2) <= 3.0 * cal.accel_offset_sigma_mps2
     assert math.degrees(cal.pitch_gain_rad_per_mps2) == pytest.approx(
         math.degrees(effective_gain(seed)), abs=0.04)
     result = fit(samples, there_and_back=True)
