@@ -1,14 +1,14 @@
 """Hostile input over the whole frame -> estimate path, live and in replay (hypothesis, fixed budgets).
 
-Each example is a script, 0-2 s of valid traffic and then up to 25 steps, run through
+Each example is a script, 0-2 s of valid traffic and then 3-25 steps, run through
 ``build_pipeline(load_config())`` with the profile ``default``, ``paper`` or ``paper-fixed`` (drawn per
 example), on the example vehicle (WheelSpeeds 0x1A4 20 ms, Accelerometer 0x130 10 ms). A step moves the
 clock and then sends one of:
 
-- a hostile frame on one of our IDs: any length 0-8 or a CAN FD length up to 64, a random payload or a
-  real payload with flipped bits, as a data, remote, CAN FD or error frame (error classes bus-off and
-  controller-restarted included), with the 29-bit flag set half of the time (an extended ID that aliases
-  our 11-bit ID is not ours);
+- 1-12 hostile frames on our IDs, 1 ms apart: any length 0-8 or a CAN FD length up to 64, a random
+  payload or a real payload with flipped bits, as a data, remote, CAN FD or error frame (error classes
+  bus-off and controller-restarted included), with the 29-bit flag set half of the time (an extended ID
+  that aliases our 11-bit ID is not ours);
 - a burst of 1-60 frames of valid traffic (the next frames of one noisy simulated drive, re-stamped from
   the current time, so that valid traffic stays physically consistent);
 - nothing (time passes).
@@ -68,7 +68,7 @@ LENGTHS = [*range(9), 12, 16, 20, 24, 32, 48, 64]
 ERROR_CLASSES = [0x040, 0x100, 0x140, 0x004, 0x1FFFFFFF]
 PROFILES = ("default", "paper", "paper-fixed")
 SUFFIX_S, SETTLED_S, TOL_DEG = 8.0, 6.5, 0.5
-EXAMPLES = 100
+EXAMPLES = 200
 PHASES = [Phase.explicit, Phase.generate, Phase.shrink]  # no "explain": it imports a deprecated module
 
 DB: Database = cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))  # type: ignore[assignment]
@@ -217,10 +217,10 @@ TIME_MOVES = st.one_of(
     st.tuples(st.just("broken"), st.sampled_from([math.nan, math.inf, -math.inf])),
 )
 BURST = st.tuples(st.just("clean"), st.integers(1, 60))
-WHAT = st.one_of(hostile_frames(), BURST, st.just("nothing"))
+WHAT = st.one_of(st.lists(hostile_frames(), min_size=1, max_size=12), BURST, st.just("nothing"))
 PREFIX = st.tuples(st.just(("step", 0.01)), st.tuples(st.just("clean"), st.integers(0, 200)))
 SCRIPTS = st.builds(lambda first, rest: [first, *rest], PREFIX,
-                    st.lists(st.tuples(TIME_MOVES, WHAT), max_size=25))
+                    st.lists(st.tuples(TIME_MOVES, WHAT), min_size=3, max_size=25))
 
 
 def _msg(t: float, spec: dict[str, Any]) -> can.Message:
@@ -266,7 +266,8 @@ def replay_frames(script: list[Any], t0: float = 1.765e9) -> Iterator[can.Messag
                 yield m
             cursor += what[1]
         else:
-            yield _msg(stamp, what)
+            for k, spec in enumerate(what):  # hostile frames 1 ms apart (all at the broken stamp if broken)
+                yield _msg(stamp + 0.001 * k if move != "broken" else stamp, spec)
     yield from (m for _t, m in _tail(t + 0.01))
 
 
@@ -382,7 +383,8 @@ def run_live(pipeline: Pipeline, script: list[Any]) -> LiveDriver:
                 drv.at(t_k, m)
             cursor += what[1]
         else:
-            drv.frame(_msg(0.0, what))
+            for spec in what:
+                drv.at(drv.tau + 0.001, _msg(0.0, spec))
     return drv
 
 
