@@ -3,11 +3,18 @@
 Names follow the textbook/filterpy convention: state ``x``, covariance ``P``, transition ``F``, process noise
 ``Q``, measurement matrix ``H``, measurement noise ``R``, gain ``K``, innovation ``y`` and its variance ``S``.
 
-Hot-path discipline: every array is allocated once in ``__init__`` and the steps write into it with ``out=``.
-The measurement noise is diagonal in every model here, so :meth:`KalmanFilter.update` processes the
-measurement rows one at a time (sequential scalar updates): the innovation variance is a scalar, the gain is a
-division, and no matrix is ever inverted. For a diagonal ``R`` this is algebraically identical to the joint
-update ``K = P H^T (H P H^T + R)^-1``.
+Hot-path discipline: every array is allocated once in ``__init__`` and the steps write into it (``out``
+arguments, no temporaries, no views made per call), with as few numpy calls as the equations allow, since a
+numpy call on 3-4 elements costs its dispatch, not its arithmetic. The measurement noise is diagonal in every
+model here, so :meth:`KalmanFilter.update` processes the measurement rows one at a time (sequential scalar
+updates): the innovation variance is a scalar, the gain is a division, and no matrix is ever inverted. For a
+diagonal ``R`` this is algebraically identical to the joint update ``K = P H^T (H P H^T + R)^-1``.
+
+Storage: ``x`` and ``P`` are the rows of one ``(dim_x + 1, dim_x)`` array ``[x^T ; P]`` (``x`` is row 0,
+``P`` the rows below). One matrix-vector product with it gives ``H x`` and ``P H^T`` together, one product
+with ``F^T`` gives ``(F x)^T`` and ``P F^T`` together, and one rank-1 subtraction applies both ``x = x + K y``
+and ``P = (I - K H) P``. ``x`` and ``P`` stay ordinary ndarrays (views into that array): read them and write
+into them (``kf.x[0] = v``, ``kf.P[:] = P0``) as before, but do not rebind them.
 
 The paper's model (Guan et al. 2024, eq. 3-4): ``x = [v, a_senx, i]`` (speed m/s, accelerometer reading m/s^2,
 slope rad), ``z = [v, a_senx]``::
@@ -22,7 +29,6 @@ slope rad), ``z = [v, a_senx]``::
 from __future__ import annotations
 
 import math
-from operator import mul
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,44 +51,52 @@ def paper_H() -> FloatArray:
 class KalmanFilter:
     """Linear KF ``x' = F x + w, w ~ N(0, Q)``; ``z = H x + v, v ~ N(0, R)`` with diagonal ``R``.
 
-    Set ``F``, ``Q``, ``H``, ``R`` by writing into the arrays (``kf.F[0, 1] = dt``, ``kf.R[0, 0] = r``), not
-    by rebinding them. :meth:`update_row` is the building block; it also serves models whose measurement rows
-    arrive at different times.
+    Set ``x``, ``P``, ``F``, ``Q``, ``H``, ``R`` by writing into the arrays (``kf.F[0, 1] = dt``,
+    ``kf.R[0, 0] = r``), not by rebinding them. :meth:`update_row` is the building block; it also serves
+    models whose measurement rows arrive at different times.
     """
 
     def __init__(self, dim_x: int, dim_z: int) -> None:
+        n = dim_x
         self.dim_x = dim_x
         self.dim_z = dim_z
-        self.x: FloatArray = np.zeros(dim_x)  # state estimate
-        self.P: FloatArray = np.eye(dim_x)  # state covariance
-        self.F: FloatArray = np.eye(dim_x)  # state transition
-        self.Q: FloatArray = np.eye(dim_x)  # process noise covariance
-        self.H: FloatArray = np.zeros((dim_z, dim_x))  # measurement matrix
+        self._xP: FloatArray = np.zeros((n + 1, n))  # [x^T ; P], updated as one array
+        self.x: FloatArray = self._xP[0]  # state estimate (view: row 0)
+        self.P: FloatArray = self._xP[1:]  # state covariance (view: rows 1..n)
+        self.P[:] = np.eye(n)
+        self.F: FloatArray = np.eye(n)  # state transition
+        self.Q: FloatArray = np.eye(n)  # process noise covariance
+        self.H: FloatArray = np.zeros((dim_z, n))  # measurement matrix
         self.R: FloatArray = np.eye(dim_z)  # measurement noise covariance (diagonal)
-        self.K: FloatArray = np.zeros(dim_x)  # gain of the last scalar update
+        self._Kx: FloatArray = np.zeros(n + 1)  # [-y S^-1 ; K]: the coefficients of the rank-1 update
+        self.K: FloatArray = self._Kx[1:]  # gain of the last scalar update (view)
         self.y: FloatArray = np.zeros(dim_z)  # innovations of the last update, one per row
         self.S: FloatArray = np.zeros(dim_z)  # innovation variances of the last update, one per row
-        # scratch, preallocated
-        self._FP: FloatArray = np.empty((dim_x, dim_x))
-        self._x: FloatArray = np.empty(dim_x)
-        self._PHt: FloatArray = np.empty(dim_x)
-        self._Ky: FloatArray = np.empty(dim_x)
-        self._KPHt: FloatArray = np.empty((dim_x, dim_x))
-        self._Kcol = self.K.reshape(dim_x, 1)  # views for the outer product K (P H^T)^T
-        self._PHtrow = self._PHt.reshape(1, dim_x)
+        # scratch and views, made once: the steps create no arrays
+        self._Ft: FloatArray = self.F.T  # F^T (a view: stays valid as F is written in place)
+        self._xPFt: FloatArray = np.empty((n + 1, n))  # [(F x)^T ; P F^T]
+        self._Fx: FloatArray = self._xPFt[0]
+        self._PFt: FloatArray = self._xPFt[1:]
+        self._HxPHt: FloatArray = np.empty(n + 1)  # [H x ; P H^T], then [-y ; P H^T]
+        self._PHt: FloatArray = self._HxPHt[1:]
+        self._HP: FloatArray = self._PHt.reshape(1, n)  # H P = (P H^T)^T as a row (P is symmetric)
+        self._Kcol: FloatArray = self._Kx.reshape(n + 1, 1)
+        self._KHP: FloatArray = np.empty((n + 1, n))  # [-y S^-1 H P ; K H P]
+        self._Hrows: list[FloatArray] = list(self.H)  # row views of H, for update()
+        self._xPcol: list[FloatArray] = [self._xP[:, i] for i in range(n)]  # [x_i ; P e_i] per state i
+        self._Prow: list[FloatArray] = [self._xP[i + 1 : i + 2] for i in range(n)]  # e_i^T P, shape (1, n)
 
     def predict(self) -> None:
         """Time update: ``x = F x``, ``P = F P F^T + Q``."""
-        np.dot(self.F, self.x, out=self._x)  # x = F x
-        np.copyto(self.x, self._x)
-        np.dot(self.F, self.P, out=self._FP)  # F P
-        np.dot(self._FP, self.F.T, out=self.P)  # P = F P F^T
-        self.P += self.Q  # P = F P F^T + Q
+        self._xP.dot(self._Ft, out=self._xPFt)  # [x^T ; P] F^T = [(F x)^T ; P F^T]
+        self.F.dot(self._PFt, out=self.P)  # P = F P F^T
+        np.add(self.P, self.Q, self.P)  # P = F P F^T + Q
+        np.copyto(self.x, self._Fx)  # x = F x
 
     def update(self, z: FloatArray) -> None:
         """Measurement update with all rows of ``H``, one scalar row at a time (``R`` must be diagonal)."""
         for j in range(self.dim_z):
-            self.update_row(self.H[j], float(z[j]), float(self.R[j, j]), j)
+            self.update_row(self._Hrows[j], float(z[j]), self.R.item(j, j), j)
 
     def update_row(self, h: FloatArray, z: float, r: float, j: int = 0, gate: float = math.inf) -> bool:
         """Scalar update with one measurement row ``h`` (shape (dim_x,)) and noise variance ``r``.
@@ -90,19 +104,19 @@ class KalmanFilter:
         Stores the innovation and its variance in ``y[j]``, ``S[j]``. When ``y^2 / S > gate`` (chi-square
         gating, 1 degree of freedom) the measurement is rejected: nothing changes and False is returned.
         """
-        np.dot(self.P, h, out=self._PHt)  # P H^T
-        hl = h.tolist()  # the two inner products in Python floats: cheaper than numpy on 3 elements
-        S = sum(map(mul, hl, self._PHt.tolist())) + r  # S = H P H^T + R
-        y = z - sum(map(mul, hl, self.x.tolist()))  # y = z - H x
+        xP = self._xP
+        HxPHt = self._HxPHt
+        xP.dot(h, out=HxPHt)  # [x^T ; P] H^T = [H x ; P H^T]
+        S = float(h.dot(self._PHt)) + r  # S = H P H^T + R
+        y = z - HxPHt.item(0)  # y = z - H x
         self.y[j] = y
         self.S[j] = S
         if not y * y <= gate * S:  # y^T S^-1 y > chi2 gate (or NaN)
             return False
-        np.multiply(self._PHt, 1.0 / S, out=self.K)  # K = P H^T S^-1
-        np.multiply(self.K, y, out=self._Ky)  # K y
-        self.x += self._Ky  # x = x + K y
-        np.multiply(self._Kcol, self._PHtrow, out=self._KPHt)  # K (P H^T)^T = K H P
-        self.P -= self._KPHt  # P = (I - K H) P
+        HxPHt[0] = -y  # [-y ; P H^T]
+        np.multiply(HxPHt, 1.0 / S, self._Kx)  # [-y S^-1 ; K = P H^T S^-1]
+        self._Kcol.dot(self._HP, out=self._KHP)  # [-y S^-1 H P ; K H P]
+        np.subtract(xP, self._KHP, xP)  # x = x + K y; P = (I - K H) P
         return True
 
     def update_state(self, i: int, z: float, r: float, j: int = 0, gate: float = math.inf) -> bool:
@@ -110,17 +124,16 @@ class KalmanFilter:
 
         Same equations, storage in ``y[j]``/``S[j]`` and gating as :meth:`update_row`.
         """
-        PHt = self.P[:, i]  # P H^T = column i of P
-        S = PHt.item(i) + r  # S = H P H^T + R = P_ii + r
-        y = z - self.x.item(i)  # y = z - H x
+        xP = self._xP
+        S = xP.item(i + 1, i) + r  # S = H P H^T + R = P_ii + r
+        y = z - xP.item(0, i)  # y = z - H x = z - x_i
         self.y[j] = y
         self.S[j] = S
         if not y * y <= gate * S:  # y^T S^-1 y > chi2 gate (or NaN)
             return False
-        np.multiply(PHt, 1.0 / S, out=self.K)  # K = P H^T S^-1
-        np.copyto(self._PHt, PHt)  # P H^T, kept before P changes
-        np.multiply(self.K, y, out=self._Ky)  # K y
-        self.x += self._Ky  # x = x + K y
-        np.multiply(self._Kcol, self._PHtrow, out=self._KPHt)  # K H P
-        self.P -= self._KPHt  # P = (I - K H) P
+        S_inv = 1.0 / S  # S^-1
+        np.multiply(self._xPcol[i], S_inv, self._Kx)  # [x_i S^-1 ; K = P H^T S^-1] (P H^T = column i of P)
+        self._Kx[0] = -y * S_inv  # [-y S^-1 ; K]
+        self._Kcol.dot(self._Prow[i], out=self._KHP)  # [-y S^-1 H P ; K H P] (H P = row i of P)
+        np.subtract(xP, self._KHP, xP)  # x = x + K y; P = (I - K H) P
         return True

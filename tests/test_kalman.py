@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -111,3 +113,121 @@ def test_steps_allocate_nothing_new() -> None:
         kf.predict()
         kf.update(np.array([1.0, 2.0]))
     assert [id(a) for a in (kf.x, kf.P, kf.F, kf.Q, kf.H, kf.R, kf.K)] == ids
+
+
+def plain_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, z: float, r: float,
+                 gate: float) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray | None]:
+    """One gated scalar update written out plainly (the reference for the optimised paths)."""
+    S = float(h @ P @ h) + r
+    y = z - float(h @ x)
+    if not y * y <= gate * S:
+        return x, P, y, S, None
+    K = P @ h / S
+    return x + K * y, P - np.outer(K, h @ P), y, S, K
+
+
+def assert_close(actual: np.ndarray, expected: np.ndarray, rel: float = 1e-12) -> None:
+    scale = 1.0 + float(np.max(np.abs(expected)))
+    assert float(np.max(np.abs(actual - expected))) <= rel * scale
+
+
+def test_optimised_steps_match_a_plain_reference_over_thousands_of_gated_steps() -> None:
+    """Predict, generic rows, unit rows and full updates in random order, some rejected by the gate, with
+    F, Q, H, R, x and P written in place between the steps (as the estimators do): 1e-12 at every step."""
+    rng = np.random.default_rng(11)
+    n = 4
+    kf = KalmanFilter(n, 2)
+    x_view, P_view, K_view = kf.x, kf.P, kf.K  # held across the run: must stay the live state
+    x = rng.normal(size=n)
+    P = random_spd(rng, n, 0.5)
+    kf.x[:] = x
+    kf.P[:] = P
+    accepted = rejected = 0
+    for k in range(4000):
+        op = k % 5
+        if op == 0:
+            F = np.eye(n) + 0.03 * rng.normal(size=(n, n))
+            F /= max(1.0, float(np.max(np.abs(np.linalg.eigvals(F)))))
+            Q = random_spd(rng, n, 0.002)
+            kf.F[:] = F
+            kf.Q[:] = Q
+            kf.F[0, 1] = F[0, 1] = 0.01 * (k % 7)  # a single element, as the estimator writes dt
+            kf.predict()
+            x, P = F @ x, F @ P @ F.T + Q
+        elif op in (1, 2):
+            gate = (math.inf, 9.0, 1.0, 0.05)[k % 4]
+            r = float(rng.uniform(0.01, 2.0))
+            if op == 1:
+                h = rng.normal(size=n)
+                z = float(h @ x + rng.normal() * (1.0 + 20.0 * (k % 3 == 0)))  # some outliers
+                ok = kf.update_row(h, z, r, k % 2, gate)
+            else:
+                i = int(rng.integers(n))
+                h = np.eye(n)[i]
+                z = float(x[i] + rng.normal() * (1.0 + 20.0 * (k % 3 == 0)))
+                ok = kf.update_state(i, z, r, k % 2, gate)
+            x, P, y, S, K = plain_update(x, P, h, z, r, gate)
+            assert ok == (K is not None)
+            assert abs(kf.y[k % 2] - y) <= 1e-12 * (1.0 + abs(y))
+            assert abs(kf.S[k % 2] - S) <= 1e-12 * (1.0 + abs(S))
+            if K is None:
+                rejected += 1
+            else:
+                accepted += 1
+                assert_close(kf.K, K)
+        elif op == 3:
+            H = rng.normal(size=(2, n))
+            R = np.diag(rng.uniform(0.01, 3.0, 2))
+            kf.H[:] = H
+            kf.R[:] = R
+            kf.R[1, 1] = R[1, 1] = 0.5  # in place, as the paper estimator writes R(k)
+            z2 = H @ x + rng.normal(size=2)
+            kf.update(z2)
+            for j in range(2):
+                x, P, _, _, _ = plain_update(x, P, H[j], float(z2[j]), float(R[j, j]), math.inf)
+        else:  # the estimator's direct writes into the state
+            i = int(rng.integers(n))
+            kf.x[i] = x[i] = float(rng.normal())
+            kf.P[i, i] += 0.1
+            P[i, i] += 0.1
+            if k % 10 == 4:
+                kf.x[:] = x = rng.normal(size=n)
+                kf.P[:] = P = random_spd(rng, n, 0.5)
+        assert_close(kf.x, x)
+        assert_close(kf.P, P)
+    assert accepted > 1000 and rejected > 200
+    assert x_view is kf.x and P_view is kf.P and K_view is kf.K
+
+
+def test_writes_through_x_and_P_are_seen_by_the_next_steps() -> None:
+    """x and P are views into the filter's combined storage: element, slice and whole-array writes all reach
+    predict, update_row and update_state, and the state read back through them is the filter's."""
+    kf = KalmanFilter(3, 1)
+    kf.F[:] = paper_F(0.1)
+    kf.Q[:] = np.zeros((3, 3))
+    kf.x[0] = 2.0  # element write
+    kf.x[1:] = [0.5, 0.1]  # slice write
+    kf.P[:] = np.diag([1.0, 2.0, 3.0])  # whole write
+    kf.P[0, 1] = kf.P[1, 0] = 0.25  # element writes
+    x = np.array([2.0, 0.5, 0.1])
+    P = np.array([[1.0, 0.25, 0.0], [0.25, 2.0, 0.0], [0.0, 0.0, 3.0]])
+    kf.predict()
+    F = paper_F(0.1)
+    x, P = F @ x, F @ P @ F.T
+    np.testing.assert_allclose(kf.x, x, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(kf.P, P, rtol=1e-14, atol=1e-14)
+    kf.x[2] = 0.3  # a write between predict and update
+    x[2] = 0.3
+    kf.P[2, 2] += 1.0
+    P[2, 2] += 1.0
+    h = np.array([0.0, 1.0, G_MPS2])
+    assert kf.update_row(h, 3.0, 0.5)
+    x, P, _, _, _ = plain_update(x, P, h, 3.0, 0.5, math.inf)
+    np.testing.assert_allclose(kf.x, x, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(kf.P, P, rtol=1e-14, atol=1e-14)
+    kf.P[:] = np.eye(3)  # reset-style writes
+    kf.x[:] = 0.0
+    assert kf.update_state(1, 1.0, 1.0)
+    np.testing.assert_allclose(kf.x, [0.0, 0.5, 0.0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(kf.P, np.diag([1.0, 0.5, 1.0]), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(kf.K, [0.0, 0.5, 0.0], rtol=0, atol=1e-15)
