@@ -31,6 +31,9 @@ arrived:
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
   speed and acceleration are pseudo-measurements and the slope is the averaged gravity component;
+* every feature above can be switched off (``FilterConfig.pitch_compensation`` ... ``vibration_noise``, for
+  the ablation benchmark :mod:`.ablation`): the switch is applied once in ``__init__`` by choosing
+  constants (an infinite gate or threshold, a zero gain or variance), so the per-sample code is the same;
 * time going back more than ``BACK_RESET_S`` or jumping forward more than ``GAP_S`` resets the filter
   (INIT until it has re-converged); smaller reorderings (jitter between the two messages) count as dt = 0.
 """
@@ -100,14 +103,26 @@ class DefaultEstimator(Estimator):
         self.sigma_sys2 = self.sigma_floor_rad**2 + offset_sigma * offset_sigma
         self.accel_sign = float(cal.accel_sign)
         self.speed_scale = float(cal.speed_scale)
-        self.pitch = PitchModel(cal.pitch_gain_rad_per_mps2, cal.pitch_freq_hz, cal.pitch_damping)
+        if cfg.pitch_compensation:
+            self.pitch = PitchModel(cal.pitch_gain_rad_per_mps2, cal.pitch_freq_hz, cal.pitch_damping)
+        else:  # static zero pitch: theta = 0 * a
+            self.pitch = PitchModel(0.0, 0.0, 0.0)
+        self.dropout_handling = bool(cfg.dropout_handling)
+        # switches as constants: the hot path below is the same whichever are on
+        self.gate_a = self.gate if cfg.bump_rejection else math.inf  # accel gate: inf = never reject
+        if not cfg.standstill_mode:
+            self.quiet_var = -math.inf  # no variance is below this: never standstill
+        if not cfg.slope_rate_state:  # the rate state stays at c = 0 with zero variance for ever
+            self.q_curv = self.init_rate_var = self.step_rate_var = 0.0
+        vib_beta = self.vib_beta if cfg.vibration_noise else 0.0  # beta = 0: R stays at the initial value
         delay = float(cfg.speed_delay_s)
         self.kf = KalmanFilter(4, 2)
         self.h_v = np.array([1.0, -delay, 0.0, 0.0])  # z_v = v(t - delay) ~ v - delay * a
         self.h_a = np.array([0.0, 1.0, G_MPS2, 0.0])  # z_a = a + g * s
-        self.noise_a = VibrationNoise(self.r_accel0, self.vib_beta, self.vib_scale, self.r_accel_floor)
+        self.noise_a = VibrationNoise(self.r_accel0, vib_beta, self.vib_scale, self.r_accel_floor)
         self.quiet = RollingVariance(50)
-        self.cusum = ManeuverDetector(self.cusum_drift, self.cusum_threshold)
+        threshold = self.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
+        self.cusum = ManeuverDetector(self.cusum_drift, threshold)
         self.reset()
 
     def reset(self) -> None:
@@ -192,32 +207,35 @@ class DefaultEstimator(Estimator):
         if v < V_ZERO_MPS:  # reads 0: the speed is somewhere in [0, dropout]
             if self.t_zero != self.t_zero:
                 self.t_zero = t_s
-            xv = kf.x.item(0)
-            if not self.have_speed:
-                kf.x[0] = 0.5 * self.dropout_mps
-                kf.P[0, 0] = self.dropout_mps**2 / 12.0
-            elif xv > self.dropout_mps:
-                kf.update_state(0, self.dropout_mps, self.r_speed)
-            elif xv < 0.0:
-                kf.update_state(0, 0.0, self.r_speed)
+            if self.dropout_handling:
+                xv = kf.x.item(0)
+                if not self.have_speed:
+                    kf.x[0] = 0.5 * self.dropout_mps
+                    kf.P[0, 0] = self.dropout_mps**2 / 12.0
+                elif xv > self.dropout_mps:
+                    kf.update_state(0, self.dropout_mps, self.r_speed)
+                elif xv < 0.0:
+                    kf.update_state(0, 0.0, self.r_speed)
+                self.have_speed = True
+                return
+            # dropout handling off: the 0 is a speed measurement like any other (below)
+        elif self.t_zero == self.t_zero:  # moving again: the next stop starts a new quiet window
+            self.quiet.reset()
+            self.t_zero = math.nan
+        if not self.have_speed:
+            kf.x[0] = v
+            kf.P[0, 0] = self.r_speed
+        elif kf.update_row(self.h_v, v, self.r_speed, 0, self.gate * 4.0):
+            self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * max(v - 10.0, 0.0)
+            if self.cusum.push(kf.y.item(0) / math.sqrt(kf.S.item(0))):
+                # innovations biased: the grade changed. Let the slope and its rate move, and the speed
+                # error that piled up go into the speed (not into an overshoot of the slope)
+                kf.P[2, 2] += self.step_var
+                kf.P[3, 3] += self.step_rate_var
+                kf.P[0, 0] += self.step_speed_gain * kf.y.item(0) ** 2
         else:
-            if self.t_zero == self.t_zero:  # moving again: the next stop starts a new quiet window
-                self.quiet.reset()
-                self.t_zero = math.nan
-            if not self.have_speed:
-                kf.x[0] = v
-                kf.P[0, 0] = self.r_speed
-            elif kf.update_row(self.h_v, v, self.r_speed, 0, self.gate * 4.0):
-                self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * max(v - 10.0, 0.0)
-                if self.cusum.push(kf.y.item(0) / math.sqrt(kf.S.item(0))):
-                    # innovations biased: the grade changed. Let the slope and its rate move, and the speed
-                    # error that piled up go into the speed (not into an overshoot of the slope)
-                    kf.P[2, 2] += self.step_var
-                    kf.P[3, 3] += self.step_rate_var
-                    kf.P[0, 0] += self.step_speed_gain * kf.y.item(0) ** 2
-            else:
-                kf.P[0, 0] += kf.y.item(0) ** 2  # a jump the model did not expect: trust the sensor
-                kf.update_row(self.h_v, v, self.r_speed, 0)
+            kf.P[0, 0] += kf.y.item(0) ** 2  # a jump the model did not expect: trust the sensor
+            kf.update_row(self.h_v, v, self.r_speed, 0)
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
@@ -252,7 +270,7 @@ class DefaultEstimator(Estimator):
         r = self.noise_a.push(z, hold)  # R from the vibration level
         if hold:  # the body still rings after a bump: lean on the speed
             r *= self.bump_r_scale
-        if kf.update_row(self.h_a, z, r, 1, self.gate):
+        if kf.update_row(self.h_a, z, r, 1, self.gate_a):
             self.rejects = 0
             s_new = x.item(2)
             if 0.0 < dt_a < 0.1:

@@ -81,6 +81,14 @@ class FilterConfig:
     # paper-fixed profile: R = fixed_r_scale * R1 (the paper's R1 of eq. 7), Q = fixed_q_scale * I
     fixed_r_scale: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # 1e4: R3
     fixed_q_scale: float = field(default=1.0, metadata={"positive": True, "max": 1e12})  # 1: Q2 = I
+    # default profile feature switches (True = on; the ablation benchmark turns them off one at a time)
+    pitch_compensation: bool = True  # subtract the calibrated body pitch (suspension model) from the accel
+    dropout_handling: bool = True  # a speed reading of 0 bounds the speed to [0, dropout], not v = 0
+    bump_rejection: bool = True  # chi-square gate on the accel innovation + de-weighting while the body rings
+    standstill_mode: bool = True  # zero speed/acceleration pseudo-measurements while stopped and quiet
+    grade_change_detector: bool = True  # CUSUM on the speed innovations inflates P on a grade change
+    slope_rate_state: bool = True  # slope-rate state c = ds/dt (off: slope is a random walk per metre)
+    vibration_noise: bool = True  # accelerometer R measured on line from the vibration (off: fixed R)
 
 
 @dataclass(frozen=True)

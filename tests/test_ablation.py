@@ -1,0 +1,96 @@
+"""The ``default`` profile's feature switches (FilterConfig) and the ablation benchmark (ablation.py).
+
+All on is the default and changes nothing; each switch, turned off, makes the metric its feature targets
+measurably worse on a drive where the feature matters (seed 1, the car's own flat-calibration fit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from slope_daemon.ablation import BASELINE, VARIANTS, Variant, run_ablation, run_variant, variant_calibration
+from slope_daemon.calibrate import sim_calibrator
+from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
+from slope_daemon.errors import ConfigError
+from slope_daemon.pipeline import build_pipeline
+from slope_daemon.replay import estimates
+from slope_daemon.sim import messages, simulate
+
+SWITCHES = ("pitch_compensation", "dropout_handling", "bump_rejection", "standstill_mode",
+            "grade_change_detector", "slope_rate_state", "vibration_noise")
+SEED = 1
+
+
+@pytest.fixture(scope="module")
+def cal() -> CalibrationConfig:
+    return sim_calibrator(SEED)
+
+
+def test_switches_default_on() -> None:
+    cfg = FilterConfig()
+    assert all(getattr(cfg, name) is True for name in SWITCHES)
+    assert load_config().filter == cfg
+    assert {n for v in VARIANTS for n in v.switches} == set(SWITCHES)  # the ablation covers every switch
+
+
+def test_switch_is_validated_as_a_bool() -> None:
+    assert load_config(overrides={"filter": {"bump_rejection": False}}).filter.bump_rejection is False
+    with pytest.raises(ConfigError, match="bump_rejection"):
+        load_config(overrides={"filter": {"bump_rejection": 0}})
+
+
+def _columns(cfg_filter: dict[str, object], cal: CalibrationConfig, scenario: str) -> list[np.ndarray]:
+    cfg = dataclasses.replace(load_config(overrides={"filter": cfg_filter}), calibration=cal)
+    rows = list(estimates(build_pipeline(cfg), messages(simulate(scenario, SEED).frames)))
+    return [np.array([e.t for e in rows]), np.array([e.slope_rad for e in rows]),
+            np.array([e.sigma_rad for e in rows]), np.array([int(e.status) for e in rows]),
+            np.array([e.reason for e in rows])]
+
+
+@pytest.mark.parametrize("scenario", ["garage-ramp", "urban-bumps"])
+def test_all_on_is_bit_for_bit_the_default(cal: CalibrationConfig, scenario: str) -> None:
+    default = _columns({}, cal, scenario)
+    explicit = _columns({name: True for name in SWITCHES}, cal, scenario)
+    for a, b in zip(default, explicit, strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+# (switch, scenario, metric, all-on bound, switched-off bound): seed 1 is 1.24 -> 6.44 deg etc.
+CASES = [
+    ("bump_rejection", "urban-bumps", "max_abs_deg", 1.5, 4.0),
+    ("standstill_mode", "standstill-slope", "standstill_err_deg", 0.05, 0.15),
+    ("dropout_handling", "garage-ramp", "rmse_deg", 0.3, 0.7),
+    ("dropout_handling", "garage-ramp", "max_abs_deg", 1.5, 4.0),
+    ("grade_change_detector", "grade-step", "t90_s", 0.4, 1.0),
+    ("pitch_compensation", "standstill-slope", "rmse_deg", 0.05, 0.12),
+    ("slope_rate_state", "highway-hills", "rmse_deg", 0.15, 0.18),
+    ("vibration_noise", "highway-hills", "max_abs_deg", 0.6, 1.0),
+]
+
+
+@pytest.mark.parametrize(("switch", "scenario", "metric", "on_max", "off_min"), CASES)
+def test_switching_a_feature_off_makes_its_target_worse(cal: CalibrationConfig, switch: str, scenario: str,
+                                                        metric: str, on_max: float, off_min: float) -> None:
+    on = getattr(run_variant(scenario, SEED, {}, cal), metric)
+    off = getattr(run_variant(scenario, SEED, {switch: False}, cal), metric)
+    assert on <= on_max
+    assert off >= off_min
+
+
+def test_the_offset_matters_at_standstill(cal: CalibrationConfig) -> None:
+    no_offset = variant_calibration(Variant("x", calibration="no offset"), cal)
+    assert no_offset is not None and no_offset.accel_offset_mps2 == 0.0
+    assert no_offset.pitch_gain_rad_per_mps2 == cal.pitch_gain_rad_per_mps2
+    assert run_variant("standstill-slope", SEED, {}, no_offset).standstill_err_deg >= 0.3  # ~0.57 deg
+    assert variant_calibration(Variant("x", calibration="none"), cal) is None
+
+
+def test_run_ablation_table() -> None:
+    variants = (BASELINE, Variant("no standstill mode", {"standstill_mode": False}))
+    text = run_ablation(seeds=1, jobs=1, scenarios=("standstill-slope",), variants=variants)
+    rows = [line for line in text.splitlines() if line.startswith("| no standstill mode |")]
+    assert len(rows) == 2  # the RMSE/max table and the targeted-metrics table
+    assert "- no standstill mode: worse: standstill-slope RMSE +" in text
