@@ -319,9 +319,11 @@ class DefaultEstimator(Estimator):
             else:
                 status, reason = Status.INIT, "converging"
         if status is Status.VALID:
-            if t_s - self.t_speed > SPEED_STALE_S or self.missing[Kind.SPEED] > self.t_speed:
+            # a missing sample counts only if it is newer than the last good one and not in the future
+            # (after a clock step back, a flag stamped in the old base must not hold DEGRADED for an hour)
+            if t_s - self.t_speed > SPEED_STALE_S or self.t_speed < self.missing[Kind.SPEED] <= t_s:
                 status, reason = Status.DEGRADED, "speed missing"
-            elif t_s - self.t_accel > ACCEL_STALE_S or self.missing[Kind.ACCEL] > self.t_accel:
+            elif t_s - self.t_accel > ACCEL_STALE_S or self.t_accel < self.missing[Kind.ACCEL] <= t_s:
                 status, reason = Status.DEGRADED, "accel missing"
             elif self.rejects >= 3 or t_s - self.t_bump < self.bump_hold_s:
                 status, reason = Status.DEGRADED, "accel rejected"

@@ -134,6 +134,11 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     for p in profiles:
         if p not in PROFILES:
             raise SlopeError(f"--profiles: unknown profile {p!r} (known: {', '.join(PROFILES)})")
+    if args.ablation:
+        from .ablation import run_ablation
+
+        print(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
+        return 0
     calibrator = None
     if not args.no_calibration:
         from .calibrate import sim_calibrator
@@ -222,6 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profiles", help="comma-separated profiles (default: paper-fixed,paper,default)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
     p.add_argument("--plot", type=Path, help="also draw the garage-ramp run (seed 1) to this PNG")
+    p.add_argument("--ablation", action="store_true",
+                   help="the default profile's features switched off one at a time (calibrated)")
     p.add_argument("--no-calibration", action="store_true",
                    help="skip the 'default +cal' rows (default calibrated on each simulated car's "
                    "flat-calibration drive)")

@@ -8,7 +8,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from slope_daemon.config import CalibrationConfig, FilterConfig
+from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
 from slope_daemon.estimator import DefaultEstimator, Estimator, PaperEstimator, make_estimator
 from slope_daemon.kalman import G_MPS2, paper_F, paper_H
 from slope_daemon.prefilter import LowPass
@@ -306,3 +306,19 @@ class PitchTruth:
             self.phi = p + h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
             self.rate = r + h / 6 * (k1r + 2 * k2r + 2 * k3r + k4r)
         return self.phi
+
+
+def test_a_flag_stamped_before_a_clock_step_back_does_not_hold_degraded() -> None:
+    """A flagged speed frame, then the clock steps back an hour: good samples in the new base give VALID
+    (the stale flag lies in the future of the new base and must not count)."""
+    cfg = load_config()
+    est = make_estimator(cfg.filter, cfg.calibration)
+    est.on_missing(5000.0, Kind.SPEED)
+    t = 1400.0
+    for k in range(300):
+        if k % 2 == 0:
+            est.on_speed(t, 10.0)
+        est.on_accel(t + 0.001, 0.0)
+        t += 0.01
+    e = est.estimate(t)
+    assert e.status is Status.VALID, e.reason
