@@ -6,8 +6,9 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 
-from slope_daemon.schedule import PublishSchedule
+from slope_daemon.schedule import BURST, PublishSchedule
 
 P = 0.01
 
@@ -43,21 +44,25 @@ def test_timer_takes_over_when_updates_stop_and_keeps_the_grid() -> None:
 def test_updates_faster_than_the_period_are_decimated() -> None:
     s = PublishSchedule(P)
     published = sum(s.on_update(k * 0.005, 0.005) for k in range(200))
-    assert 95 <= published <= 101
+    assert 95 <= published <= 100 + BURST
 
 
 def test_a_flood_of_updates_cannot_raise_the_output_rate() -> None:
     s = PublishSchedule(P)
     times = [k / 7000.0 for k in range(7000)]  # 7 kHz of accelerometer frames for 1 s
     published = [t for t in times if s.on_update(t, 1 / 7000.0)]
-    assert len(published) <= 101
-    assert min(b - a for a, b in itertools.pairwise(published)) >= 0.5 * P
+    assert len(published) <= 100 + BURST  # one per period, plus the saved-up burst at the start
+    assert min(b - a for a, b in itertools.pairwise(published)) >= 0.3 * P
+    late = [t for t in published if t > 0.5]
+    assert abs(len(late) - 50) <= 1  # steady state: exactly the period
 
 
-def test_jittered_updates_at_the_period_are_all_published() -> None:
+@pytest.mark.parametrize("jitter_s", [0.0005, 0.003])
+def test_jittered_updates_at_the_period_are_all_published(jitter_s: float) -> None:
+    """Kernel timestamps of a 100 Hz input jitter (ms in a loaded guest): every update still goes out."""
     rng = np.random.default_rng(5)
     s = PublishSchedule(P)
-    t = 10.0 + np.arange(1000) * P * (1 + 40e-6) + rng.normal(0, 0.0005, 1000)
+    t = np.sort(10.0 + np.arange(1000) * P * (1 + 40e-6) + rng.uniform(-jitter_s, jitter_s, 1000))
     assert sum(s.on_update(float(x), P) for x in t) >= 995
 
 
