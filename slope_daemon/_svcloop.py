@@ -49,6 +49,7 @@ class PipelineLike(Protocol):
     """What the service needs of :class:`slope_daemon.pipeline.Pipeline`."""
 
     stats: PipelineStats
+    fault: str | None
 
     @property
     def input_filters(self) -> list[dict[str, Any]]: ...
@@ -236,6 +237,10 @@ class Service:
             self._outage(now, f"{opts.channel} not available ({exc})")
             return
         self.stats.bus_opens += 1
+        if self.runtime.pipeline.fault == "bus off":
+            # reopened after an outage (e.g. `ip link set can0 down/up`, which restarts the controller
+            # without a restart error frame when restart-ms is not set): the bus-off is over
+            self.runtime.pipeline.set_fault(None)
         if opts.listen_only:  # nothing is sent that could prove the interface works: trust the open
             self._recovered()
 

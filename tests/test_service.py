@@ -382,6 +382,8 @@ def test_flaky_bus_does_not_kill_the_service(channel: str) -> None:
     assert svc.runtime is not None and svc.runtime.pipeline.stats.bus_off == 1
     first = [FrameChecker().check(bytes(m.data)) for m in opened[0].sent]
     assert Status.FAULT in {f.status for f in first}  # bus-off error frame -> FAULT
+    last = [FrameChecker().check(bytes(m.data)) for m in opened[-1].sent]
+    assert Status.FAULT not in {f.status for f in last}  # reopening the interface ended the bus-off
     assert any("not available" in n for n in notes) or any("lost" in n for n in notes)
 
 
