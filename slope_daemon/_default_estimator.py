@@ -93,7 +93,7 @@ class DefaultEstimator(Estimator):
     step_rate_var = 1e-4  # ... and slope-rate variance, 1/s^2
     step_speed_gain = 0.6  # ... and the speed variance added, times the squared speed innovation
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
-    rate_beta = 0.05  # weight of the slope-rate average per accelerometer sample
+    rate_tau_s = 0.2  # time constant of the slope-rate average (0.05 per sample at 10 ms)
     sigma_floor_rad = math.radians(0.05)  # model error not in P, added in quadrature (with the offset's)
     sigma_valid_rad = math.radians(1.0)  # INIT until the slope sigma is below this
 
@@ -273,8 +273,10 @@ class DefaultEstimator(Estimator):
         if kf.update_row(self.h_a, z, r, 1, self.gate_a):
             self.rejects = 0
             s_new = x.item(2)
-            if 0.0 < dt_a < 0.1:
-                self.s_rate += self.rate_beta * ((s_new - self.s_prev) / dt_a - self.s_rate)
+            if 0.0 < dt_a < 0.1:  # an average in time, not per sample: frames stamped in pairs (USB adapters)
+                # must not turn filter noise over a tiny dt into a large rate
+                w = min(dt_a / self.rate_tau_s, 1.0)
+                self.s_rate += w * ((s_new - self.s_prev) / dt_a - self.s_rate)
             self.s_prev = s_new
         else:
             self.rejects += 1

@@ -322,3 +322,27 @@ def test_a_flag_stamped_before_a_clock_step_back_does_not_hold_degraded() -> Non
         t += 0.01
     e = est.estimate(t)
     assert e.status is Status.VALID, e.reason
+
+
+def test_frames_stamped_in_pairs_do_not_inflate_sigma() -> None:
+    """USB/slcan adapters often deliver frames in pairs with nearly equal host timestamps: the published sigma
+    must not grow from the spacing alone."""
+    cfg = load_config()
+
+    def run(paired: bool) -> float:
+        rng = np.random.default_rng(7)
+        est = make_estimator(cfg.filter, cfg.calibration)
+        a = G_MPS2 * math.sin(math.radians(3.0))
+        sigmas = []
+        for k in range(3000):
+            t = 100.0 + k * 0.01
+            if paired and k % 2 == 1:
+                t = 100.0 + (k - 1) * 0.01 + 50e-6
+            if k % 2 == 0:
+                est.on_speed(t, 10.0)  # cruising at 36 km/h on a constant 3 deg slope
+            est.on_accel(t + 1e-4, a + rng.normal(0.0, 0.1))
+            if k > 1000:
+                sigmas.append(est.estimate(t).sigma_deg)
+        return float(np.max(sigmas))
+
+    assert run(paired=True) < 1.2 * run(paired=False)
