@@ -2,8 +2,8 @@
 
 A period is taken from the config or the DBC cycle time, else learned from the traffic. An input is
 *timed out* when the frame that reports it can leave at most ``timeout_periods`` periods after the last
-good sample: ``age + output_period > timeout_periods * period`` (so at 10 ms and 10 periods the
-``input_timeout`` status is on the bus within 100 ms of the inputs stopping).
+good sample: ``age + min(output_period, period) > timeout_periods * period`` (so at 10 ms and 10 periods
+the ``input_timeout`` status is on the bus within 100 ms of the inputs stopping).
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ class InputMonitor:
         self.last_t = -math.inf  # last good sample, frame time base
         self.last_value = math.nan
         self.samples = 0
-        self.missing = 0  # frames that came but gave no sample
 
     def on_sample(self, t: float, value: float) -> None:
         if not self.fixed_period and self.samples > 0:
@@ -37,7 +36,9 @@ class InputMonitor:
         self.samples += 1
 
     def timed_out(self, t: float, output_period_s: float) -> bool:
-        return (t - self.last_t) + output_period_s > self.timeout_periods * self.period_s
+        # the output period counts at most one input period: an output slower than the inputs (say 200 ms
+        # against 10 ms frames) must not make every frame a timeout
+        return (t - self.last_t) + min(output_period_s, self.period_s) > self.timeout_periods * self.period_s
 
     def rebase(self, delta_s: float) -> None:
         """Shift the time references after the frame clock jumped by ``delta_s``."""

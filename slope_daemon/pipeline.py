@@ -59,7 +59,8 @@ class PipelineStats:
 
 class Pipeline:
     def __init__(self, decoder: Decoder, estimator: Estimator, output_period_s: float,
-                 timeout_periods: tuple[float, float] = (10.0, 10.0)) -> None:
+                 timeout_periods: tuple[float, float] = (10.0, 10.0), *, accel_offset_mps2: float = 0.0,
+                 accel_sign: float = 1.0) -> None:
         self.decoder = decoder
         self.estimator = estimator
         self.output_period_s = output_period_s
@@ -74,6 +75,8 @@ class Pipeline:
         self._t_last = -math.inf  # latest frame time seen
         self._t_present = -math.inf  # latest present time known in the current base (frames, timer, now_s)
         self._gravity_mps2 = 0.0  # gravity component of the last estimate, for the stuck-speed check
+        self.accel_offset_mps2 = accel_offset_mps2  # the calibration, so that the stuck-speed check sees
+        self.accel_sign = accel_sign  # the same specific force as the estimator
 
     @property
     def input_filters(self) -> list[dict[str, Any]]:
@@ -138,31 +141,34 @@ class Pipeline:
                 estimator.on_missing(t, dec.kind)
             return None
         publish = False
+        # a frame older than one output period on arrival (a backlog after a stall) updates the estimate
+        # but is not published, and does not use up a publish slot
+        stale = now_s is not None and now_s - t > self.output_period_s
+        stale_update = False
         drops = decoder.drops
         for dec in decoders:
             value = dec.decode(data, drops)
             accel = dec.kind is _ACCEL  # a module constant: Kind.ACCEL costs an enum lookup per frame
             if value != value:  # NaN: dropped and counted by the decoder
                 estimator.on_missing(t, dec.kind)
-                (self.accel if accel else self.speed).missing += 1
             elif accel:
                 mon = self.accel
                 mon.on_sample(t, value)
-                self.stuck.on_accel(t, value, self._gravity_mps2)
+                self.stuck.on_accel(t, self.accel_sign * value - self.accel_offset_mps2, self._gravity_mps2)
                 stats.samples["accel"] += 1
                 if estimator.on_accel(t, value):
-                    publish = self.schedule.on_update(t, mon.period_s) or publish
+                    if stale:
+                        stale_update = True
+                    else:
+                        publish = self.schedule.on_update(t, mon.period_s) or publish
             else:
                 self.speed.on_sample(t, value)
                 self.stuck.on_speed(value)
                 stats.samples["speed"] += 1
                 estimator.on_speed(t, value)
-        if not publish:
-            return None
-        if now_s is not None and now_s - t > self.output_period_s:
+        if stale_update:
             stats.stale_unpublished += 1
-            return None
-        return self._publish(t)
+        return self._publish(t) if publish else None
 
     def _on_error_frame(self, err_class: int) -> None:
         self.stats.error_frames += 1
@@ -230,4 +236,6 @@ def build_pipeline(cfg: Config, vehicle: VehicleDbc | None = None) -> Pipeline:
     decoder = build_decoder(cfg, vehicle)
     estimator = make_estimator(cfg.filter, cfg.calibration)
     return Pipeline(decoder, estimator, cfg.output.period_ms / 1000.0,
-                    (cfg.speed.timeout_periods, cfg.accel.timeout_periods))
+                    (cfg.speed.timeout_periods, cfg.accel.timeout_periods),
+                    accel_offset_mps2=cfg.calibration.accel_offset_mps2,
+                    accel_sign=cfg.calibration.accel_sign)

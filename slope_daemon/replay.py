@@ -18,7 +18,7 @@ from typing import TextIO, TypeVar
 from .config import Config
 from .errors import LogError
 from .logs import ReadStats, read_log
-from .pipeline import Pipeline, build_pipeline
+from .pipeline import BACKWARD_JUMP_S, Pipeline, build_pipeline
 from .records import CSV_COLUMNS, Estimate, csv_row
 
 T = TypeVar("T")
@@ -63,7 +63,7 @@ def estimates(pipeline: Pipeline, frames: Iterator[object]) -> Iterator[Estimate
         if est is not None:
             yield est
         if isfinite(t):
-            last_t = (t if t > last_t else last_t) if t >= last_t - 0.2 else t
+            last_t = (t if t > last_t else last_t) if t >= last_t - BACKWARD_JUMP_S else t
             if not gridded:
                 if next_deadline() == -math.inf:
                     first = on_timer(t)  # the first timer slot starts the grid

@@ -1,6 +1,6 @@
 """When to publish: right after an accelerometer update, or on a timer that keeps the period.
 
-When accelerometer samples arrive at about the output period (at most 1.25 periods apart), each update
+When accelerometer samples arrive at about the output period (at most 1.1 periods apart), each update
 is published at once, so the frame carries the freshest data. A token bucket (one token per period, at
 most :data:`BURST` saved up) and a minimum spacing of 0.3 periods keep the output rate at one frame per
 period on average however the updates jitter, and a flood of accelerometer frames cannot raise it. If no
@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 BURST = 3.0  # tokens: how much jitter (in periods) the update-driven publishing absorbs
+UPDATE_DRIVEN_MAX = 1.1  # accelerometer periods up to this many output periods are published on update
 
 
 class PublishSchedule:
@@ -32,7 +33,7 @@ class PublishSchedule:
     def on_update(self, t: float, accel_period_s: float) -> bool:
         """An accelerometer update happened at ``t``: publish it now?"""
         p = self.period_s
-        if accel_period_s > 1.25 * p or t - self.last_pub < 0.3 * p:
+        if accel_period_s > UPDATE_DRIVEN_MAX * p or t - self.last_pub < 0.3 * p:
             return False
         self._refill(t)
         if self._tokens < 1.0:

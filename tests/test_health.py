@@ -48,3 +48,10 @@ def test_speed_stuck_while_accelerating() -> None:
             det.on_speed(12.5)
         det.on_accel(k * 0.01, 1.0, 0.0)
     assert det.speed_stuck
+
+
+def test_an_output_slower_than_the_inputs_does_not_time_them_out() -> None:
+    mon = InputMonitor(Kind.ACCEL, 0.01, 10)
+    mon.on_sample(1.0, 0.0)
+    assert not mon.timed_out(1.005, 0.2)  # [output] period_ms = 200 against 10 ms frames
+    assert mon.timed_out(1.0 + 0.095, 0.2)

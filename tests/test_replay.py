@@ -39,6 +39,7 @@ def test_one_row_per_published_frame_at_the_output_period(drive_log: Path) -> No
     assert abs(float(np.median(gaps)) - 0.01) < 0.001
     assert gaps.max() < 0.03 + 1e-9
     assert {r[4] for r in rows} <= {"init", "valid", "degraded", "input_timeout"}
+    assert sum(r[4] == "valid" for r in rows) > 0.8 * len(rows)
     assert all(math.isfinite(float(r[1])) and math.isfinite(float(r[3])) for r in rows)
 
 

@@ -66,9 +66,11 @@ def test_jittered_updates_at_the_period_are_all_published(jitter_s: float) -> No
     assert sum(s.on_update(float(x), P) for x in t) >= 995
 
 
-def test_slow_inputs_are_published_by_the_timer_alone() -> None:
+@pytest.mark.parametrize("accel_period_s", [0.012, 0.05])
+def test_slow_inputs_are_published_by_the_timer_alone(accel_period_s: float) -> None:
+    """Accelerometer frames 20 % slower than the output: the timer keeps the 10 ms period."""
     s = PublishSchedule(P)
-    assert not s.on_update(1.0, 0.05)
+    assert not s.on_update(1.0, accel_period_s)
 
 
 def test_a_stall_skips_missed_slots_instead_of_bursting() -> None:
