@@ -21,6 +21,7 @@ from .errors import LogError
 
 _CANDUMP = re.compile(r"^\s*\((\d+(?:\.\d+)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})(#{1,2})(\S*)\s*(?:[TR])?\s*$")
 _GVRET_HEADER = "time stamp,id,extended"
+SNIFF_LINES = 20  # candump if any of the first lines is a candump frame
 _HEX = frozenset("0123456789abcdefABCDEF")
 _FD_LENGTHS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64})
 
@@ -80,19 +81,41 @@ def _parse_candump(line: str) -> can.Message | None:
                        data=data, channel=channel, check=False)
 
 
-def _parse_gvret(line: str) -> can.Message | None:
+@dataclass(frozen=True)
+class _GvretColumns:
+    """Where SavvyCAN/GVRET CSV keeps each field; found from the header (newer files add a ``Dir`` column)."""
+
+    time: int = 0
+    ident: int = 1
+    extended: int = 2
+    bus: int = 3
+    length: int = 4
+    data: int = 5
+
+    @classmethod
+    def from_header(cls, header: str) -> _GvretColumns:
+        names = [c.strip().lower() for c in header.lstrip("\ufeff").split(",")]
+        where = {n: i for i, n in enumerate(names)}
+        length = where.get("len", where.get("dlc"))
+        if "bus" not in where or length is None or "d1" not in where:
+            return cls()
+        return cls(where.get("time stamp", 0), where.get("id", 1), where.get("extended", 2), where["bus"],
+                   length, where["d1"])
+
+
+def _parse_gvret(line: str, col: _GvretColumns) -> can.Message | None:
     cols = line.strip().split(",")
-    if len(cols) < 6:
+    if len(cols) <= col.length:
         return None
     try:
-        ts_us = int(cols[0])
-        can_id = int(cols[1], 16)
-        ext = cols[2].strip().lower() in ("true", "1")
-        bus = cols[3].strip()
-        n = int(cols[4])
-        if not 0 <= n <= 8 or len(cols) < 5 + n:
+        ts_us = int(cols[col.time])
+        can_id = int(cols[col.ident], 16)
+        ext = cols[col.extended].strip().lower() in ("true", "1")
+        bus = cols[col.bus].strip()
+        n = int(cols[col.length])
+        if not 0 <= n <= 8 or len(cols) < col.data + n:
             return None
-        data = bytes(int(b, 16) for b in cols[5:5 + n])
+        data = bytes(int(b, 16) for b in cols[col.data:col.data + n])
         timestamp = ts_us / 1e6
     except (ValueError, OverflowError):  # not numbers, bytes over 0xFF, a timestamp beyond a float
         return None
@@ -112,11 +135,12 @@ def sniff(path: Path) -> str:
     except OSError as exc:
         raise LogError(f"{path}: cannot read log file: {exc.strerror}") from exc
     text = head.decode("utf-8", errors="replace").lstrip("\ufeff")
-    first = next((ln for ln in text.splitlines() if ln.strip()), "")
+    lines = [ln for ln in text.splitlines()[:-1] if ln.strip()][:SNIFF_LINES]  # the last may be cut off
+    first = lines[0] if lines else text
     if first.lower().replace(" ", "").startswith(_GVRET_HEADER.replace(" ", "")):
         return "gvret"
-    if _CANDUMP.match(first):
-        return "candump"
+    if any(_CANDUMP.match(ln) for ln in lines) or _CANDUMP.match(first):  # a damaged first line is no reason
+        return "candump"                                                  # to give up on the rest
     return "python-can"
 
 
@@ -126,14 +150,15 @@ def read_log(path: Path, stats: ReadStats, channel: str | None = None) -> Iterat
     if kind == "python-can":
         yield from _read_python_can(path, stats, channel)
         return
-    parse = _parse_candump if kind == "candump" else _parse_gvret
+    columns = _GvretColumns()
     with path.open("r", encoding="utf-8", errors="replace") as fh:
         for lineno, line in enumerate(fh, 1):
             if kind == "gvret" and lineno == 1:
+                columns = _GvretColumns.from_header(line)
                 continue
             if not line.strip():
                 continue
-            msg = parse(line)
+            msg = _parse_candump(line) if kind == "candump" else _parse_gvret(line, columns)
             if msg is None:
                 _bad(stats, lineno)
                 continue

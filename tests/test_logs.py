@@ -352,3 +352,24 @@ def test_fuzz_damaged_text_logs(tmp_path: Path, fmt: str, edits: list[tuple[int,
     for m in msgs:
         assert 0 <= m.arbitration_id <= 0x1FFFFFFF and len(m.data) <= 64
         assert isinstance(m.timestamp, float)
+
+
+def test_gvret_with_a_dir_column_is_read_by_header_names(tmp_path: Path) -> None:
+    """Newer SavvyCAN files have ``Time Stamp,ID,Extended,Dir,Bus,LEN,D1..D8``."""
+    path = tmp_path / "new.csv"
+    path.write_text("Time Stamp,ID,Extended,Dir,Bus,LEN,D1,D2,D3,D4,D5,D6,D7,D8\n"
+                    "166064000,000001A4,false,Rx,0,8,FE,01,02,03,04,05,06,07\n"
+                    "166074000,00000130,false,Rx,1,2,0A,0B\n")
+    stats = ReadStats()
+    msgs = list(read_log(path, stats))
+    assert [(m.arbitration_id, m.channel, bytes(m.data)) for m in msgs] == [
+        (0x1A4, "can0", bytes.fromhex("FE01020304050607")), (0x130, "can1", bytes.fromhex("0A0B"))]
+    assert stats.skipped_lines == 0
+
+
+def test_a_damaged_first_line_does_not_hide_a_candump_log(tmp_path: Path) -> None:
+    path = tmp_path / "cut.log"
+    path.write_text("0.123456) can0 13\n(1.000000) can0 130#0011\n(1.010000) can0 130#0022\n")
+    stats = ReadStats()
+    assert len(list(read_log(path, stats))) == 2
+    assert stats.skipped_lines == 1
