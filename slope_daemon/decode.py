@@ -107,7 +107,10 @@ class InputDecoder:
         self.valid_field = (_field(find_signal(msg, cfg.valid.signal, f"{where} valid.signal"), msg,
                                    f"{where} valid.signal") if cfg.valid else None)
         self.valid_equals = cfg.valid.equals if cfg.valid else 0
-        self.invalid_raw = frozenset(cfg.invalid_values)
+        # raw values may be written as bit patterns (0x800 for a 12-bit signed field) or signed (-2048)
+        self.invalid_raw = frozenset(cfg.invalid_values) | frozenset(
+            v - (f.mask + 1) for f in self.fields if f.signed
+            for v in cfg.invalid_values if f.mask >> 1 < v <= f.mask)
         self.sna = cfg.sna
         self.lo = -math.inf if cfg.min is None else cfg.min
         self.hi = math.inf if cfg.max is None else cfg.max

@@ -425,3 +425,22 @@ def test_averaged_signals_must_share_a_unit(small_dbc: Path) -> None:
         _decoder(_config(small_dbc, {"message": "Speedo", "signals": ["SpeedKph", "SpeedMph"]}, accel))
     same = _decoder(_config(small_dbc, {"message": "Speedo", "signals": ["SpeedKph", "WheelA"]}, accel))
     assert same.inputs[0].gain == pytest.approx(1 / 3.6)  # 'km/h' and 'kph' are one unit
+
+
+def test_invalid_values_as_bit_patterns_match_signed_fields(tmp_path: Path) -> None:
+    """``invalid_values = [0x7FE]`` on a 12-bit signed field means raw -2 as well as the bit pattern."""
+    from slope_daemon.config import load_config
+    from slope_daemon.dbc import load_vehicle
+    from slope_daemon.decode import build_decoder
+
+    cfg_file = tmp_path / "c.toml"
+    cfg_file.write_text("[accel]\ninvalid_values = [0xFFE]\n")
+    cfg = load_config(cfg_file)
+    dec = next(d for d in build_decoder(cfg, load_vehicle(cfg.dbc_files, ["Accelerometer"])).inputs
+               if d.message.name == "Accelerometer")
+    data = bytearray(8)
+    data[0], data[1] = 0xFE, 0x0F  # LongAccel raw 0xFFE = -2 (12-bit signed, Intel), LongAccelValid = 0 ...
+    data[5] = 0x01  # ... so set LongAccelValid (bit 40) = 1
+    drops: Counter[str] = Counter()
+    assert math.isnan(dec.decode(bytes(data), drops))
+    assert drops == {"not available": 1}
