@@ -45,6 +45,9 @@ def open_bus(opts: BusOptions, filters: Filters) -> can.BusABC:
         return can.Bus(interface=opts.interface, channel=opts.channel, can_filters=list(filters), **kwargs)
     except can.CanInterfaceNotImplementedError as exc:
         raise BusError(f"--bustype {opts.interface}: {exc}") from exc
+    except (TypeError, ValueError) as exc:  # the interface wants other settings (host/port, a bitrate...)
+        raise BusError(f"--bustype {opts.interface} --iface {opts.channel}: cannot be opened with these "
+                       f"settings ({exc})") from exc
 
 
 def error_errno(exc: BaseException) -> int | None:

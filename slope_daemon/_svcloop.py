@@ -96,6 +96,9 @@ class Service:
         self._on_publish = on_publish
         self._stop = threading.Event()
         self._reload = threading.Event()
+        # set by signal handlers, which must not take the Events' locks (the loop may hold them)
+        self._stop_signalled = False
+        self._reload_signalled = False
         self.stats = ServiceStats()
         self.clock = FrameClock()
         self.bus: can.BusABC | None = None
@@ -113,9 +116,17 @@ class Service:
     def request_reload(self) -> None:
         self._reload.set()
 
+    def signal_stop(self) -> None:
+        """:meth:`stop` for a signal handler: a plain flag, no lock (the loop sees it within 0.5 s)."""
+        self._stop_signalled = True
+
+    def signal_reload(self) -> None:
+        """:meth:`request_reload` for a signal handler."""
+        self._reload_signalled = True
+
     @property
     def stopping(self) -> bool:
-        return self._stop.is_set()
+        return self._stop_signalled or self._stop.is_set()
 
     def run(self) -> None:
         self.runtime = self._build()
@@ -124,9 +135,10 @@ class Service:
         self.notifier.ready(self._status.text())
         clean = False
         try:
-            while not self._stop.is_set():
+            while not self.stopping:
                 now = time.monotonic()
-                if self._reload.is_set():
+                if self._reload_signalled or self._reload.is_set():
+                    self._reload_signalled = False
                     self._do_reload()
                 self._status.tick(now)
                 if self.bus is None:
@@ -174,6 +186,10 @@ class Service:
             self._lose_bus(f"receive failed: {exc}")
             return False
         if msg is None:
+            if rt.bus.listen_only and self._outage_since is not None:
+                # nothing is sent that could prove the interface works: a quiet receive does (binding to
+                # a downed SocketCAN interface succeeds, only the receive then fails with ENETDOWN)
+                self._recovered()
             return False
         received = time.monotonic()
         self.stats.frames_in += 1
@@ -241,8 +257,6 @@ class Service:
             # reopened after an outage (e.g. `ip link set can0 down/up`, which restarts the controller
             # without a restart error frame when restart-ms is not set): the bus-off is over
             self.runtime.pipeline.set_fault(None)
-        if opts.listen_only:  # nothing is sent that could prove the interface works: trust the open
-            self._recovered()
 
     def _lose_bus(self, why: str) -> None:
         channel = self.runtime.bus.channel if self.runtime is not None else "?"
@@ -294,6 +308,8 @@ class Service:
             self.notifier.ready(f"reload failed, running the old configuration: {exc}")
             return
         new.encoder.counter = old.encoder.counter  # consumers must not see the alive counter jump
+        if new.bus == old.bus:  # the kernel reports a bus-off once: the new pipeline must know of it
+            new.pipeline.set_fault(old.pipeline.fault)
         self.runtime = new
         self.stats.reloads += 1
         if self.bus is not None and new.bus == old.bus:

@@ -84,7 +84,9 @@ class Pipeline:
         out = []
         for can_id, ext in self.decoder.keys:
             mask = (0x1FFFFFFF if ext else 0x7FF) | CAN_EFF_FLAG | CAN_RTR_FLAG
-            out.append({"can_id": can_id | (CAN_EFF_FLAG if ext else 0), "can_mask": mask, "extended": ext})
+            # the plain ID: python-can adds CAN_EFF_FLAG for SocketCAN itself ("extended"), and software
+            # filters (virtual, pcan, ...) compare it with the arbitration id, which never has the flag
+            out.append({"can_id": can_id, "can_mask": mask, "extended": ext})
         return out
 
     def set_fault(self, reason: str | None) -> None:

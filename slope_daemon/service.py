@@ -64,10 +64,10 @@ def signals_stop(svc: Service) -> Iterator[None]:
         return
 
     def on_stop(signum: int, frame: FrameType | None) -> None:
-        svc.stop()
+        svc.signal_stop()
 
     def on_hup(signum: int, frame: FrameType | None) -> None:
-        svc.request_reload()
+        svc.signal_reload()
 
     old = {sig: signal.signal(sig, handler) for sig, handler in
            ((signal.SIGTERM, on_stop), (signal.SIGINT, on_stop), (signal.SIGHUP, on_hup))}

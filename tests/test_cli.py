@@ -89,3 +89,8 @@ def test_console_script_runs_from_any_directory(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "slope_daemon.cli", "--version"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 0 and proc.stdout.startswith("slope-daemon ")
+
+
+def test_a_bus_type_that_needs_other_settings_is_a_bus_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--bustype", "socketcand", "--iface", "can0"]) == 8
+    assert "socketcand" in _err(capsys)

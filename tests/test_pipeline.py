@@ -155,3 +155,19 @@ def test_clock_jumping_back_keeps_ages(pipe, db) -> None:  # type: ignore[no-unt
     assert p.stats.time_jumps == 1
     assert p.current(1400.021).status is Status.VALID
     assert math.isfinite(p.next_deadline()) and p.next_deadline() < 1401.0
+
+
+def test_kernel_filters_also_work_as_python_can_software_filters() -> None:
+    """Interfaces without hardware filters (virtual, pcan, ...) apply can_filters in python-can itself:
+    an extended input ID must pass there too, and only the frame format it was configured for."""
+    p = Pipeline(build_pipeline(load_config()).decoder, FakeEstimator(), P)
+    p.decoder._routes[(0x18FEF100, True)] = p.decoder._routes[(0x130, False)]  # a 29-bit input as well
+    bus = can.Bus(interface="virtual", channel="filters-test", receive_own_messages=True)
+    try:
+        bus.set_filters(p.input_filters)  # type: ignore[arg-type]
+        assert bus._matches_filters(can.Message(arbitration_id=0x18FEF100, is_extended_id=True))
+        assert bus._matches_filters(can.Message(arbitration_id=0x130, is_extended_id=False))
+        assert not bus._matches_filters(can.Message(arbitration_id=0x130, is_extended_id=True))
+        assert not bus._matches_filters(can.Message(arbitration_id=0x131, is_extended_id=False))
+    finally:
+        bus.shutdown()
