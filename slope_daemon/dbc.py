@@ -17,7 +17,6 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message, Signal
 
-from . import _resources
 from .errors import DbcError, SignalError
 
 log = logging.getLogger(__name__)
@@ -136,14 +135,6 @@ class VehicleDbc:
 
 def load_vehicle(paths: Sequence[Path], needed: Sequence[str | int]) -> VehicleDbc:
     return VehicleDbc(tuple((p, load_file(p, needed)) for p in paths))
-
-
-def load_output() -> Database:
-    """Our own output DBC (``dbc/slope_daemon.dbc``), shipped as package data."""
-    path = _resources.dbc_path(_resources.OUTPUT_DBC)
-    db = cantools.database.load_file(str(path), strict=True)
-    assert isinstance(db, Database)
-    return db
 
 
 def find_signal(msg: Message, name: str, where: str) -> Signal:

@@ -86,7 +86,9 @@ def test_unknown_scenario(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 
 def test_console_script_runs_from_any_directory(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "slope_daemon.cli", "--version"], cwd=tmp_path,
+    """The installed ``slope-daemon`` entry point (next to this interpreter), from a foreign directory."""
+    script = Path(sys.executable).parent / "slope-daemon"
+    proc = subprocess.run([str(script), "--version"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 0 and proc.stdout.startswith("slope-daemon ")
 

@@ -13,6 +13,7 @@ import cantools
 import pytest
 
 from slope_daemon import dbc
+from slope_daemon.encode import load_output_db
 from slope_daemon.errors import DbcError, SignalError
 
 TextSignals = Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]
@@ -134,7 +135,7 @@ def test_find_signal_names_the_message(small_dbc: Path) -> None:
 
 
 def test_output_dbc_is_shipped_and_strict() -> None:
-    out = dbc.load_output()
+    out = load_output_db()
     slope = out.get_message_by_name("ROAD_SLOPE")
     assert slope.frame_id == 0x3F0 and slope.length == 8
     assert dbc.cycle_time_s(slope) == pytest.approx(0.010)

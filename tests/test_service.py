@@ -583,8 +583,7 @@ def test_process_sighup_reloads_and_sigterm_exits_zero_quickly(channel: str, tmp
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(path))
     sock.settimeout(20.0)
-    repo = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "NOTIFY_SOCKET": str(path), "PYTHONPATH": str(repo)}
+    env = {**os.environ, "NOTIFY_SOCKET": str(path)}  # the installed package, as systemd would run it
     env.pop("WATCHDOG_USEC", None)
     proc = subprocess.Popen([sys.executable, "-m", "slope_daemon.cli", "run", "--bustype", "virtual",
                              "--iface", channel], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
