@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .accuracy import SUITE, Case, _fmt, summarise
+from .accuracy import SUITE, Case, _fmt, _t90, summarise
 from .calibrate import sim_calibrator
 from .config import CalibrationConfig, load_config
 from .metrics import Metrics, evaluate
@@ -120,7 +120,8 @@ def markdown(summary: Mapping[tuple[str, str], Mapping[str, float]], scenarios: 
               "| variant | " + " | ".join(t[0] for t in targets) + " | min within ±2σ |",
               "|---" * (len(targets) + 2) + "|"]
     for label in labels:
-        cells = [_fmt(summary[(s, label)][f], d) for _, s, f, d in targets]
+        cells = [_t90(summary[(s, label)]) if f == "t90_s" else _fmt(summary[(s, label)][f], d)
+                 for _, s, f, d in targets]
         cover = min(summary[(s, label)]["sigma2_fraction"] for s in scenarios)
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {_fmt(100 * cover, 0)} % |")
     lines += ["", "Switched off vs all on (RMSE or max error changed by more than 5 %):", ""]

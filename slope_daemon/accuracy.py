@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -110,7 +110,7 @@ def _fmt(value: float, digits: int = 2) -> str:
     return f"{value:.{digits}f}"
 
 
-def _t90(m: dict[str, float]) -> str:
+def _t90(m: Mapping[str, float]) -> str:
     never = int(m["t90_never"])
     if never == 0:
         return _fmt(m["t90_s"])

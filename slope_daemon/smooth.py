@@ -206,8 +206,9 @@ def smoothed_estimates(cfg: Config, frames: list[object]) -> list[Estimate]:
     var = np.interp(t, sm.t_s, sm.var_s)
     inside = (t >= sm.t_s[0]) & (t <= sm.t_s[-1])
     out = []
+    var_offset = (cfg.calibration.accel_offset_sigma_mps2 / G_MPS2) ** 2  # the calibration's own doubt
     for e, sk, vk, ok in zip(rows, s.tolist(), var.tolist(), inside.tolist(), strict=True):
-        sigma = min(math.sqrt(max(vk, 0.0) / (1.0 - sk * sk) + SIGMA_FLOOR_RAD**2), 1.0)
+        sigma = min(math.sqrt(max(vk, 0.0) / (1.0 - sk * sk) + SIGMA_FLOOR_RAD**2 + var_offset), 1.0)
         status, reason = e.status, e.reason
         if status is Status.INIT and ok and e.reason == "converging":
             status, reason = Status.VALID, ""  # the smoother has no convergence: the future is known

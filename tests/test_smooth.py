@@ -41,7 +41,7 @@ def test_smoother_beats_the_causal_default_without_delay(scenario: str, seed: in
     assert smooth.rmse_deg < 0.2
     assert smooth.max_abs_deg < causal.max_abs_deg
     assert smooth.delay_s <= 0.05
-    assert smooth.sigma2_fraction > 0.7
+    assert smooth.sigma2_fraction > 0.85
 
 
 def test_standstill_on_a_slope_gives_the_slope() -> None:
