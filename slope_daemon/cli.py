@@ -236,13 +236,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _default_command(argv: list[str]) -> list[str]:
+    """``slope-daemon [--log-level L] --iface can0`` means ``run``: insert it after the global options."""
+    i = 0
+    while i < len(argv) and argv[i].startswith("--log-level"):
+        i += 1 if "=" in argv[i] else 2
+    if i < len(argv) and argv[i] not in COMMANDS and argv[i] not in ("-h", "--help", "--version"):
+        argv.insert(i, "run")
+    return argv
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version") \
-            and not argv[0].startswith("--log-level"):
-        argv.insert(0, "run")
-    elif argv[:1] == ["--log-level"] and len(argv) > 2 and argv[2] not in COMMANDS:
-        argv.insert(2, "run")
+    argv = _default_command(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
     try:

@@ -96,3 +96,16 @@ def test_console_script_runs_from_any_directory(tmp_path: Path) -> None:
 def test_a_bus_type_that_needs_other_settings_is_a_bus_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "--bustype", "socketcand", "--iface", "can0"]) == 8
     assert "socketcand" in _err(capsys)
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["--iface", "can0"], ["run", "--iface", "can0"]),
+    (["--log-level", "DEBUG", "--iface", "can0"], ["--log-level", "DEBUG", "run", "--iface", "can0"]),
+    (["--log-level=DEBUG", "--iface", "can0"], ["--log-level=DEBUG", "run", "--iface", "can0"]),
+    (["replay", "x.log"], ["replay", "x.log"]),
+    (["--version"], ["--version"]),
+])
+def test_run_is_the_default_command(argv: list[str], expected: list[str]) -> None:
+    from slope_daemon.cli import _default_command
+
+    assert _default_command(argv) == expected
