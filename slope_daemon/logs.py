@@ -103,7 +103,10 @@ class _GvretColumns:
                    length, where["d1"])
 
 
-def _parse_gvret(line: str, col: _GvretColumns) -> can.Message | None:
+_OLD_GVRET = _GvretColumns()  # ``Time Stamp,ID,Extended,Bus,LEN,D1..D8``
+
+
+def _parse_gvret(line: str, col: _GvretColumns = _OLD_GVRET) -> can.Message | None:
     cols = line.strip().split(",")
     if len(cols) <= col.length:
         return None
@@ -150,7 +153,7 @@ def read_log(path: Path, stats: ReadStats, channel: str | None = None) -> Iterat
     if kind == "python-can":
         yield from _read_python_can(path, stats, channel)
         return
-    columns = _GvretColumns()
+    columns = _OLD_GVRET
     with path.open("r", encoding="utf-8", errors="replace") as fh:
         for lineno, line in enumerate(fh, 1):
             if kind == "gvret" and lineno == 1:
