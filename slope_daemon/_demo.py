@@ -10,6 +10,8 @@ against the simulator's truth.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import math
 import os
 import sys
 import threading
@@ -21,6 +23,7 @@ import can
 import numpy as np
 
 from . import metrics, sim
+from .calibrate import sim_calibrator
 from .config import load_config
 from .encode import FrameChecker, SlopeFrame
 from .errors import BusError
@@ -77,6 +80,9 @@ def run_demo(iface: str | None = None, seed: int = 1, profile: str = "default", 
         interface, channel = "socketcan", iface
     cfg = load_config(overrides={"bus": {"interface": interface, "channel": channel},
                                  "filter": {"profile": profile}})
+    # as a user does once per vehicle: `slope-daemon calibrate` on a flat drive of this (simulated) car
+    cal = sim_calibrator(seed)
+    cfg = dataclasses.replace(cfg, calibration=cal)
     runtime = build_runtime(cfg)
     try:
         feeder = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
@@ -98,11 +104,15 @@ def run_demo(iface: str | None = None, seed: int = 1, profile: str = "default", 
             raise
 
     loop = threading.Thread(target=serve, name="slope-service", daemon=True)
+    feeder_drops: Counter[str] = Counter()
     truth_t, truth_deg = drive.truth["t"], drive.truth["slope_deg"]
     t_first = drive.frames[0][0]
     start_wall = time.time()
     print(f"slope-daemon demo: scenario {scenario!r} seed {seed}, profile {profile}, "
           f"{drive.duration_s:.0f} s on {interface} {channel}", file=out)
+    print(f"calibration (slope-daemon calibrate on this car's flat-calibration drive): offset "
+          f"{cal.accel_offset_mps2:+.3f} m/s^2, body pitch {math.degrees(cal.pitch_gain_rad_per_mps2):.2f} "
+          f"deg per m/s^2", file=out)
     print("  time  true deg  est deg  sigma  status            in      out", file=out)
     try:
         loop.start()
@@ -111,7 +121,10 @@ def run_demo(iface: str | None = None, seed: int = 1, profile: str = "default", 
         for i, msg in enumerate(sim.play(drive.frames, channel, rate=rate)):
             if i == 0:
                 start_wall = msg.timestamp
-            feeder.send(msg)
+            try:
+                feeder.send(msg)
+            except can.CanError as exc:  # e.g. ENOBUFS on a busy vcan0: the car's frame is lost, go on
+                feeder_drops[str(exc)[:60]] += 1
             if errors:
                 break
             if time.monotonic() >= next_print:
@@ -131,6 +144,9 @@ def run_demo(iface: str | None = None, seed: int = 1, profile: str = "default", 
     if errors:
         raise errors[0]
     _summary(out, published, drive, start_wall, t_first, rate, svc, consumer)
+    if feeder_drops:
+        print(f"simulated car frames that could not be sent: {sum(feeder_drops.values())} "
+              f"({', '.join(feeder_drops)})", file=out)
     return 0
 
 
