@@ -19,15 +19,11 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
-import numpy as np
-
-from .accuracy import SUITE, Case, _fmt, _t90, summarise
+from .accuracy import SUITE, Case, _fmt, _t90, case_config, drive_table, summarise
 from .calibrate import sim_calibrator
-from .config import CalibrationConfig, load_config
+from .config import CalibrationConfig
 from .metrics import Metrics, evaluate
-from .pipeline import build_pipeline
-from .replay import estimates
-from .sim import messages, simulate
+from .sim import simulate
 
 FITTED, NO_OFFSET, UNCALIBRATED = "fitted", "no offset", "none"
 
@@ -68,14 +64,8 @@ def run_variant(scenario: str, seed: int, switches: Mapping[str, bool],
                 calibration: CalibrationConfig | None) -> Metrics:
     """One simulated drive through the pipeline with ``default`` and the given filter switches."""
     sim = simulate(scenario, seed)
-    cfg = load_config(overrides={"filter": {"profile": "default", **switches}})
-    if calibration is not None:
-        cfg = dataclasses.replace(cfg, calibration=calibration)
-    rows = list(estimates(build_pipeline(cfg), messages(sim.frames)))
-    est = {"t": np.array([e.t for e in rows]), "slope_deg": np.array([e.slope_deg for e in rows]),
-           "sigma_deg": np.array([e.sigma_deg for e in rows]),
-           "status": np.array([e.status.word for e in rows])}
-    m = evaluate(est, sim.truth)
+    cfg = case_config(Case(scenario, seed, "default"), calibration, switches)
+    m = evaluate(drive_table(sim, cfg), sim.truth)
     return dataclasses.replace(m, standstill_err_deg=abs(m.standstill_err_deg))  # a mean of |error|
 
 

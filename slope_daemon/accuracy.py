@@ -16,11 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import CalibrationConfig, load_config
+from .config import CalibrationConfig, Config, load_config
 from .metrics import Metrics, evaluate
 from .pipeline import build_pipeline
+from .records import Estimate
 from .replay import estimates
-from .sim import messages, simulate
+from .sim import SimResult, messages, simulate
 
 SUITE = ("uphill", "downhill", "garage-ramp", "highway-hills", "grade-step", "urban-bumps",
          "standstill-slope", "tsdc-trip")
@@ -40,27 +41,36 @@ class Case:
 Calibrator = Callable[[int], CalibrationConfig]
 
 
-def estimate_table(case: Case, calibration: CalibrationConfig | None = None) -> dict[str, np.ndarray]:
-    """Run one simulated drive through the pipeline; the estimates as columns."""
-    sim = simulate(case.scenario, case.seed)
-    cfg = load_config(overrides={"filter": {"profile": case.profile}})
-    if calibration is not None:
-        cfg = dataclasses.replace(cfg, calibration=calibration)
-    rows = list(estimates(build_pipeline(cfg), messages(sim.frames)))
+def columns(rows: Sequence[Estimate]) -> dict[str, np.ndarray]:
+    """Published estimates as the columns :func:`metrics.evaluate` takes."""
     return {
         "t": np.array([e.t for e in rows]),
         "slope_deg": np.array([e.slope_deg for e in rows]),
         "sigma_deg": np.array([e.sigma_deg for e in rows]),
         "status": np.array([e.status.word for e in rows]),
-        "truth_t": sim.truth["t"],
     }
+
+
+def drive_table(sim: SimResult, cfg: Config) -> dict[str, np.ndarray]:
+    """One simulated drive through the daemon's pipeline with ``cfg``; the estimates as columns."""
+    return columns(list(estimates(build_pipeline(cfg), messages(sim.frames))))
+
+
+def case_config(case: Case, calibration: CalibrationConfig | None = None,
+                filter_overrides: Mapping[str, object] | None = None) -> Config:
+    cfg = load_config(overrides={"filter": {"profile": case.profile, **(filter_overrides or {})}})
+    return cfg if calibration is None else dataclasses.replace(cfg, calibration=calibration)
+
+
+def estimate_table(case: Case, calibration: CalibrationConfig | None = None) -> dict[str, np.ndarray]:
+    """Run the case's simulated drive through the pipeline; the estimates as columns."""
+    return drive_table(simulate(case.scenario, case.seed), case_config(case, calibration))
 
 
 def run_case(case: Case, calibrator: Calibrator | None = None) -> Metrics:
     calibration = calibrator(case.seed) if (case.calibrated and calibrator is not None) else None
-    est = estimate_table(case, calibration)
-    truth = simulate(case.scenario, case.seed).truth
-    return evaluate(est, truth)
+    sim = simulate(case.scenario, case.seed)  # once: the frames and the truth
+    return evaluate(drive_table(sim, case_config(case, calibration)), sim.truth)
 
 
 def _run(args: tuple[Case, Calibrator | None]) -> Metrics:

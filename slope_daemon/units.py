@@ -37,7 +37,6 @@ _ACCEL: dict[str, float] = {
     "m/s/s": 1.0,
     "mps2": 1.0,
     "mpss": 1.0,
-    "m/s**2": 1.0,
     "ms^-2": 1.0,
     "ms-2": 1.0,
     "g": G_MPS2,
@@ -58,7 +57,7 @@ _ACCEL: dict[str, float] = {
 
 def _normalise(unit: str) -> str:
     u = unit.strip().lower().replace("²", "^2").replace(" ", "")
-    return u.replace("**", "^") if u != "m/s**2" else u
+    return u.replace("**", "^")
 
 
 def speed_factor(unit: str, *, where: str) -> float:

@@ -11,21 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from slope_daemon.accuracy import columns
 from slope_daemon.calibrate import Samples, decode_frames, fit
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.metrics import evaluate, load_estimates
 from slope_daemon.pipeline import build_pipeline
-from slope_daemon.records import CSV_COLUMNS, Estimate
+from slope_daemon.records import CSV_COLUMNS
 from slope_daemon.replay import estimates
 from slope_daemon.sim import messages, simulate, write_candump
 from slope_daemon.smooth import run_smooth, smooth_samples, smoothed_estimates
 from slope_daemon.units import G_MPS2
-
-
-def table(rows: list[Estimate]) -> dict[str, np.ndarray]:
-    return {"t": np.array([e.t for e in rows]), "slope_deg": np.array([e.slope_deg for e in rows]),
-            "sigma_deg": np.array([e.sigma_deg for e in rows]),
-            "status": np.array([e.status.word for e in rows])}
 
 
 @pytest.mark.parametrize(("scenario", "seed"), [("uphill", 1), ("garage-ramp", 2), ("urban-bumps", 3)])
@@ -35,8 +30,8 @@ def test_smoother_beats_the_causal_default_without_delay(scenario: str, seed: in
     cfg = dataclasses.replace(load_config(), calibration=cal)
     sim = simulate(scenario, seed)
     frames = list(messages(sim.frames))
-    smooth = evaluate(table(smoothed_estimates(cfg, frames)), sim.truth)
-    causal = evaluate(table(list(estimates(build_pipeline(cfg), iter(frames)))), sim.truth)
+    smooth = evaluate(columns(smoothed_estimates(cfg, frames)), sim.truth)
+    causal = evaluate(columns(list(estimates(build_pipeline(cfg), iter(frames)))), sim.truth)
     assert smooth.rmse_deg < causal.rmse_deg
     assert smooth.rmse_deg < 0.2
     assert smooth.max_abs_deg < causal.max_abs_deg
