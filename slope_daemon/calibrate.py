@@ -47,6 +47,7 @@ determined (the residual changes by 0.1 % over 1.2-2 Hz); the speed lag is fitte
 
 from __future__ import annotations
 
+from contextlib import suppress
 from pathlib import Path
 
 from ._calfit import CalibrationFit, fit
@@ -54,7 +55,7 @@ from ._calinput import Samples, decode_frames, decode_log, looks_there_and_back,
 from ._calsignal import gaussian, moving_mean, pitch_mode, resample
 from ._calwrite import config_toml
 from .config import CalibrationConfig, Config, load_config
-from .errors import CalibrationError, ConfigError
+from .errors import CalibrationError, ConfigError, OutputError
 
 __all__ = [
     "CalibrationFit",
@@ -75,7 +76,8 @@ __all__ = [
 def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None) -> str:
     """``slope-daemon calibrate LOG --out CALIBRATED.toml``: fit, check, write; the report text.
 
-    Raises CalibrationError (nothing written) when the drive cannot support a calibration."""
+    Raises CalibrationError (nothing written) when the drive cannot support a calibration, OutputError
+    when ``out_path`` cannot be written."""
     samples = decode_log(cfg, log_path, channel)
     if samples.frames == 0:
         where = f" on channel {channel!r}" if channel else ""
@@ -99,11 +101,12 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
         load_config(tmp)  # it must load back before it replaces anything
         tmp.replace(out_path)
     except OSError as exc:
-        raise CalibrationError(f"{out_path}: cannot write: {exc.strerror}") from exc
-    except ConfigError as exc:  # pragma: no cover - a bug in config_toml
-        raise CalibrationError(f"{out_path}: the written config does not load back: {exc}") from exc
+        raise OutputError(f"{out_path}: cannot write: {exc.strerror}") from exc
+    except ConfigError as exc:  # pragma: no cover - a bug in config_toml, not the user's: exit 1
+        raise RuntimeError(f"{out_path}: the written config does not load back: {exc}") from exc
     finally:
-        tmp.unlink(missing_ok=True)
+        with suppress(OSError):  # nothing to remove when its directory is not there either
+            tmp.unlink(missing_ok=True)
     return f"{report}\nwrote {out_path}"
 
 

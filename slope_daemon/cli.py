@@ -15,10 +15,21 @@ from typing import Any
 from . import __version__
 from ._logsetup import setup_logging
 from .config import PROFILES, Config, load_config
-from .errors import EXIT_BUG, SlopeError
+from .errors import EXIT_BUG, OutputError, SlopeError, UsageError
 
 COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate", "tune", "bench",
             "benchmark")
+
+
+def _seed(text: str) -> int:
+    """An argparse type: a seed is an integer >= 0 (numpy's generators refuse negative seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -66,8 +77,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                 summary = run_smooth(cfg, args.log, out, channel=args.channel)
             else:
                 summary = run_replay(cfg, args.log, out, channel=args.channel).summary()
-    except OSError as exc:
-        raise SlopeError(f"{out_path}: cannot write: {exc.strerror}") from exc
+    except OSError as exc:  # the log's own read errors are LogErrors raised inside
+        raise OutputError(f"{out_path}: cannot write: {exc.strerror}") from exc
     print(summary, file=sys.stderr)
     if args.truth:
         from .metrics import run_evaluate
@@ -76,9 +87,17 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .sim import run_simulate
+def _known(option: str, what: str, names: Sequence[str], known: Sequence[str]) -> None:
+    """A UsageError for the first of ``names`` (values of ``option``) that is not in ``known``."""
+    for name in names:
+        if name not in known:
+            raise UsageError(f"{option}: unknown {what} {name!r} (known: {', '.join(known)})")
 
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .sim import SCENARIOS, run_simulate
+
+    _known("--scenario", "scenario", [args.scenario], tuple(SCENARIOS))
     run_simulate(args.scenario, args.seed, args.log, args.truth, args.channel)
     return 0
 
@@ -128,12 +147,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from .accuracy import PROFILES as BENCH_PROFILES
     from .accuracy import SUITE, run_benchmark
+    from .sim import SCENARIOS
 
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else SUITE
     profiles = tuple(args.profiles.split(",")) if args.profiles else BENCH_PROFILES
-    for p in profiles:
-        if p not in PROFILES:
-            raise SlopeError(f"--profiles: unknown profile {p!r} (known: {', '.join(PROFILES)})")
+    _known("--scenarios", "scenario", scenarios, tuple(SCENARIOS))
+    _known("--profiles", "profile", profiles, PROFILES)
     if args.ablation:
         from .ablation import run_ablation
 
@@ -148,7 +167,10 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     if args.plot:
         from .plot import plot_run
 
-        plot_run("garage-ramp", 1, args.plot, calibrator)
+        try:
+            plot_run("garage-ramp", 1, args.plot, calibrator)
+        except OSError as exc:
+            raise OutputError(f"{args.plot}: cannot write the plot: {exc.strerror}") from exc
         print(f"plot: {args.plot}")
     return 0
 
@@ -180,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="write a simulated drive (candump log + truth CSV)")
     p.add_argument("--scenario", required=True)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=_seed, default=1)
     p.add_argument("--log", type=Path, required=True)
     p.add_argument("--truth", type=Path, required=True)
     p.add_argument("--channel", default="can0")
@@ -193,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the live service on a virtual bus fed by the simulator")
     p.add_argument("--iface", help="use this real interface (e.g. vcan0) instead of python-can's virtual bus")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=_seed, default=1)
     p.add_argument("--profile", choices=PROFILES)
     p.set_defaults(func=_cmd_demo)
 

@@ -1,11 +1,15 @@
 """The error hierarchy and the exit codes that go with it.
 
-Every error a user can cause is a :class:`SlopeError` subclass carrying a one-line message that names the
-file and key involved; the CLI prints ``slope-daemon: <message>`` and exits with :attr:`SlopeError.exit_code`.
-Anything else escaping the CLI is a bug and exits with :data:`EXIT_BUG`.
+Every error a user can cause is raised as one of the :class:`SlopeError` subclasses below, each with its own
+exit code and a one-line message that names the file and key (or option) involved; the CLI prints
+``slope-daemon: <message>`` and exits with :attr:`SlopeError.exit_code`. :class:`SlopeError` itself has no
+code and cannot be raised. Anything else escaping the CLI is a bug and exits with :data:`EXIT_BUG`. The
+README's table of exit codes lists exactly these codes (a test checks it).
 """
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 EXIT_OK = 0
 EXIT_BUG = 1
@@ -13,9 +17,26 @@ EXIT_USAGE = 2  # argparse's own code for a bad command line
 
 
 class SlopeError(Exception):
-    """Base of all errors a user can cause."""
+    """Base of all errors a user can cause: catch it, but raise the subclass of the error's kind."""
 
-    exit_code = 1
+    exit_code: ClassVar[int]
+
+    def __init_subclass__(cls) -> None:
+        super().__init_subclass__()
+        if "exit_code" not in cls.__dict__:
+            raise TypeError(f"{cls.__name__} must set its own exit_code")
+
+    def __init__(self, message: str) -> None:
+        if type(self) is SlopeError:
+            raise TypeError(f"SlopeError has no exit code: raise one of its subclasses ({message})")
+        super().__init__(message)
+
+
+class UsageError(SlopeError):
+    """A command-line value that argparse cannot check (an unknown profile or scenario name, an option this
+    installation cannot serve): the same code as argparse's own usage errors."""
+
+    exit_code = EXIT_USAGE
 
 
 class ConfigError(SlopeError):
@@ -66,8 +87,15 @@ class CalibrationError(SlopeError):
     exit_code = 10
 
 
+class OutputError(SlopeError):
+    """An output file (estimates CSV, simulated log or truth, calibrated config, plot) that cannot be
+    written: a missing directory, no permission, a full disk."""
+
+    exit_code = 11
+
+
 EXIT_CODES: dict[str, int] = {
     cls.__name__: cls.exit_code
-    for cls in (ConfigError, DbcError, SignalError, UnitError, IdCollisionError, BusError, LogError,
-                CalibrationError)
+    for cls in (UsageError, ConfigError, DbcError, SignalError, UnitError, IdCollisionError, BusError,
+                LogError, CalibrationError, OutputError)
 }

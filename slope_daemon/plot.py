@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .accuracy import Calibrator, Case, estimate_table
-from .errors import SlopeError
+from .errors import UsageError
 from .sim import simulate
 
 
@@ -21,7 +21,7 @@ def plot_run(scenario: str, seed: int, out_png: Path, calibrator: Calibrator | N
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:
-        raise SlopeError("--plot needs matplotlib: pip install 'slope-daemon[plot]'") from exc
+        raise UsageError("--plot needs matplotlib: pip install 'slope-daemon[plot]'") from exc
     truth = simulate(scenario, seed).truth
     t0 = float(truth["t"][0])
     paper = estimate_table(Case(scenario, seed, "paper"))

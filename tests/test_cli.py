@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 from slope_daemon.cli import main
-from slope_daemon.errors import EXIT_CODES
 from slope_daemon.sim import simulate, write_candump
 
 
@@ -32,11 +31,6 @@ def _cfg(tmp_path: Path, text: str) -> Path:
     path = tmp_path / "car.toml"
     path.write_text(text)
     return path
-
-
-def test_exit_codes_are_distinct() -> None:
-    assert len(set(EXIT_CODES.values())) == len(EXIT_CODES)
-    assert not {0, 1, 2} & set(EXIT_CODES.values())
 
 
 @pytest.mark.parametrize(("text", "code", "needle"), [
@@ -81,8 +75,27 @@ def test_replay_writes_csv_and_reports_a_summary(tmp_path: Path, log: Path,
 
 def test_unknown_scenario(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["simulate", "--scenario", "moon", "--log", str(tmp_path / "a"),
-                 "--truth", str(tmp_path / "b")]) == 3
-    assert "moon" in _err(capsys)
+                 "--truth", str(tmp_path / "b")]) == 2
+    assert "--scenario: unknown scenario 'moon'" in _err(capsys)
+
+
+@pytest.mark.parametrize("argv", [["replay", "{log}", "--smooth", "--out", "{tmp}/f/est.csv"],
+                                  ["simulate", "--scenario", "uphill", "--log", "{tmp}/f/a.log",
+                                   "--truth", "{tmp}/b.csv"],
+                                  ["simulate", "--scenario", "uphill", "--log", "{tmp}/a.log",
+                                   "--truth", "{tmp}/f/b.csv"]])
+def test_an_output_that_cannot_be_written_is_an_output_error(
+        tmp_path: Path, log: Path, capsys: pytest.CaptureFixture[str], argv: list[str]) -> None:
+    (tmp_path / "f").write_text("a file, not a directory")
+    assert main([a.format(log=log, tmp=tmp_path) for a in argv]) == 11
+    assert f"{tmp_path}/f/" in _err(capsys)
+
+
+def test_a_negative_seed_is_a_usage_error(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "--scenario", "uphill", "--seed", "-1", "--log", str(tmp_path / "a"),
+              "--truth", str(tmp_path / "b")])
+    assert exc.value.code == 2
 
 
 def test_console_script_runs_from_any_directory(tmp_path: Path) -> None:
@@ -109,3 +122,12 @@ def test_run_is_the_default_command(argv: list[str], expected: list[str]) -> Non
     from slope_daemon.cli import _default_command
 
     assert _default_command(argv) == expected
+
+
+def test_a_calibrated_config_that_cannot_be_written_is_an_output_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "flat.log"
+    write_candump(simulate("flat-calibration", 1).frames, log, "can0")
+    (tmp_path / "f").write_text("a file, not a directory")
+    assert main(["calibrate", str(log), "--out", str(tmp_path / "f" / "cal.toml")]) == 11
+    assert "f/cal.toml: cannot write" in _err(capsys)

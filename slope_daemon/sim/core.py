@@ -105,7 +105,8 @@ def simulate(name: str, seed: int, *, channel: str = "can0", clean: bool = False
 
 def run_simulate(scenario: str, seed: int, log_path: str | Path, truth_path: str | Path,
                  channel: str = "can0") -> None:
-    """``slope-daemon simulate``: write the scenario's candump log and truth CSV."""
+    """``slope-daemon simulate``: write the scenario's candump log and truth CSV (OutputError if either
+    cannot be written)."""
     result = simulate(scenario, seed, channel=channel)
     write_candump(result.frames, log_path, channel)
     write_truth(result.truth, truth_path)

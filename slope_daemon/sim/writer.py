@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slope_daemon._resources import EXAMPLE_DBC, dbc_path
-from slope_daemon.errors import LogError
+from slope_daemon.errors import OutputError
 from slope_daemon.sim.sensors import Frames
 
 Frame = tuple[float, int, bytes]  # (timestamp s, arbitration id, data)
@@ -96,7 +96,7 @@ def write_candump(frames: Sequence[Frame], path: str | Path, channel: str = "can
         with open(path, "w", encoding="ascii") as f:
             f.writelines(lines)
     except OSError as e:
-        raise LogError(f"{path}: cannot write the log ({e.strerror})") from e
+        raise OutputError(f"{path}: cannot write the log ({e.strerror})") from e
 
 
 def write_truth(truth: Mapping[str, NDArray[np.float64]], path: str | Path) -> None:
@@ -108,4 +108,4 @@ def write_truth(truth: Mapping[str, NDArray[np.float64]], path: str | Path) -> N
         np.savetxt(path, table, fmt=[fmts.get(c, "%.6f") for c in cols], delimiter=",",
                    header=",".join(cols), comments="")
     except OSError as e:
-        raise LogError(f"{path}: cannot write the truth ({e.strerror})") from e
+        raise OutputError(f"{path}: cannot write the truth ({e.strerror})") from e
