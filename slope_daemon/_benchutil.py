@@ -22,10 +22,6 @@ class Timing:
     p999_us: float
     mean_us: float
 
-    @property
-    def median_ns(self) -> float:
-        return self.median_us * 1000.0
-
 
 def percentile(sorted_ns: Sequence[int], q: float) -> float:
     """Nearest-rank percentile ``q`` (0..100) of already sorted samples."""

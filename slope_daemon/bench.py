@@ -2,8 +2,10 @@
 
 Everything is measured in this process with ``time.perf_counter_ns`` (per call; the timer's own cost is
 subtracted), except start-up and memory (a subprocess running the real CLI on python-can's ``virtual`` bus).
-Inputs are simulated frames of the example vehicle (100 Hz accelerometer, 50 Hz wheel speeds). The vcan
-part (kernel-timestamp latency, /proc CPU with a flood, UML guest) is the vcan tier's benchmark script.
+Inputs are simulated frames of the example vehicle (100 Hz accelerometer, 50 Hz wheel speeds). End-to-end
+latency (kernel timestamp to kernel timestamp, on vcan natively or in the UML guest) is the vcan tier's
+benchmark script. The CPU cost of a flood of other IDs is measured only on the virtual bus (software
+filter); on SocketCAN the kernel's CAN_RAW_FILTER drops them, and that cost is measured by neither.
 
 Medians are robust on a loaded machine; p99/p99.9 are not (another process taking the core shows up there):
 the report prints the load average so a reader can judge.
@@ -14,7 +16,6 @@ from __future__ import annotations
 import math
 import os
 import platform
-import sys
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
@@ -45,7 +46,7 @@ VALUE_ROWS = (
     "ratio frame ours/floor mean", "gc collections per 1000 frames enabled",
     "gc collections per 1000 frames frozen", "gc longest pause enabled", "gc longest pause frozen",
     "p99.9 gc-enabled", "p99.9 gc-frozen", "gc full collection daemon", "gc full collection daemon unfrozen",
-    "cpu ours", "cpu ours wall", "cpu floor", "cpu flood virtual", "cpu flood socketcan",
+    "cpu ours", "cpu ours wall", "cpu floor", "cpu flood virtual",
     "rss", "hwm", "startup first frame", "startup in-process", "startup cpu", "replay frames/s",
     "replay one hour", "replay one hour cpu", "replay LogReader frames/s", "replay read_log frames/s",
     "replay ours/LogReader",
@@ -215,7 +216,6 @@ def run_bench(quick: bool = False) -> str:
     v["cpu floor"] = (_cpu_pct(cpu_floor.accel.mean_us, cpu_floor.speed.mean_us), "% of one core", "", "")
     flood_pct = flood_cpu.mean_us * FLOOD_FPS / 1e6 * 100.0
     v["cpu flood virtual"] = (flood_pct, "points (virtual bus, software filter)", "", "")
-    v["cpu flood socketcan"] = (0.0, "points (SocketCAN: kernel CAN_RAW_FILTER drops them)", "< 0.2", "meets")
 
     proc = sy.process_figures(_child_frames(msgs), _output_id(), run_s=z.run_s)
     v["rss"] = (proc.rss_mb, "MB VmRSS (daemon subprocess, after running)", "<= 60",
@@ -249,6 +249,8 @@ def run_bench(quick: bool = False) -> str:
     r.add("CPU = mean thread CPU time per frame on the virtual bus (publishing included) x 100 Hz accel "
           "+ 50 Hz speed (+ the service's bookkeeping per frame, median); the kernel's recvmsg/sendmsg and "
           "wake-ups are not in it. Wall-clock p99/p99.9 include preemption by other processes (see load).")
+    r.add("cpu flood virtual = the flood's cost on the virtual bus (software filter); on SocketCAN the "
+          "kernel's CAN_RAW_FILTER drops those frames, a cost not measured here (nor by the vcan tier).")
     r.add("Numpy floor (ns per call): " + ", ".join(f"{k} {ns:.0f}" for k, ns in st.numpy_floor().items()))
     with suppress(OSError):
         r.add(f"- load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
@@ -270,8 +272,3 @@ def _output_id() -> int:
     from .encode import Encoder
 
     return Encoder().frame_id
-
-
-def main() -> int:
-    sys.stdout.write(run_bench(quick="--quick" in sys.argv[1:]))
-    return 0

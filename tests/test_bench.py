@@ -36,6 +36,14 @@ def test_value_rows_are_finite(report: str, name: str) -> None:
     assert math.isfinite(value) and value >= 0.0, (name, value)
 
 
+def test_the_tables_print_exactly_the_listed_figures(report: str) -> None:
+    """The tables hold the listed figures and nothing else (a row added without being listed fails)."""
+    printed = [ln.strip("|").split("|")[0].strip() for ln in report.splitlines() if ln.startswith("| ")]
+    figures = [name for name in printed if name not in ("figure (us)", "figure")]
+    assert sorted(figures) == sorted(bench.TIMING_ROWS + bench.VALUE_ROWS)
+    assert "not measured here" in report  # the flood on SocketCAN is said to be unmeasured, not given a 0
+
+
 def test_environment_and_targets_printed(report: str) -> None:
     for word in ("CPU:", "Python 3", "numpy", "python-can", "cantools", "BLAS env:", "load average",
                  "Numpy floor"):
