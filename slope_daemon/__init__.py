@@ -1,10 +1,10 @@
 """slope-daemon: road-slope estimation from CAN vehicle speed and a longitudinal accelerometer.
 
-Data flow, one module per step::
+Data flow::
 
-    CAN frame -> decode -> prefilter -> kalman (+ adaptive R) -> estimator -> encode -> CAN frame
+    CAN frame -> decode -> prefilter -> Kalman filter -> estimate -> encode -> CAN frame
 
-``pipeline`` strings these together; ``service`` (live) and ``replay`` (offline) feed it frames.
+:mod:`.pipeline` runs that path; :mod:`.service` (live) and :mod:`.replay` (offline) feed it frames.
 """
 
 __version__ = "0.1.0"

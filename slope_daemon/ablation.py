@@ -132,7 +132,8 @@ def markdown(summary: Mapping[tuple[str, str], Mapping[str, float]], scenarios: 
 
 def run_ablation(seeds: int = 5, jobs: int = 2, scenarios: Sequence[str] = SUITE,
                  variants: Sequence[Variant] = VARIANTS) -> str:
-    """``slope-daemon ablation``: the markdown tables of the ablation over ``seeds`` seeds (1..seeds)."""
+    """``slope-daemon benchmark --ablation``: the markdown tables of the ablation over ``seeds`` seeds
+    (1..seeds)."""
     fitted = {seed: sim_calibrator(seed) for seed in range(1, seeds + 1)}
     cases = [Case(s, seed, v.label) for v in variants for s in scenarios for seed in fitted]
     by_label = {v.label: v for v in variants}

@@ -1,9 +1,21 @@
 """Configuration: TOML -> frozen dataclasses, validated once at load.
 
 Layers, lowest first: built-in defaults (the example vehicle of ``dbc/example_vehicle.dbc``), a vehicle
-preset (``--preset`` or ``preset = "..."`` in the file), the config file, the command line. One rule: a
-higher layer wins key by key (CLI > file > preset > default). Every layer is validated on its own, so an
-error names the file (or ``command line``) and the key it came from.
+preset (``--preset`` or ``preset = "..."`` in the file), the config file, the command line. A higher layer
+wins key by key (CLI > file > preset > default), tables merging recursively, with three exceptions, all in
+the input tables ``[speed]`` and ``[accel]``, whose keys name signals of one message and only make sense
+together:
+
+- a preset's ``[speed]`` or ``[accel]`` replaces the defaults' table whole (the example vehicle's
+  ``valid`` flag, limits and signals are not carried over to the preset's car);
+- a file or command-line table that sets ``message`` keeps only ``min`` and ``max`` of that input from
+  the layers below (their signals, validity flag, scale, offset and unit belong to another message);
+- a file or command-line table that sets ``signal`` or ``signals`` (and no ``message``) drops both from the
+  layers below, since an input has one or the other.
+
+Relative DBC paths resolve against the directory of the file that names them (the working directory for
+the command line's). Every layer is validated on its own, so an error names the file (or
+``command line``) and the key it came from.
 """
 
 from __future__ import annotations
