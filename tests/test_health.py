@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from slope_daemon.health import InputMonitor, StuckDetector
+from slope_daemon.health import (
+    ACCEL_STUCK_S,
+    NOMINAL_ACCEL_PERIOD_S,
+    NOMINAL_SPEED_PERIOD_S,
+    SPEED_STUCK_S,
+    InputMonitor,
+    StuckDetector,
+    repeats_for,
+)
 from slope_daemon.records import Kind
 
 
@@ -55,3 +64,29 @@ def test_an_output_slower_than_the_inputs_does_not_time_them_out() -> None:
     mon.on_sample(1.0, 0.0)
     assert not mon.timed_out(1.005, 0.2)  # [output] period_ms = 200 against 10 ms frames
     assert mon.timed_out(1.0 + 0.095, 0.2)
+
+
+def test_stuck_durations_are_the_tuned_repeats_at_the_nominal_rates() -> None:
+    assert repeats_for(ACCEL_STUCK_S, NOMINAL_ACCEL_PERIOD_S) == 50  # 100 Hz accelerometer
+    assert repeats_for(SPEED_STUCK_S, NOMINAL_SPEED_PERIOD_S) == 10  # 50 Hz speed
+
+
+@pytest.mark.parametrize("period_s", [0.01, 0.1])
+def test_accel_stuck_takes_the_same_time_at_another_rate(period_s: float) -> None:
+    det = StuckDetector()
+    n = round(ACCEL_STUCK_S / period_s)
+    for k in range(n + 1):  # the first sample and n repeats of it
+        det.on_speed(10.0 + 5.0 * k / n)
+        det.on_accel(k * period_s, 0.42, 0.0, period_s)
+        assert det.accel_stuck == (k == n), k
+
+
+@pytest.mark.parametrize("period_s", [0.02, 0.1])
+def test_speed_stuck_takes_the_same_time_at_another_rate(period_s: float) -> None:
+    det = StuckDetector()
+    n = round(SPEED_STUCK_S / period_s)
+    det.on_accel(0.0, 20.0, 0.0)
+    for k in range(n + 1):
+        det.on_speed(12.5, period_s)
+        det.on_accel((k + 1) * period_s, 20.0, 0.0)  # 20 m/s^2 integrates past dv_mps within one period
+        assert det.speed_stuck == (k == n), k

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.schedule import BURST, PublishSchedule
+from slope_daemon.schedule import BURST, MIN_SPACING_PERIODS, UPDATE_WAIT_PERIODS, PublishSchedule
 
 P = 0.01
 
@@ -36,7 +36,7 @@ def test_timer_takes_over_when_updates_stop_and_keeps_the_grid() -> None:
         t = s.next_deadline()
         assert s.on_timer(t)
         times.append(t)
-    assert math.isclose(times[0], 1.0 + 1.5 * P)
+    assert math.isclose(times[0], 1.0 + UPDATE_WAIT_PERIODS * P)
     gaps = [b - a for a, b in itertools.pairwise(times)]
     assert all(math.isclose(g, P) for g in gaps)
 
@@ -52,7 +52,7 @@ def test_a_flood_of_updates_cannot_raise_the_output_rate() -> None:
     times = [k / 7000.0 for k in range(7000)]  # 7 kHz of accelerometer frames for 1 s
     published = [t for t in times if s.on_update(t, 1 / 7000.0)]
     assert len(published) <= 100 + BURST  # one per period, plus the saved-up burst at the start
-    assert min(b - a for a, b in itertools.pairwise(published)) >= 0.3 * P
+    assert min(b - a for a, b in itertools.pairwise(published)) >= MIN_SPACING_PERIODS * P
     late = [t for t in published if t > 0.5]
     assert abs(len(late) - 50) <= 1  # steady state: exactly the period
 
