@@ -285,8 +285,12 @@ def load_estimates(path: str | Path) -> Table:
 
 
 def load_truth(path: str | Path) -> Table:
-    """A truth CSV (the simulator's ``t,slope_deg,grade_pct,speed_mps,...``)."""
-    return _require(path, _columns(path, _read_csv(path), set()), ("t", "slope_deg"))
+    """A truth CSV (the simulator's ``t,slope_deg,grade_pct,speed_mps,...``); its times must increase."""
+    table = _require(path, _columns(path, _read_csv(path), set()), ("t", "slope_deg"))
+    back = np.flatnonzero(np.diff(table["t"]) <= 0.0)
+    if back.size:  # the metrics need a sample interval (a CSV whose times lost their digits has none)
+        raise LogError(f"{path}: column 't' does not increase at data row {int(back[0]) + 2}")
+    return table
 
 
 def run_evaluate(est_path: str | Path, truth_path: str | Path) -> str:
