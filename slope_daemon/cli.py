@@ -69,6 +69,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     cfg = load(args)
     out_path: Path = args.out
+    if out_path.resolve() == args.log.resolve():  # opening it for writing would empty the log first
+        raise OutputError(f"{out_path}: is the log being replayed; write the estimates elsewhere")
     try:
         with out_path.open("w", encoding="utf-8") as out:
             if args.smooth:

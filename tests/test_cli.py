@@ -91,6 +91,14 @@ def test_an_output_that_cannot_be_written_is_an_output_error(
     assert f"{tmp_path}/f/" in _err(capsys)
 
 
+def test_replay_refuses_to_write_over_its_own_log(tmp_path: Path, log: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    before = log.read_bytes()
+    assert main(["replay", str(log), "--out", str(log)]) == 11
+    assert "is the log being replayed" in _err(capsys)
+    assert log.read_bytes() == before
+
+
 def test_a_negative_seed_is_a_usage_error(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["simulate", "--scenario", "uphill", "--seed", "-1", "--log", str(tmp_path / "a"),
