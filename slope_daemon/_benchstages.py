@@ -19,6 +19,7 @@ import can
 import numpy as np
 
 from ._benchutil import Timing, clock_ns, gc_mode, summarize, time_batch_ns, time_each, timer_overhead_ns
+from ._busio import input_filters
 from ._frameclock import FrameClock
 from .config import Config, load_config
 from .dbc import load_vehicle
@@ -78,17 +79,10 @@ def _time_over(items: Sequence[object], fn: Callable[[object], object]) -> Timin
 def decode_stage(msgs: Sequence[can.Message]) -> tuple[Timing, Timing]:
     """(ours, cantools ``decode_simple``) per input frame: route, frame checks, bits -> SI value."""
     cfg = config()
-    pipeline = build_pipeline(cfg)
-    dec = pipeline.decoder
-    drops = dec.drops
+    samples = build_pipeline(cfg).decoder.samples
 
     def ours(item: object) -> object:
-        msg: can.Message = item  # type: ignore[assignment]
-        key = (msg.arbitration_id, msg.is_extended_id)
-        decoders = dec.route(*key)
-        if decoders is None or not dec.check_frame(key, msg.data, msg.is_remote_frame, msg.is_fd):
-            return None
-        return [d.decode(msg.data, drops) for d in decoders]
+        return samples(item)  # type: ignore[arg-type]
 
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     by_id = {m.frame_id: m for m in vehicle.messages()}
@@ -101,13 +95,12 @@ def decode_stage(msgs: Sequence[can.Message]) -> tuple[Timing, Timing]:
 
 
 def _samples(msgs: Sequence[can.Message]) -> list[tuple[Kind, float, float]]:
-    dec = build_pipeline(config()).decoder
-    out = []
+    samples = build_pipeline(config()).decoder.samples
+    out: list[tuple[Kind, float, float]] = []
     for m in msgs:
-        for d in dec.route(m.arbitration_id, m.is_extended_id) or ():
-            v = d.decode(m.data, dec.drops)
-            if v == v:
-                out.append((d.kind, m.timestamp, v))
+        for d in samples(m) or ():
+            if d.value == d.value:
+                out.append((d.kind, m.timestamp, d.value))
     return out
 
 
@@ -272,13 +265,13 @@ def ours_loop(msgs: Sequence[can.Message], gc: str, profile: str = "default",
         msg = bus.recv(0.0)
         if msg is None:
             return False
-        est = pipeline.on_message(msg, msg.timestamp)
+        est = pipeline.on_message(msg, msg.timestamp).estimate
         if est is None:
             return False
         bus.send(enc.encode(est), timeout=0.0)
         return True
 
-    return _loop(msgs, per_frame, pipeline.input_filters, gc, clock), pipeline
+    return _loop(msgs, per_frame, input_filters(pipeline.input_keys), gc, clock), pipeline
 
 
 def floor_loop(msgs: Sequence[can.Message], gc: str, clock: Callable[[], int] = clock_ns) -> LoopResult:
@@ -293,7 +286,7 @@ def floor_loop(msgs: Sequence[can.Message], gc: str, clock: Callable[[], int] = 
     enc = Encoder()
     frame = enc.encode(sample_estimates(1)[0])
     accel_id = accel.frame_id
-    filters = build_pipeline(cfg).input_filters
+    filters = input_filters(build_pipeline(cfg).input_keys)
 
     def per_frame(bus: can.BusABC) -> bool:
         msg = bus.recv(0.0)
@@ -314,7 +307,7 @@ def flood_filter_cost(n: int, clock: Callable[[], int] = clock_ns) -> Timing:
     pipeline = build_pipeline(config())
     ch = _channel("flood")
     feeder = can.Bus(interface="virtual", channel=ch)
-    rx = can.Bus(interface="virtual", channel=ch, can_filters=pipeline.input_filters)
+    rx = can.Bus(interface="virtual", channel=ch, can_filters=input_filters(pipeline.input_keys))
     other = can.Message(arbitration_id=0x555, is_extended_id=False, data=bytes(8), check=False)
     overhead = timer_overhead_ns(clock)
     out = []

@@ -1,21 +1,41 @@
-"""Opening the CAN bus and telling which errors mean what (for :mod:`slope_daemon.service`).
+"""The bus adapter: opening the CAN bus, its filters, what its error frames mean, and which errors mean what.
+
+The pipeline knows no bus encoding: data frames go to it as they come, an error frame is turned into a
+:class:`~slope_daemon.records.BusEvent` here (:func:`bus_event`), by the live service and by replay alike,
+and the filters are built here from the pipeline's input keys (:func:`input_filters`).
 
 On SocketCAN the input filters go to the kernel (``CAN_RAW_FILTER``), so frames we do not use are not even
 copied to us; error frames are enabled separately by python-can (``CAN_RAW_ERR_FILTER`` = all classes,
 unless ``ignore_rx_error_frames``), independently of the ID filters, so bus-off and controller-restart
 error frames still arrive. Our own transmissions are not looped back to us (``receive_own_messages=False``).
+
+The error classes read by :func:`bus_event` are SocketCAN's encoding (``linux/can/error.h``: the class bits
+in the error frame's ID), which python-can's ``socketcan`` interface delivers as ``is_error_frame`` frames
+and candump logs record (``virtual`` passes frames through unchanged). Other python-can interfaces (pcan,
+kvaser, vector, ...) deliver their driver's error frames with ``is_error_frame`` set but with IDs in the
+driver's own encoding: they are counted as error frames and read as these classes all the same, so a
+bus-off is not reliably seen in them (nor is every "bus-off" one). Such a controller may report a bus-off
+as ``BusABC.state == BusState.ERROR`` (ixxat does; the base class always says ``ACTIVE``, pcan the mode it
+was opened in), which the daemon does not poll, or as an exception from ``recv``/``send``, which the
+service handles as a lost bus (closed and reopened, which ends a bus-off).
 """
 
 from __future__ import annotations
 
 import errno
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import can
 
 from .errors import BusError
+from .records import BusEvent
+
+CAN_EFF_FLAG = 0x80000000  # SocketCAN's flags in a filter's can_id/can_mask
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_BUSOFF = 0x040  # SocketCAN error classes, in the error frame's arbitration id
+CAN_ERR_RESTARTED = 0x100
 
 # errno values that mean "the interface is gone or down": close, retry every second.
 LINK_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF, errno.ENETUNREACH,
@@ -33,6 +53,24 @@ class BusOptions:
 
 Filters = Sequence[dict[str, Any]]
 BusFactory = Callable[[BusOptions, Filters], can.BusABC]
+
+
+def input_filters(keys: Iterable[tuple[int, bool]]) -> list[dict[str, Any]]:
+    """python-can ``can_filters`` for exactly the (arbitration id, is_extended) ``keys`` (the kernel's
+    single-ID fast path), data frames of that ID format only."""
+    out = []
+    for can_id, ext in keys:
+        mask = (0x1FFFFFFF if ext else 0x7FF) | CAN_EFF_FLAG | CAN_RTR_FLAG
+        # the plain ID: python-can adds CAN_EFF_FLAG for SocketCAN itself ("extended"), and software
+        # filters (virtual, pcan, ...) compare it with the arbitration id, which never has the flag
+        out.append({"can_id": can_id, "can_mask": mask, "extended": ext})
+    return out
+
+
+def bus_event(error_frame: can.Message) -> BusEvent:
+    """What an error frame (``is_error_frame``) says, read as SocketCAN's error classes (see above)."""
+    err_class = error_frame.arbitration_id
+    return BusEvent(bus_off=bool(err_class & CAN_ERR_BUSOFF), restarted=bool(err_class & CAN_ERR_RESTARTED))
 
 
 def open_bus(opts: BusOptions, filters: Filters) -> can.BusABC:

@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+import can
 import numpy as np
 from numpy.typing import NDArray
 
@@ -21,7 +20,7 @@ from .config import Config
 from .dbc import VehicleDbc, load_vehicle
 from .decode import build_decoder
 from .errors import CalibrationError
-from .logs import ReadStats, read_log
+from .logs import ReadStats, read_log, require_frames
 from .records import Kind
 
 GRID_DT_S = 0.01  # fit grid, s
@@ -49,9 +48,10 @@ class Samples:
     drops: Counter[str]
 
 
-def decode_frames(cfg: Config, frames: Iterable[Any], vehicle: VehicleDbc | None = None) -> Samples:
-    """Decode ``frames`` (python-can Messages) exactly as the pipeline does: same routing, frame checks,
-    validity, SNA and plausibility rules, drops counted by reason. Samples are returned in time order."""
+def decode_frames(cfg: Config, frames: Iterable[can.Message], vehicle: VehicleDbc | None = None) -> Samples:
+    """Decode ``frames`` exactly as the pipeline does (the decoder's one sample path: same routing, frame
+    checks, validity, SNA and plausibility rules, drops counted by reason). Samples are returned in time
+    order."""
     if vehicle is None:
         vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     decoder = build_decoder(cfg, vehicle)
@@ -59,21 +59,15 @@ def decode_frames(cfg: Config, frames: Iterable[Any], vehicle: VehicleDbc | None
     n = 0
     for msg in frames:
         n += 1
-        if msg.is_error_frame:
+        routed = decoder.samples(msg)
+        if routed is None:
             continue
-        key = (msg.arbitration_id, msg.is_extended_id)
-        decs = decoder.route(*key)
         t = float(msg.timestamp)
-        if decs is None or not math.isfinite(t):
-            continue
-        if not decoder.check_frame(key, msg.data, msg.is_remote_frame, msg.is_fd):
-            continue
-        for dec in decs:
-            value = dec.decode(msg.data, decoder.drops)
-            if value == value:
+        for dec in routed:
+            if dec.value == dec.value:  # not NaN
                 ts, vs = out[dec.kind]
                 ts.append(t)
-                vs.append(value)
+                vs.append(dec.value)
 
     def arrays(kind: Kind) -> tuple[FloatArray, FloatArray]:
         t_arr, v_arr = np.array(out[kind][0]), np.array(out[kind][1])
@@ -85,8 +79,12 @@ def decode_frames(cfg: Config, frames: Iterable[Any], vehicle: VehicleDbc | None
 
 
 def decode_log(cfg: Config, log_path: Path, channel: str | None) -> Samples:
-    """:func:`decode_frames` on a log file read by the daemon's tolerant reader."""
-    return decode_frames(cfg, read_log(log_path, ReadStats(), channel))
+    """:func:`decode_frames` on a log file read by the daemon's tolerant reader; :class:`LogError` when it
+    has no readable frame."""
+    read = ReadStats()
+    samples = decode_frames(cfg, read_log(log_path, read, channel))
+    require_frames(read, log_path, channel)
+    return samples
 
 
 @dataclass(frozen=True)

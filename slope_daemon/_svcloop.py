@@ -26,17 +26,17 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol, TextIO
+from typing import Protocol, TextIO
 
 import can
 
-from ._busio import BusFactory, BusOptions, is_link_error, is_queue_full, open_bus
+from ._busio import BusFactory, BusOptions, bus_event, input_filters, is_link_error, is_queue_full, open_bus
 from ._frameclock import FrameClock
 from ._svcstatus import StatusReporter
 from .encode import Encoder
 from .errors import SlopeError
 from .pipeline import PipelineStats
-from .records import Estimate, csv_row
+from .records import BusEvent, Estimate, Fault, Step, csv_row
 from .sdnotify import SdNotifier
 
 log = logging.getLogger(__name__)
@@ -49,14 +49,15 @@ class PipelineLike(Protocol):
     """What the service needs of :class:`slope_daemon.pipeline.Pipeline`."""
 
     stats: PipelineStats
-    fault: str | None
+    fault: Fault | None
 
     @property
-    def input_filters(self) -> list[dict[str, Any]]: ...
-    def on_message(self, msg: Any, now_s: float | None = None) -> Estimate | None: ...
-    def on_timer(self, t_s: float) -> Estimate | None: ...
+    def input_keys(self) -> list[tuple[int, bool]]: ...
+    def on_message(self, msg: can.Message, now_s: float | None = None) -> Step: ...
+    def on_timer(self, t_s: float) -> Step: ...
+    def on_bus_event(self, ev: BusEvent) -> None: ...
     def next_deadline(self) -> float: ...
-    def set_fault(self, reason: str | None) -> None: ...
+    def set_fault(self, fault: Fault | None) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -167,7 +168,7 @@ class Service:
                     break
             if self.bus is not bus:
                 return
-            est = pipeline.on_timer(self.clock.now())
+            est = pipeline.on_timer(self.clock.now()).estimate
             if est is not None:
                 self._publish(est, bus, rt)
                 if self.bus is not bus:
@@ -195,14 +196,15 @@ class Service:
         self.stats.frames_in += 1
         if self._outage_since is not None:
             self._recovered()
-        if not msg.is_error_frame:
-            self.clock.on_frame(msg.timestamp, received)
-        jumps = pipeline.stats.time_jumps
-        est = pipeline.on_message(msg, received + self.clock.offset_s)
-        if pipeline.stats.time_jumps != jumps:
+        if msg.is_error_frame:
+            pipeline.on_bus_event(bus_event(msg))
+            return self.bus is bus
+        self.clock.on_frame(msg.timestamp, received)
+        step = pipeline.on_message(msg, received + self.clock.offset_s)
+        if step.clock_step:
             self.clock.follow_step(msg.timestamp, received)
-        if est is not None:
-            self._publish(est, bus, rt)
+        if step.estimate is not None:
+            self._publish(step.estimate, bus, rt)
         return self.bus is bus
 
     def _publish(self, est: Estimate, bus: can.BusABC, rt: Runtime) -> None:
@@ -248,12 +250,12 @@ class Service:
         assert self.runtime is not None
         opts = self.runtime.bus
         try:
-            self.bus = self._bus_factory(opts, self.runtime.pipeline.input_filters)
+            self.bus = self._bus_factory(opts, input_filters(self.runtime.pipeline.input_keys))
         except (can.CanError, OSError) as exc:
             self._outage(now, f"{opts.channel} not available ({exc})")
             return
         self.stats.bus_opens += 1
-        if self.runtime.pipeline.fault == "bus off":
+        if self.runtime.pipeline.fault is Fault.BUS_OFF:
             # reopened after an outage (e.g. `ip link set can0 down/up`, which restarts the controller
             # without a restart error frame when restart-ms is not set): the bus-off is over
             self.runtime.pipeline.set_fault(None)
@@ -313,7 +315,7 @@ class Service:
         self.runtime = new
         self.stats.reloads += 1
         if self.bus is not None and new.bus == old.bus:
-            self.bus.set_filters(new.pipeline.input_filters)  # type: ignore[arg-type]
+            self.bus.set_filters(input_filters(new.pipeline.input_keys))  # type: ignore[arg-type]
         log.info("configuration reloaded")
         _freeze_heap()
         self.notifier.ready(self._status.text())
@@ -324,7 +326,7 @@ class Service:
         bus: can.BusABC | None = None
         problem = ""
         try:
-            bus = self._bus_factory(new.bus, new.pipeline.input_filters)
+            bus = self._bus_factory(new.bus, input_filters(new.pipeline.input_keys))
         except (can.CanError, OSError) as exc:
             problem = f"{new.bus.channel} not available ({exc})"
         self._close_bus()

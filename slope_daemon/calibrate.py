@@ -75,11 +75,9 @@ __all__ = [
 def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None) -> str:
     """``slope-daemon calibrate LOG --out CALIBRATED.toml``: fit, check, write; the report text.
 
-    Raises CalibrationError (nothing written) when the drive cannot support a calibration."""
+    Raises LogError when the log has no readable frame, CalibrationError (nothing written) when the drive
+    cannot support a calibration."""
     samples = decode_log(cfg, log_path, channel)
-    if samples.frames == 0:
-        where = f" on channel {channel!r}" if channel else ""
-        raise CalibrationError(f"{log_path}: no readable CAN frames{where}")
     result = fit(samples, speed_scale=cfg.calibration.speed_scale)
     if any(p.startswith("not flat") for p in result.problems) and looks_there_and_back(prepare(samples)):
         back = fit(samples, speed_scale=cfg.calibration.speed_scale, there_and_back=True)

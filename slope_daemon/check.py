@@ -73,33 +73,20 @@ def _collect(decoder: Decoder, configs: tuple[InputConfig, InputConfig],
              frames: Iterator[can.Message]) -> list[_Input]:
     inputs = {id(d): _Input(d.kind, c, d) for d, c in zip(decoder.inputs, configs, strict=True)}
     for msg in frames:
-        if msg.is_error_frame:
-            continue
-        key = (msg.arbitration_id, msg.is_extended_id)
-        routed = decoder.route(*key)
+        routed = decoder.samples(msg)
         if routed is None:
             continue
         t = float(msg.timestamp)
-        data = msg.data
-        first = inputs[id(routed[0])]
-        if not math.isfinite(t):
-            for dec in routed:
-                inputs[id(dec)].drops["bad timestamp"] += 1
-            continue
-        decoder.drops = first.drops  # our own decoder: frame-level drops go to the message's first input
-        ok = decoder.check_frame(key, data, msg.is_remote_frame, msg.is_fd)
         for dec in routed:
+            value = dec.value
             inp = inputs[id(dec)]
             inp.frames += 1
             inp.frame_t.append(t)
-            if not ok:
-                if inp is not first:
-                    inp.drops.update(first.drops)
-                continue
-            value = dec.decode(data, inp.drops)
             if value == value:  # not NaN
                 inp.t.append(t)
                 inp.v.append(value)
+    for inp in inputs.values():
+        inp.drops = decoder.input_drops(inp.dec)  # a dropped frame counts for each input of its message
     return list(inputs.values())
 
 

@@ -3,9 +3,11 @@
 Messages and signals are resolved once at start-up; per frame we only extract bits. A frame that cannot
 give a trustworthy sample is *dropped and counted by reason*, never raised: wrong length, remote frame,
 CAN FD where classic is expected (or the reverse), validity flag set, signal-not-available raw value,
-implausible physical value. Bit extraction is written here (``int.from_bytes`` plus shift and mask, both
-byte orders, signed) because cantools' general decoder costs several microseconds a frame; tests check it
-against cantools and against an independent bit-by-bit decoder.
+implausible physical value. :meth:`Decoder.samples` is the one path from a frame to its samples: the
+pipeline, ``check``, the calibration's input and the benchmark all go through it. Bit extraction is written
+here (``int.from_bytes`` plus shift and mask, both byte orders, signed) because cantools' general decoder
+costs several microseconds a frame; tests check it against cantools and against an independent bit-by-bit
+decoder.
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import isfinite
 
+import can
 from cantools.database.can import Message, Signal
 
 from .config import Config, InputConfig
@@ -26,7 +30,7 @@ from .units import accel_factor, speed_factor
 
 @dataclass(frozen=True, slots=True)
 class BitField:
-    """Where a signal's raw value sits in the payload, and how to make it physical."""
+    """Where a signal's raw value sits in the payload, and how to make it physical (raw * scale + offset)."""
 
     name: str
     shift: int  # right shift of the payload integer (in the field's byte order)
@@ -67,9 +71,6 @@ class BitField:
             top = self.mask >> 1
             return raw == top or raw == -top - 1
         return raw == self.mask or (raw == 0 and self.offset != 0.0)
-
-    def physical(self, raw: int) -> float:
-        return raw * self.scale + self.offset
 
 
 def _field(sig: Signal, msg: Message, where: str) -> BitField:
@@ -116,12 +117,15 @@ class InputDecoder:
         self.hi = math.inf if cfg.max is None else cfg.max
         self.dbc_period_s = cfg.period_ms / 1000.0 if cfg.period_ms else cycle_time_s(msg)
         self.unit = unit
+        self.drops: Counter[str] = Counter()  # this input's own drops (its signals); a frame's: Route.drops
+        self.value = math.nan  # SI value in the latest frame of the message (see Decoder.samples)
 
-    def decode(self, data: bytes | bytearray, drops: Counter[str]) -> float:
-        """SI value of the input, or NaN (with ``drops[reason] += 1``) when the frame gives none."""
+    def decode(self, data: bytes | bytearray) -> float:
+        """SI value of the input in a frame that passed the frame checks, or NaN (with
+        ``drops[reason] += 1``) when it gives none."""
         vf = self.valid_field
         if vf is not None and vf.raw(data) != self.valid_equals:
-            drops["flagged invalid"] += 1
+            self.drops["flagged invalid"] += 1
             return math.nan
         total = 0.0
         count = 0
@@ -132,51 +136,92 @@ class InputDecoder:
             total += raw * f.scale + f.offset
             count += 1
         if count == 0:
-            drops["not available"] += 1
+            self.drops["not available"] += 1
             return math.nan
         value = total / count * self.gain
         if not self.lo <= value <= self.hi:  # NaN fails this too
-            drops["implausible"] += 1
+            self.drops["implausible"] += 1
             return math.nan
         return value
 
 
+class Route:
+    """One input message: the inputs it carries, the frame checks they share and its frame-level drops."""
+
+    __slots__ = ("drops", "inputs", "is_fd", "length")
+
+    def __init__(self, inputs: Sequence[InputDecoder], fd: bool) -> None:
+        msg = inputs[0].message
+        self.inputs = tuple(inputs)
+        self.length: int = msg.length
+        self.is_fd = bool(msg.is_fd) or fd
+        self.drops: Counter[str] = Counter()  # drops of whole frames (each input of the message misses it)
+
+
 class Decoder:
-    """Routes frames by (arbitration id, extended flag) to the input decoders of that message."""
+    """The one path from CAN frames to samples (:meth:`samples`), routed by (arbitration id, extended flag)
+    to the input decoders of that message."""
 
     def __init__(self, inputs: Sequence[InputDecoder], fd: bool) -> None:
         self.inputs = tuple(inputs)
-        self.fd = fd
-        self.drops: Counter[str] = Counter()
-        routes: dict[tuple[int, bool], list[InputDecoder]] = {}
+        grouped: dict[tuple[int, bool], list[InputDecoder]] = {}
         for dec in inputs:
             m = dec.message
-            routes.setdefault((m.frame_id, bool(m.is_extended_frame)), []).append(dec)
-        self._routes = {key: tuple(v) for key, v in routes.items()}
-        self._lengths = {key: v[0].message.length for key, v in routes.items()}
-        self._is_fd = {key: bool(v[0].message.is_fd) or fd for key, v in routes.items()}
+            grouped.setdefault((m.frame_id, bool(m.is_extended_frame)), []).append(dec)
+        self._routes = {key: Route(v, fd) for key, v in grouped.items()}
+        self._route_of = {id(dec): route for route in self._routes.values() for dec in route.inputs}
 
     @property
     def keys(self) -> list[tuple[int, bool]]:
-        """(arbitration id, is_extended) of every input message, for kernel filters."""
+        """(arbitration id, is_extended) of every input message, for the bus filters."""
         return list(self._routes)
 
-    def route(self, arbitration_id: int, is_extended: bool) -> tuple[InputDecoder, ...] | None:
-        return self._routes.get((arbitration_id, is_extended))
+    def samples(self, msg: can.Message) -> tuple[InputDecoder, ...] | None:
+        """The samples ``msg`` carries. None when it carries none of ours: an error frame, another message,
+        or a non-finite timestamp (counted ``bad timestamp``). Otherwise the inputs of its message, each
+        with its ``value`` from this frame: SI, or NaN when the frame gives none (a failed frame check,
+        counted once in its :class:`Route`'s drops: remote, CAN FD where classic is expected or the
+        reverse, wrong length; or a signal's problem, counted in the input's drops)."""
+        if msg.is_error_frame:
+            return None
+        route = self._routes.get((msg.arbitration_id, msg.is_extended_id))
+        if route is None:
+            return None
+        if not isfinite(msg.timestamp):
+            route.drops["bad timestamp"] += 1
+            return None
+        data = msg.data
+        inputs = route.inputs
+        if msg.is_remote_frame:
+            reason = "remote frame"
+        elif msg.is_fd != route.is_fd:
+            reason = "fd frame" if msg.is_fd else "classic frame where fd expected"
+        elif len(data) != route.length:
+            reason = "wrong dlc"
+        else:
+            for dec in inputs:
+                dec.value = dec.decode(data)
+            return inputs
+        route.drops[reason] += 1
+        for dec in inputs:
+            dec.value = math.nan
+        return inputs
 
-    def check_frame(self, key: tuple[int, bool], data: bytes | bytearray, is_remote: bool,
-                    is_fd: bool) -> bool:
-        """Frame-level checks shared by all inputs of a message; counts the reason when it fails."""
-        if is_remote:
-            self.drops["remote frame"] += 1
-            return False
-        if is_fd != self._is_fd[key]:
-            self.drops["fd frame" if is_fd else "classic frame where fd expected"] += 1
-            return False
-        if len(data) != self._lengths[key]:
-            self.drops["wrong dlc"] += 1
-            return False
-        return True
+    @property
+    def drops(self) -> Counter[str]:
+        """Every drop so far by reason: a whole frame's once, a signal's once per input."""
+        total: Counter[str] = Counter()
+        for route in self._routes.values():
+            total.update(route.drops)
+        for dec in self.inputs:
+            total.update(dec.drops)
+        return total
+
+    def input_drops(self, dec: InputDecoder) -> Counter[str]:
+        """The drops of one input: the whole frames of its message that were dropped, and its own."""
+        out = Counter(self._route_of[id(dec)].drops)
+        out.update(dec.drops)
+        return out
 
     def period_s(self, kind: Kind) -> float | None:
         """Expected period of ``kind`` from the config or the DBC cycle time (None: learn it)."""

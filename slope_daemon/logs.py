@@ -44,6 +44,13 @@ class ReadStats:
         return ", ".join(parts)
 
 
+def require_frames(read: ReadStats, log_path: Path, channel: str | None) -> None:
+    """:class:`LogError` when reading ``log_path`` (on ``channel``) gave no CAN frame at all."""
+    if read.frames == 0:
+        where = f" on channel {channel!r} (channels in the log: {', '.join(sorted(read.channels)) or 'none'})"
+        raise LogError(f"{log_path}: no readable CAN frames{where if channel else ''}")
+
+
 def _bad(stats: ReadStats, lineno: int) -> None:
     stats.skipped_lines += 1
     if stats.first_bad_line is None:

@@ -1,8 +1,10 @@
 """The one path from CAN frames to estimates, shared by the live service and offline replay.
 
-``on_message`` decodes a frame, feeds the estimator and returns an estimate when an update-driven
-publish is due; ``on_timer`` returns one when the timer slot is due. The caller decides where frames
-come from and where estimates go. Status precedence: fault > input timeout > stuck input > estimator.
+``on_message`` decodes a data frame, feeds the estimator and says (a :class:`~slope_daemon.records.Step`)
+whether an update-driven publish is due and whether the frame's time stepped back; ``on_timer`` says
+whether the timer slot is due; ``on_bus_event`` takes what the bus adapter made of an error frame. The
+caller decides where frames come from and where estimates go; the pipeline knows no bus encoding. Status
+precedence: fault > input timeout > stuck input > estimator.
 """
 
 from __future__ import annotations
@@ -10,38 +12,27 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+
+import can
 
 from .config import Config
 from .dbc import VehicleDbc, load_vehicle
 from .decode import Decoder, build_decoder
-from .estimator import make_estimator
+from .estimator import Estimator, make_estimator
 from .health import InputMonitor, StuckDetector
-from .records import Estimate, Kind, Status
+from .records import BusEvent, Estimate, Fault, Kind, Status, Step
 from .schedule import PublishSchedule
 from .units import G_MPS2
 
-CAN_EFF_FLAG = 0x80000000
-CAN_RTR_FLAG = 0x40000000
-CAN_ERR_BUSOFF = 0x040  # SocketCAN error class bits, in the error frame's arbitration id
-CAN_ERR_RESTARTED = 0x100
 BACKWARD_JUMP_S = 0.2  # frame time going back more than this is a clock jump, not jitter
 _ACCEL = Kind.ACCEL
-
-
-class Estimator(Protocol):
-    profile: str
-
-    def on_speed(self, t_s: float, speed_mps: float) -> None: ...
-    def on_accel(self, t_s: float, accel_mps2: float) -> bool: ...
-    def on_missing(self, t_s: float, kind: Kind) -> None: ...
-    def estimate(self, t_s: float) -> Estimate: ...
-    def reset(self) -> None: ...
+_NOTHING = Step()  # the usual answer, allocated once
+_STEPPED = Step(clock_step=True)
 
 
 @dataclass
 class PipelineStats:
-    frames_in: int = 0  # frames offered to on_message (after the caller's channel filter)
+    frames_in: int = 0  # frames offered to on_message and on_bus_event (after the caller's channel filter)
     samples: Counter[str] = field(default_factory=Counter)  # good samples by input
     published: int = 0
     stale_unpublished: int = 0  # backlog frames processed but not published (stall catch-up)
@@ -49,12 +40,6 @@ class PipelineStats:
     error_frames: int = 0
     bus_off: int = 0
     restarts: int = 0
-
-    def as_dict(self, drops: Counter[str]) -> dict[str, Any]:
-        return {"frames_in": self.frames_in, "samples": dict(self.samples), "dropped": dict(drops),
-                "published": self.published, "stale_unpublished": self.stale_unpublished,
-                "time_jumps": self.time_jumps, "error_frames": self.error_frames, "bus_off": self.bus_off,
-                "restarts": self.restarts}
 
 
 class Pipeline:
@@ -70,7 +55,7 @@ class Pipeline:
         self.stuck = StuckDetector()
         self.schedule = PublishSchedule(output_period_s)
         self.stats = PipelineStats()
-        self.fault: str | None = None
+        self.fault: Fault | None = None
         self._t_start = math.nan  # first time seen, for "never arrived" timeouts
         self._t_last = -math.inf  # latest frame time seen
         self._t_present = -math.inf  # latest present time known in the current base (frames, timer, now_s)
@@ -79,26 +64,20 @@ class Pipeline:
         self.accel_sign = accel_sign  # the same specific force as the estimator
 
     @property
-    def input_filters(self) -> list[dict[str, Any]]:
-        """python-can ``can_filters`` for exactly the input IDs (the kernel's single-ID fast path)."""
-        out = []
-        for can_id, ext in self.decoder.keys:
-            mask = (0x1FFFFFFF if ext else 0x7FF) | CAN_EFF_FLAG | CAN_RTR_FLAG
-            # the plain ID: python-can adds CAN_EFF_FLAG for SocketCAN itself ("extended"), and software
-            # filters (virtual, pcan, ...) compare it with the arbitration id, which never has the flag
-            out.append({"can_id": can_id, "can_mask": mask, "extended": ext})
-        return out
+    def input_keys(self) -> list[tuple[int, bool]]:
+        """(arbitration id, is_extended) of the input messages: what the bus adapter lets through."""
+        return self.decoder.keys
 
-    def set_fault(self, reason: str | None) -> None:
-        self.fault = reason
+    def set_fault(self, fault: Fault | None) -> None:
+        self.fault = fault
 
-    def _see_time(self, t: float, now_s: float | None) -> None:
+    def _see_time(self, t: float, now_s: float | None) -> bool:
         """Track the frames' clock; a step back (NTP, SocketCAN stamps are wall-clock) rebases the ages.
 
         Before the first frame the timer slots' clock is the reference (a grid started in another base
         would never be due). The ages carry over from the latest present known in the old base (the last
         frame, timer slot or ``now_s``): a silence before the step still counts, so a stale input cannot
-        look fresh after it."""
+        look fresh after it. True when the clock stepped back."""
         if math.isnan(self._t_start):
             self._t_start = t
         ref = self._t_last if self._t_last != -math.inf else self._t_present
@@ -112,44 +91,34 @@ class Pipeline:
             self._t_present = t
             self.stats.time_jumps += 1
             self._t_last = t
-        elif t > self._t_last:
+            return True
+        if t > self._t_last:
             self._t_last = t
+        return False
 
-    def on_message(self, msg: Any, now_s: float | None = None) -> Estimate | None:
-        """Process one frame (a python-can Message). ``now_s``: the caller's present time in the frame
-        time base; a frame older than one output period is processed but not published (backlog)."""
+    def on_message(self, msg: can.Message, now_s: float | None = None) -> Step:
+        """Process one data frame (an error frame goes to the bus adapter and then :meth:`on_bus_event`).
+        ``now_s``: the caller's present time in the frame time base; a frame older than one output period
+        is processed but not published (backlog)."""
         stats = self.stats
         stats.frames_in += 1
-        if msg.is_error_frame:
-            self._on_error_frame(msg.arbitration_id)
-            return None
-        key = (msg.arbitration_id, msg.is_extended_id)
-        decoder = self.decoder
-        decoders = decoder.route(*key)
-        if decoders is None:
-            return None
+        inputs = self.decoder.samples(msg)
+        if inputs is None:
+            return _NOTHING
         t = msg.timestamp
-        if not math.isfinite(t):
-            decoder.drops["bad timestamp"] += 1
-            return None
         if t > self._t_last > -math.inf:  # the usual case: time moves on
             self._t_last = t
+            stepped = False
         else:
-            self._see_time(t, now_s)
-        data = msg.data
+            stepped = self._see_time(t, now_s)
         estimator = self.estimator
-        if not decoder.check_frame(key, data, msg.is_remote_frame, msg.is_fd):
-            for dec in decoders:
-                estimator.on_missing(t, dec.kind)
-            return None
         publish = False
         # a frame older than one output period on arrival (a backlog after a stall) updates the estimate
         # but is not published, and does not use up a publish slot
         stale = now_s is not None and now_s - t > self.output_period_s
         stale_update = False
-        drops = decoder.drops
-        for dec in decoders:
-            value = dec.decode(data, drops)
+        for dec in inputs:
+            value = dec.value
             accel = dec.kind is _ACCEL  # a module constant: Kind.ACCEL costs an enum lookup per frame
             if value != value:  # NaN: dropped and counted by the decoder
                 estimator.on_missing(t, dec.kind)
@@ -170,43 +139,53 @@ class Pipeline:
                 estimator.on_speed(t, value)
         if stale_update:
             stats.stale_unpublished += 1
-        return self._publish(t) if publish else None
+        if publish:
+            return Step(self._publish(t), stepped)
+        return _STEPPED if stepped else _NOTHING
 
-    def _on_error_frame(self, err_class: int) -> None:
-        self.stats.error_frames += 1
-        if err_class & CAN_ERR_BUSOFF:
-            self.stats.bus_off += 1
-            self.fault = "bus off"
-        if err_class & CAN_ERR_RESTARTED:
-            self.stats.restarts += 1
-            if self.fault == "bus off":
+    def on_bus_event(self, ev: BusEvent) -> None:
+        """What the bus said about itself: a bus-off is a fault until the controller restarts."""
+        stats = self.stats
+        stats.frames_in += 1
+        stats.error_frames += 1
+        if ev.bus_off:
+            stats.bus_off += 1
+            self.fault = Fault.BUS_OFF
+        if ev.restarted:
+            stats.restarts += 1
+            if self.fault is Fault.BUS_OFF:
                 self.fault = None
 
     def next_deadline(self) -> float:
         """When ``on_timer`` is next due (frame time base); ``-inf``: due at once."""
         return self.schedule.next_deadline()
 
-    def on_timer(self, t_s: float) -> Estimate | None:
+    def on_timer(self, t_s: float) -> Step:
         """Serve the timer slot at ``t_s``. Only frames move the time base (see ``_see_time``): the caller's
-        clock may lag a step of the frame clock for a moment without it counting as a jump."""
+        clock may lag a step of the frame clock for a moment without it counting as a jump, so the
+        returned step never has ``clock_step``."""
         if not math.isfinite(t_s):
-            return None  # a broken caller clock must not move the grid to +-inf
+            return _NOTHING  # a broken caller clock must not move the grid to +-inf
         if math.isnan(self._t_start):
             self._t_start = t_s
         if t_s > self._t_present:
             self._t_present = t_s
         if not self.schedule.on_timer(t_s):
-            return None
-        return self._publish(t_s)
+            return _NOTHING
+        return Step(self._publish(t_s))
 
     def _publish(self, t: float) -> Estimate:
+        """The estimate published at ``t``; the stuck-speed check learns its gravity component."""
         self.stats.published += 1
-        return self.current(t)
-
-    def current(self, t: float) -> Estimate:
-        """The estimate at ``t`` with the pipeline's status rules applied."""
         est = self.estimator.estimate(t)
         self._gravity_mps2 = G_MPS2 * math.sin(est.slope_rad)
+        return self._with_status(est, t)
+
+    def current(self, t: float) -> Estimate:
+        """The estimate at ``t`` with the pipeline's status rules applied (a read: changes nothing)."""
+        return self._with_status(self.estimator.estimate(t), t)
+
+    def _with_status(self, est: Estimate, t: float) -> Estimate:
         reason = self._override(t)
         if reason is None:
             return est
@@ -216,7 +195,7 @@ class Pipeline:
 
     def _override(self, t: float) -> tuple[Status, str] | None:
         if self.fault is not None:
-            return Status.FAULT, self.fault
+            return Status.FAULT, self.fault.value
         for mon in self._monitors:
             if mon.timed_out(t, self.output_period_s):
                 started = t - self._t_start if math.isfinite(self._t_start) else 0.0

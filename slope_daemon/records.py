@@ -1,4 +1,6 @@
-"""The values that flow through the pipeline: input kinds, estimate status and the estimate itself.
+"""The values that flow through the pipeline: input kinds, estimate status and the estimate itself, what
+the bus says about itself (:class:`BusEvent`), the faults it causes (:class:`Fault`) and what one pipeline
+call did (:class:`Step`).
 
 SI units inside: seconds, m/s, m/s^2, radians. Degrees and percent appear only at the edges
 (:attr:`Estimate.slope_deg`, :attr:`Estimate.grade_pct`).
@@ -9,6 +11,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 
 class Kind(enum.IntEnum):
@@ -61,6 +64,30 @@ class Estimate:
     def grade_pct(self) -> float:
         """Grade in percent, ``100 * tan(slope)``."""
         return 100.0 * math.tan(self.slope_rad)
+
+
+class Fault(enum.Enum):
+    """Why the pipeline says FAULT whatever the estimator says. The value is the published reason."""
+
+    BUS_OFF = "bus off"  # the controller is off the bus until it restarts (or the bus is reopened)
+
+
+@dataclass(frozen=True, slots=True)
+class BusEvent:
+    """An error frame, decoded by the bus adapter (:func:`slope_daemon._busio.bus_event`) into what the
+    pipeline needs; no interface's encoding."""
+
+    bus_off: bool = False  # the controller went bus-off
+    restarted: bool = False  # the controller restarted (ends a bus-off)
+
+
+class Step(NamedTuple):
+    """What one :class:`~slope_daemon.pipeline.Pipeline` call did: the estimate due for publishing (None:
+    nothing due) and whether the frame's time stepped back (a clock step the caller's clock must follow).
+    A named tuple, not a frozen dataclass: one is made per publish, and this costs a quarter less."""
+
+    estimate: Estimate | None = None
+    clock_step: bool = False
 
 
 CSV_COLUMNS = ("t", "slope_deg", "grade_pct", "sigma_deg", "status", "speed_mps", "accel_mps2")

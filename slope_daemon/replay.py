@@ -9,15 +9,17 @@ with the traffic, so that a log with an hour's gap does not write an hour of ide
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from itertools import islice
 from pathlib import Path
 from typing import TextIO, TypeVar
 
+import can
+
+from ._busio import bus_event
 from .config import Config
-from .errors import LogError
-from .logs import ReadStats, read_log
+from .logs import ReadStats, read_log, require_frames
 from .pipeline import BACKWARD_JUMP_S, Pipeline, build_pipeline
 from .records import CSV_COLUMNS, Estimate, csv_row
 
@@ -39,34 +41,39 @@ class ReplayResult:
                 f"{p.stats.samples['accel']} accel samples; dropped: {drops}; {self.rows} estimates")
 
 
-def estimates(pipeline: Pipeline, frames: Iterator[object]) -> Iterator[Estimate]:
-    """Run ``frames`` (python-can Messages in time order) through ``pipeline``, yielding what it publishes."""
+def estimates(pipeline: Pipeline, frames: Iterable[can.Message]) -> Iterator[Estimate]:
+    """Run ``frames`` (python-can Messages in time order) through ``pipeline`` as the live service does (an
+    error frame through the bus adapter), yielding what it publishes."""
     last_t = -math.inf
     next_deadline, on_timer, on_message = pipeline.next_deadline, pipeline.on_timer, pipeline.on_message
+    on_bus_event = pipeline.on_bus_event
     gridded = False  # the first timer slot was served (the deadline never goes back to -inf after it)
     isfinite = math.isfinite
     for msg in frames:
-        t = msg.timestamp  # type: ignore[attr-defined]
+        t = msg.timestamp
         if t > last_t and isfinite(last_t):
             silent = t - last_t > MAX_SILENT_ROWS_S
             stop = last_t + MAX_SILENT_ROWS_S if silent else t
             while (deadline := next_deadline()) < stop:
-                est = on_timer(deadline)
+                est = on_timer(deadline).estimate
                 if est is None:
                     break
                 yield est
             if silent:  # skip the rest of the silence: one row as the traffic resumes
-                est = on_timer(t)
+                est = on_timer(t).estimate
                 if est is not None:
                     yield est
-        est = on_message(msg)
-        if est is not None:
-            yield est
+        if msg.is_error_frame:
+            on_bus_event(bus_event(msg))
+        else:
+            est = on_message(msg).estimate
+            if est is not None:
+                yield est
         if isfinite(t):
             last_t = (t if t > last_t else last_t) if t >= last_t - BACKWARD_JUMP_S else t
             if not gridded:
                 if next_deadline() == -math.inf:
-                    first = on_timer(t)  # the first timer slot starts the grid
+                    first = on_timer(t).estimate  # the first timer slot starts the grid
                     if first is not None:
                         yield first
                 gridded = next_deadline() != -math.inf
@@ -91,7 +98,5 @@ def run_replay(cfg: Config, log_path: Path, out: TextIO, channel: str | None = N
         rows += 1
         if on_estimate is not None:
             on_estimate(est)
-    if read.frames == 0:
-        where = f" on channel {channel!r} (channels in the log: {', '.join(sorted(read.channels)) or 'none'})"
-        raise LogError(f"{log_path}: no readable CAN frames{where if channel else ''}")
+    require_frames(read, log_path, channel)
     return ReplayResult(rows, read, pipeline)

@@ -35,14 +35,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+import can
 import numpy as np
 from numpy.typing import NDArray
 
 from .calibrate import Samples, decode_frames, gaussian, moving_mean, pitch_mode
 from .config import CalibrationConfig, Config
 from .dbc import load_vehicle
-from .errors import LogError
-from .logs import ReadStats, read_log
+from .logs import ReadStats, read_log, require_frames
 from .pipeline import build_pipeline
 from .records import CSV_COLUMNS, Estimate, Status, csv_row
 from .replay import estimates
@@ -194,7 +194,7 @@ def _interval(ts: FloatArray, kinds: NDArray[np.int8], zs: FloatArray, rs: Float
     return xs, Ps[:, 2, 2], used, rejected
 
 
-def smoothed_estimates(cfg: Config, frames: list[object]) -> list[Estimate]:
+def smoothed_estimates(cfg: Config, frames: list[can.Message]) -> list[Estimate]:
     """The replay rows of ``frames`` with the smoothed slope and sigma in place of the causal ones."""
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     sm = smooth_samples(decode_frames(cfg, frames, vehicle), cfg.calibration)
@@ -219,10 +219,8 @@ def smoothed_estimates(cfg: Config, frames: list[object]) -> list[Estimate]:
 def run_smooth(cfg: Config, log_path: Path, out: TextIO, channel: str | None = None) -> str:
     """``slope-daemon replay LOG --smooth --out EST.csv``: write the smoothed CSV; a one-line summary."""
     read = ReadStats()
-    frames: list[object] = list(read_log(log_path, read, channel))
-    if read.frames == 0:
-        where = f" on channel {channel!r}" if channel else ""
-        raise LogError(f"{log_path}: no readable CAN frames{where}")
+    frames = list(read_log(log_path, read, channel))
+    require_frames(read, log_path, channel)
     rows = smoothed_estimates(cfg, frames)
     out.write(",".join(CSV_COLUMNS) + "\n")
     for e in rows:

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import can
 import numpy as np
 from numpy.typing import NDArray
 
@@ -33,7 +34,7 @@ from .config import Config, FilterConfig
 from .dbc import VehicleDbc, load_vehicle
 from .errors import LogError
 from .estimator import R1
-from .logs import ReadStats, read_log
+from .logs import ReadStats, read_log, require_frames
 from .metrics import Metrics, evaluate, load_truth
 from .pipeline import build_pipeline
 from .replay import estimates
@@ -125,7 +126,7 @@ def noise_and_lag(t: FloatArray, slope_deg: FloatArray, ok: NDArray[np.bool_], r
     return noise, float(lags[int(np.argmax(cc))] * GRID_DT_S)
 
 
-def replay_setting(cfg: Config, vehicle: VehicleDbc, frames: Sequence[object], setting: Setting,
+def replay_setting(cfg: Config, vehicle: VehicleDbc, frames: Sequence[can.Message], setting: Setting,
                    truth: dict[str, NDArray[np.generic]] | None,
                    raw: tuple[FloatArray, FloatArray]) -> Outcome:
     """Replay ``frames`` through the pipeline with ``setting``; its metrics, noise and lag."""
@@ -155,10 +156,8 @@ def _row(o: Outcome) -> str:
 def run_tune(cfg: Config, log_path: Path, truth_path: Path | None = None, channel: str | None = None) -> str:
     """``slope-daemon tune``: the report text (variances, one line per setting, the suggestion)."""
     read = ReadStats()
-    frames: list[object] = list(read_log(log_path, read, channel))
-    if read.frames == 0:
-        where = f" on channel {channel!r}" if channel else ""
-        raise LogError(f"{log_path}: no readable CAN frames{where}")
+    frames = list(read_log(log_path, read, channel))
+    require_frames(read, log_path, channel)
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     samples = decode_frames(cfg, frames, vehicle)
     if len(samples.t_speed_s) < 50 or len(samples.t_accel_s) < 50:

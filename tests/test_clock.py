@@ -186,7 +186,7 @@ def test_a_200_ms_stall_catches_up_without_a_burst_or_a_false_valid(profile: str
             for tau_k, b in backlog:
                 b.timestamp = tau_k + drv.wall_offset
                 drv.clock.on_frame(b.timestamp, drv.tau)
-                e = p.on_message(b, drv.tau + drv.clock.offset_s)
+                e = p.on_message(b, drv.tau + drv.clock.offset_s).estimate
                 drv.judge.sample("accel" if b.arbitration_id == 0x130 else "speed", tau_k)
                 drv._out(e)
             backlog = []

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import can
 import cantools
 import pytest
 from hypothesis import given, settings
@@ -92,7 +93,12 @@ def test_every_small_dbc_signal_matches_reference_and_cantools(small_dbc: Path) 
                 raw = field.raw(data)
                 assert raw == ref_raw(data, sig.start, sig.length, motorola, bool(sig.is_signed)), sig.name
                 want = cantools_value(msg, data, sig.name)
-                assert field.physical(raw) == pytest.approx(want, rel=1e-9, abs=1e-9), sig.name
+                assert physical(field, raw) == pytest.approx(want, rel=1e-9, abs=1e-9), sig.name
+
+
+def physical(field: BitField, raw: int) -> float:
+    """The physical value, as decode.py computes it inline."""
+    return raw * field.scale + field.offset
 
 
 def cantools_value(msg: Any, data: bytes, name: str) -> float:
@@ -129,18 +135,19 @@ def test_preset_signals_match_reference_decoder(preset: str, dbc_dir: Path,
                 start, length, motorola, signed, scale, offset = defs[f.name]
                 raw = ref_raw(data, start, length, motorola, signed)
                 assert f.raw(data) == raw, (preset, f.name)
-                assert f.physical(raw) == pytest.approx(raw * scale + offset, rel=1e-12, abs=1e-12)
+                assert physical(f, raw) == pytest.approx(raw * scale + offset, rel=1e-12, abs=1e-12)
                 if whole is not None:
                     want = cantools_value(whole.get_message_by_name(inp.message.name), data, f.name)
-                    assert f.physical(raw) == pytest.approx(want, rel=1e-9, abs=1e-9), (preset, f.name)
+                    assert physical(f, raw) == pytest.approx(want, rel=1e-9, abs=1e-9), (preset, f.name)
             assert_decode_matches_reference(inp, data, defs)
 
 
 def assert_decode_matches_reference(inp: InputDecoder, data: bytes,
                                     defs: dict[str, tuple[int, int, bool, bool, float, float]]) -> None:
     """InputDecoder.decode against the rules written out: validity, SNA extremes, mean, unit, plausibility."""
-    drops: Counter[str] = Counter()
-    got = inp.decode(data, drops)
+    inp.drops.clear()
+    got = inp.decode(data)
+    drops = inp.drops
     if inp.valid_field is not None:
         s = defs[inp.valid_field.name]
         if ref_raw(data, s[0], s[1], s[2], s[3]) != inp.valid_equals:
@@ -188,6 +195,12 @@ def inertial(small_dbc: Path) -> Decoder:
                              "min": -15.0, "max": 15.0}))
 
 
+def frame(fid: int, data: bytes, *, ext: bool = False, remote: bool = False, fd: bool = False,
+          t: float = 1.0) -> can.Message:
+    return can.Message(timestamp=t, arbitration_id=fid, is_extended_id=ext, is_remote_frame=remote, is_fd=fd,
+                       data=data, dlc=len(data), check=False)
+
+
 def _inertial_payload(accel_raw: int, stat: int = 0) -> bytes:
     word = (accel_raw & 0xFFF) | (stat << 40)
     return word.to_bytes(8, "little")
@@ -195,8 +208,8 @@ def _inertial_payload(accel_raw: int, stat: int = 0) -> bytes:
 
 def test_valid_sample_decodes(inertial: Decoder) -> None:
     (_speed, accel) = inertial.inputs
-    assert accel.decode(_inertial_payload(981), inertial.drops) == pytest.approx(9.81)
-    assert accel.decode(_inertial_payload(-150), inertial.drops) == pytest.approx(-1.5)
+    assert accel.decode(_inertial_payload(981)) == pytest.approx(9.81)
+    assert accel.decode(_inertial_payload(-150)) == pytest.approx(-1.5)
     assert not inertial.drops
 
 
@@ -211,14 +224,14 @@ def test_valid_sample_decodes(inertial: Decoder) -> None:
 ])
 def test_bad_samples_dropped_and_counted(inertial: Decoder, raw: int, stat: int, reason: str) -> None:
     accel = inertial.inputs[1]
-    assert math.isnan(accel.decode(_inertial_payload(raw, stat), inertial.drops))
+    assert math.isnan(accel.decode(_inertial_payload(raw, stat)))
     assert inertial.drops == Counter({reason: 1})
 
 
 def test_sna_false_keeps_extreme_values(small_dbc: Path) -> None:
     dec = _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedKph"},
                            {"message": "Inertial", "signal": "AccelLE", "sna": False}))
-    assert dec.inputs[1].decode(_inertial_payload(2047), dec.drops) == pytest.approx(20.47)
+    assert dec.inputs[1].decode(_inertial_payload(2047)) == pytest.approx(20.47)
 
 
 def test_wheel_mean_skips_unavailable_wheels(inertial: Decoder) -> None:
@@ -227,9 +240,9 @@ def test_wheel_mean_skips_unavailable_wheels(inertial: Decoder) -> None:
     def payload(a: int, b: int) -> bytes:
         return ((a << 32) | (b << 44)).to_bytes(8, "little")
 
-    assert speed.decode(payload(720, 760), inertial.drops) == pytest.approx(37.0 / 3.6)
-    assert speed.decode(payload(0xFFF, 760), inertial.drops) == pytest.approx(760 * 0.05 / 3.6)
-    assert math.isnan(speed.decode(payload(0xFFF, 0xFFF), inertial.drops))
+    assert speed.decode(payload(720, 760)) == pytest.approx(37.0 / 3.6)
+    assert speed.decode(payload(0xFFF, 760)) == pytest.approx(760 * 0.05 / 3.6)
+    assert math.isnan(speed.decode(payload(0xFFF, 0xFFF)))
     assert inertial.drops == Counter({"not available": 1})
 
 
@@ -242,37 +255,63 @@ def test_wheel_mean_skips_unavailable_wheels(inertial: Decoder) -> None:
     (12, False, True, "fd frame"),
 ])
 def test_frame_checks(inertial: Decoder, length: int, remote: bool, is_fd: bool, reason: str) -> None:
-    key = (0x101, False)
-    assert inertial.route(*key) is not None
-    assert not inertial.check_frame(key, bytes(length), remote, is_fd)
+    routed = inertial.samples(frame(0x101, bytes(length), remote=remote, fd=is_fd))
+    assert routed == (inertial.inputs[1],)
+    assert math.isnan(routed[0].value)
     assert inertial.drops == Counter({reason: 1})
-    assert inertial.check_frame(key, bytes(8), False, False)
+    assert inertial.samples(frame(0x101, _inertial_payload(981))) == routed
+    assert routed[0].value == pytest.approx(9.81)
+    assert inertial.drops == Counter({reason: 1})
+
+
+def test_error_frames_other_ids_and_bad_stamps_carry_no_samples(inertial: Decoder) -> None:
+    data = _inertial_payload(981)
+    error = can.Message(timestamp=1.0, arbitration_id=0x101, is_error_frame=True, data=data)
+    assert inertial.samples(error) is None
+    assert inertial.samples(frame(0x102, data)) is None
+    assert inertial.samples(frame(0x101, data, t=math.nan)) is None
+    assert inertial.samples(frame(0x101, data, t=math.inf)) is None
+    assert inertial.drops == Counter({"bad timestamp": 2})
+
+
+def test_a_dropped_frame_counts_once_in_total_and_for_each_input(small_dbc: Path) -> None:
+    dec = _decoder(_config(small_dbc, {"message": "FdFrame", "signal": "FdSpeed"},
+                           {"message": "FdFrame", "signal": "FdAccel"}, fd=True))
+    speed, accel = dec.inputs
+    for _ in range(3):
+        dec.samples(frame(0x200, bytes(24), fd=True))  # wrong length: both inputs miss it
+    accel.value = 0.0
+    dec.samples(frame(0x200, bytes(32), fd=True))  # all zero: FdAccel raw 0 is its offset's SNA
+    assert math.isnan(accel.value) and speed.value == 0.0
+    assert dec.drops == Counter({"wrong dlc": 3, "not available": 1})
+    assert dec.input_drops(speed) == Counter({"wrong dlc": 3})
+    assert dec.input_drops(accel) == Counter({"wrong dlc": 3, "not available": 1})
 
 
 def test_fd_inputs_want_fd_frames(small_dbc: Path) -> None:
     dec = _decoder(_config(small_dbc, {"message": "FdFrame", "signal": "FdSpeed"},
                            {"message": "FdFrame", "signal": "FdAccel"}, fd=True))
-    key = (0x200, False)
-    assert len(dec.route(*key) or ()) == 2
-    assert not dec.check_frame(key, bytes(32), False, False)
-    assert dec.drops == Counter({"classic frame where fd expected": 1})
-    assert not dec.check_frame(key, bytes(24), False, True)
-    assert dec.drops["wrong dlc"] == 1
-    assert dec.check_frame(key, bytes(32), False, True)
     data = bytearray(32)
     data[8:10] = (3600).to_bytes(2, "little")  # FdSpeed 36.00 km/h
     data[25:27] = (32768 + 5000).to_bytes(2, "little")  # FdAccel +0.5 g
-    assert dec.inputs[0].decode(bytes(data), dec.drops) == pytest.approx(10.0)
-    assert dec.inputs[1].decode(bytes(data), dec.drops) == pytest.approx(0.5 * G_MPS2)
+    routed = dec.samples(frame(0x200, bytes(data)))
+    assert routed == dec.inputs and all(math.isnan(d.value) for d in routed)
+    assert dec.drops == Counter({"classic frame where fd expected": 1})
+    dec.samples(frame(0x200, bytes(24), fd=True))
+    assert dec.drops["wrong dlc"] == 1
+    dec.samples(frame(0x200, bytes(data), fd=True))
+    assert dec.inputs[0].value == pytest.approx(10.0)
+    assert dec.inputs[1].value == pytest.approx(0.5 * G_MPS2)
+    assert sum(dec.drops.values()) == 2
 
 
 def test_extended_ids_route_apart_from_standard(small_dbc: Path) -> None:
     dec = _decoder(_config(small_dbc, {"message": "ExtInertial", "signal": "ExtSpeed"},
                            {"message": 0x18F0A0B0, "signal": "ExtAccel"}))
     assert dec.keys == [(0x18F0A0B0, True)]
-    assert dec.route(0x18F0A0B0, True) is not None
-    assert dec.route(0x18F0A0B0, False) is None
-    assert dec.route(0x0B0, False) is None
+    assert dec.samples(frame(0x18F0A0B0, bytes(8), ext=True)) is not None
+    assert dec.samples(frame(0x18F0A0B0, bytes(8))) is None
+    assert dec.samples(frame(0x0B0, bytes(8))) is None
 
 
 def test_units_scale_and_negative_factor(small_dbc: Path) -> None:
@@ -287,11 +326,10 @@ def test_units_scale_and_negative_factor(small_dbc: Path) -> None:
     assert accel("AccelLE", unit="g", scale=2).gain == pytest.approx(2 * G_MPS2)
     be = accel("AccelBE")  # Motorola, signed, factor -0.02
     rng = random.Random(7)
-    drops: Counter[str] = Counter()
     for _ in range(200):
         data = rng.randbytes(8)
         raw = ref_raw(data, 23, 10, True, True)
-        value = be.decode(data, drops)
+        value = be.decode(data)
         if raw in (-512, 511):
             assert math.isnan(value)
         else:
@@ -359,11 +397,11 @@ def test_kona_esp12_flagged_samples_are_dropped(dbc_dir: Path) -> None:
     def esp12(raw: int, stat: int) -> bytes:
         return ((raw << 13) | (stat << 24)).to_bytes(8, "little")
 
-    assert accel.decode(esp12(1092, 0), dec.drops) == pytest.approx(0.69)  # the parked Kona
+    assert accel.decode(esp12(1092, 0)) == pytest.approx(0.69)  # the parked Kona
     assert not dec.drops
     for raw in (0x000, 0x7FF):  # -10.23 and +10.24 m/s^2 while the sensor starts
-        assert math.isnan(accel.decode(esp12(raw, 1), dec.drops))
-        assert math.isnan(accel.decode(esp12(raw, 0), dec.drops))  # even without the flag
+        assert math.isnan(accel.decode(esp12(raw, 1)))
+        assert math.isnan(accel.decode(esp12(raw, 0)))  # even without the flag
     assert dec.drops == Counter({"flagged invalid": 2, "not available": 2})
 
 
@@ -377,24 +415,19 @@ def test_any_frame_gives_a_plausible_value_or_one_counted_drop(length: int, remo
                                                                seed: int, ext: bool, which: int) -> None:
     cfg = load_config()
     dec = build_decoder(cfg, load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message]))
-    key = (dec.keys[which][0], ext)
     data = random.Random(seed).randbytes(length)
-    routed = dec.route(*key)
+    routed = dec.samples(frame(dec.keys[which][0], data, ext=ext, remote=remote, fd=is_fd))
     if ext:
         assert routed is None  # an extended id aliasing our 11-bit id is not ours
         return
     assert routed is not None
-    if not dec.check_frame(key, data, remote, is_fd):
-        assert sum(dec.drops.values()) == 1
+    if remote or is_fd or length != 8:  # the example's inputs are classic 8-byte frames
+        assert all(math.isnan(inp.value) for inp in routed) and dec.drops.total() == 1
         return
     for inp in routed:
-        before = sum(dec.drops.values())
-        value = inp.decode(data, dec.drops)
-        if math.isnan(value):
-            assert sum(dec.drops.values()) == before + 1
-        else:
-            assert math.isfinite(value) and inp.lo <= value <= inp.hi
-            assert sum(dec.drops.values()) == before
+        value = inp.value
+        assert math.isnan(value) or (math.isfinite(value) and inp.lo <= value <= inp.hi)
+        assert inp.drops.total() == math.isnan(value)
 
 
 @pytest.mark.parametrize(("signal", "line"), [
@@ -441,6 +474,5 @@ def test_invalid_values_as_bit_patterns_match_signed_fields(tmp_path: Path) -> N
     data = bytearray(8)
     data[0], data[1] = 0xFE, 0x0F  # LongAccel raw 0xFFE = -2 (12-bit signed, Intel), LongAccelValid = 0 ...
     data[5] = 0x01  # ... so set LongAccelValid (bit 40) = 1
-    drops: Counter[str] = Counter()
-    assert math.isnan(dec.decode(bytes(data), drops))
-    assert drops == {"not available": 1}
+    assert math.isnan(dec.decode(bytes(data)))
+    assert dec.drops == {"not available": 1}

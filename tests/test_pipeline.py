@@ -1,8 +1,10 @@
-"""The shared frame -> estimate path: routing, drops, status precedence, cadence, clock jumps."""
+"""The shared frame -> estimate path: routing, drops, status precedence, cadence, clock jumps, bus events,
+what each call returns, and reads that change nothing."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import can
 import cantools
@@ -10,18 +12,20 @@ import pytest
 
 from slope_daemon import _resources
 from slope_daemon.config import load_config
+from slope_daemon.estimator import Estimator
 from slope_daemon.pipeline import Pipeline, build_pipeline
-from slope_daemon.records import Estimate, Kind, Status
+from slope_daemon.records import BusEvent, Estimate, Fault, Kind, Status, Step
 
 P = 0.01
 
 
-class FakeEstimator:
-    """Records what the pipeline feeds it; always converged."""
+class FakeEstimator(Estimator):
+    """Records what the pipeline feeds it; always converged, on the slope ``slope_at(t)`` (0.05 rad)."""
 
     profile = "fake"
 
-    def __init__(self) -> None:
+    def __init__(self, slope_at: Callable[[float], float] = lambda t: 0.05) -> None:
+        self.slope_at = slope_at
         self.speed: list[tuple[float, float]] = []
         self.accel: list[tuple[float, float]] = []
         self.missing: list[Kind] = []
@@ -39,7 +43,7 @@ class FakeEstimator:
     def estimate(self, t_s: float) -> Estimate:
         a = self.accel[-1][1] if self.accel else math.nan
         v = self.speed[-1][1] if self.speed else math.nan
-        return Estimate(t_s, 0.05, 0.002, Status.VALID, v, a)
+        return Estimate(t_s, self.slope_at(t_s), 0.002, Status.VALID, v, a)
 
     def reset(self) -> None:
         pass
@@ -73,11 +77,9 @@ def speed_frame(db: cantools.database.can.Database, t: float, kmh: float) -> can
                        data=m.encode(sig, strict=False))
 
 
-def test_kernel_filters_cover_exactly_the_input_ids(pipe: tuple[Pipeline, FakeEstimator]) -> None:
+def test_input_keys_are_exactly_the_input_messages(pipe: tuple[Pipeline, FakeEstimator]) -> None:
     p, _ = pipe
-    ids = sorted(f["can_id"] for f in p.input_filters)
-    assert ids == [0x130, 0x1A4]
-    assert all(f["can_mask"] == 0x7FF | 0x80000000 | 0x40000000 for f in p.input_filters)
+    assert sorted(p.input_keys) == [(0x130, False), (0x1A4, False)]
 
 
 def test_samples_reach_the_estimator_in_si(pipe, db) -> None:  # type: ignore[no-untyped-def]
@@ -105,69 +107,86 @@ def test_bad_frames_are_dropped_counted_and_reported_missing(pipe, db) -> None: 
 def test_status_init_then_valid_then_timeout_then_back(pipe, db) -> None:  # type: ignore[no-untyped-def]
     p, _ = pipe
     t = 100.0
-    assert p.on_timer(t) is not None  # first slot starts the grid
+    assert p.on_timer(t).estimate is not None  # first slot starts the grid
     out: list[Estimate] = []
     for k in range(100):
         t = 100.0 + k * P
         if k % 2 == 0:
             p.on_message(speed_frame(db, t, 30.0))
-        e = p.on_message(accel_frame(db, t + 0.001, 0.2))
+        e = p.on_message(accel_frame(db, t + 0.001, 0.2)).estimate
         if e is not None:
             out.append(e)
     assert out and all(e.status is Status.VALID for e in out)
     last = t + 0.001
     timer = []
     while (d := p.next_deadline()) < last + 0.2:
-        e = p.on_timer(d)
-        assert e is not None
-        timer.append(e)
+        step = p.on_timer(d)
+        assert step.estimate is not None and not step.clock_step
+        timer.append(step.estimate)
     first_timeout = next(e for e in timer if e.status is Status.INPUT_TIMEOUT)
     assert first_timeout.t - last <= 0.100
     assert first_timeout.reason == "no accel"
     p.on_message(speed_frame(db, last + 0.3, 30.0))
-    back = p.on_message(accel_frame(db, last + 0.301, 0.2))
+    back = p.on_message(accel_frame(db, last + 0.301, 0.2)).estimate
     assert back is not None and back.status is Status.VALID
 
 
 def test_bus_off_is_a_fault_until_restarted(pipe, db) -> None:  # type: ignore[no-untyped-def]
     p, _ = pipe
-    p.on_message(can.Message(timestamp=1.0, arbitration_id=0x040, is_error_frame=True, dlc=8))
-    assert p.current(1.0).status is Status.FAULT
-    p.on_message(can.Message(timestamp=1.1, arbitration_id=0x100, is_error_frame=True, dlc=8))
-    assert p.current(1.1).status is not Status.FAULT
-    assert p.stats.bus_off == 1 and p.stats.restarts == 1
+    p.on_bus_event(BusEvent(bus_off=True))
+    assert p.fault is Fault.BUS_OFF
+    e = p.current(1.0)
+    assert e.status is Status.FAULT and e.reason == "bus off"
+    p.on_bus_event(BusEvent())  # another error: the bus-off stays
+    assert p.fault is Fault.BUS_OFF
+    p.on_bus_event(BusEvent(restarted=True))
+    assert p.fault is None and p.current(1.1).status is not Status.FAULT
+    assert (p.stats.error_frames, p.stats.bus_off, p.stats.restarts, p.stats.frames_in) == (3, 1, 1, 3)
+
+
+def test_the_pipeline_reads_no_error_frame_encoding(pipe, db) -> None:  # type: ignore[no-untyped-def]
+    """An error frame offered as a data frame carries no sample and is no bus event: the adapter decides."""
+    p, fake = pipe
+    for err_class in (0x040, 0x130):
+        assert p.on_message(can.Message(timestamp=1.0, arbitration_id=err_class, is_error_frame=True,
+                                        data=bytes(8))) == Step()
+    assert p.fault is None and p.stats.error_frames == 0 and not fake.missing and not p.decoder.drops
 
 
 def test_backlog_after_a_stall_is_processed_but_not_published(pipe, db) -> None:  # type: ignore[no-untyped-def]
     p, fake = pipe
-    published = [p.on_message(accel_frame(db, 10.0 + k * P, 0.1), now_s=10.2) for k in range(20)]
+    published = [p.on_message(accel_frame(db, 10.0 + k * P, 0.1), now_s=10.2).estimate for k in range(20)]
     assert len(fake.accel) == 20
     assert sum(e is not None for e in published) == 1  # only the freshest, not a burst of stale frames
     assert p.stats.stale_unpublished == 19
 
 
-def test_clock_jumping_back_keeps_ages(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def test_clock_jumping_back_keeps_ages_and_is_reported_by_its_step(pipe, db) -> None:  # type: ignore[no-untyped-def]
     p, _ = pipe
-    p.on_message(speed_frame(db, 5000.0, 30.0))
-    p.on_message(accel_frame(db, 5000.001, 0.1))
-    p.on_message(accel_frame(db, 1400.011, 0.1))  # NTP stepped the clock back an hour
-    p.on_message(speed_frame(db, 1400.02, 30.0))
+    steps = [p.on_message(speed_frame(db, 5000.0, 30.0)), p.on_message(accel_frame(db, 5000.001, 0.1)),
+             p.on_message(accel_frame(db, 5000.011, 0.1)),
+             p.on_message(accel_frame(db, 4999.911, 0.1)),  # 0.1 s back: jitter, not a step
+             p.on_message(accel_frame(db, 1400.011, 0.1)),  # NTP stepped the clock back an hour
+             p.on_message(speed_frame(db, 1400.02, 30.0)), p.on_message(accel_frame(db, 1400.021, 0.1))]
+    assert [s.clock_step for s in steps] == [False, False, False, False, True, False, False]
     assert p.stats.time_jumps == 1
     assert p.current(1400.021).status is Status.VALID
     assert math.isfinite(p.next_deadline()) and p.next_deadline() < 1401.0
 
 
-def test_kernel_filters_also_work_as_python_can_software_filters() -> None:
-    """Interfaces without hardware filters (virtual, pcan, ...) apply can_filters in python-can itself:
-    an extended input ID must pass there too, and only the frame format it was configured for."""
-    p = Pipeline(build_pipeline(load_config()).decoder, FakeEstimator(), P)
-    p.decoder._routes[(0x18FEF100, True)] = p.decoder._routes[(0x130, False)]  # a 29-bit input as well
-    bus = can.Bus(interface="virtual", channel="filters-test", receive_own_messages=True)
-    try:
-        bus.set_filters(p.input_filters)  # type: ignore[arg-type]
-        assert bus._matches_filters(can.Message(arbitration_id=0x18FEF100, is_extended_id=True))
-        assert bus._matches_filters(can.Message(arbitration_id=0x130, is_extended_id=False))
-        assert not bus._matches_filters(can.Message(arbitration_id=0x130, is_extended_id=True))
-        assert not bus._matches_filters(can.Message(arbitration_id=0x131, is_extended_id=False))
-    finally:
-        bus.shutdown()
+def test_reads_change_nothing(db: cantools.database.can.Database) -> None:
+    """``current()`` asked any number of times, at any time, changes neither itself nor what is published:
+    the stuck-speed check learns the gravity component only from published estimates (a read at a time with
+    a 0.3 rad slope would make a constant speed look stuck)."""
+    decoder = build_pipeline(load_config()).decoder
+    asked, quiet = (Pipeline(decoder, FakeEstimator(lambda t: 0.3 if t > 50.0 else 0.0), P) for _ in range(2))
+    published: list[list[Estimate | None]] = [[], []]
+    for k in range(300):
+        t = 10.0 + k * P
+        for i, p in enumerate((asked, quiet)):
+            if k % 2 == 0:
+                p.on_message(speed_frame(db, t, 36.0))
+            published[i].append(p.on_message(accel_frame(db, t + 0.001, 0.0)).estimate)
+        assert asked.current(t + 100.0) == asked.current(t + 100.0)
+    assert published[0] == published[1]
+    assert all(e is not None and e.status is Status.VALID for e in published[0][1:])

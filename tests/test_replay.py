@@ -83,3 +83,25 @@ def test_silence_in_the_log_reports_timeout_then_stops_writing(drive_log: Path, 
     in_gap = [r for r, ti in zip(rows, t, strict=True) if t0 - 0.0 < ti < t0 + 3600.0 - 1e-6]
     assert in_gap and all(r[4] == "input_timeout" for r in in_gap[12:])
     assert len(in_gap) <= MAX_SILENT_ROWS_S / 0.01 + 2
+
+
+def test_error_frames_in_the_log_go_through_the_bus_adapter(drive_log: Path, tmp_path: Path) -> None:
+    """A bus-off error frame in the log is a fault until the controller-restarted one, as live."""
+    lines = drive_log.read_text().splitlines()
+
+    def stamp(line: str) -> str:
+        return line.split(")")[0][1:]
+
+    t_off, t_on = float(stamp(lines[2000])), float(stamp(lines[2300]))
+    lines.insert(2300, f"({stamp(lines[2300])}) can0 20000100#0000000000000000")  # CAN_ERR_RESTARTED
+    lines.insert(2000, f"({stamp(lines[2000])}) can0 20000040#0000000000000000")  # CAN_ERR_BUSOFF
+    faulty = tmp_path / "busoff.log"
+    faulty.write_text("\n".join(lines) + "\n")
+    out = io.StringIO()
+    result = run_replay(load_config(), faulty, out)
+    rows = _rows(out.getvalue())
+    status = {float(r[0]): r[4] for r in rows}
+    assert {s for t, s in status.items() if t_off < t < t_on} == {"fault"}
+    assert "fault" not in {s for t, s in status.items() if t < t_off or t > t_on}
+    stats = result.pipeline.stats
+    assert (stats.error_frames, stats.bus_off, stats.restarts) == (2, 1, 1)

@@ -51,13 +51,13 @@ def test_a_flood_at_ten_times_the_rate_grows_no_memory_and_no_output() -> None:
         for t, fid, data in _flood(FLOOD_S):
             while clock.to_monotonic(p.next_deadline()) <= 1000.0 + t:
                 tau[0] = max(tau[0], clock.to_monotonic(p.next_deadline()))
-                if p.on_timer(clock.now()) is not None:
+                if p.on_timer(clock.now()).estimate is not None:
                     outputs += 1
                     last_out = tau[0]
             tau[0] = 1000.0 + t
             msg = can.Message(timestamp=tau[0] + 1.765e9, arbitration_id=fid, is_extended_id=False, data=data)
             clock.on_frame(msg.timestamp, tau[0])
-            if p.on_message(msg, clock.now()) is not None:
+            if p.on_message(msg, clock.now()).estimate is not None:
                 outputs += 1
                 last_out = tau[0]
             if outputs == 1 and first_out != first_out:

@@ -53,11 +53,12 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from slope_daemon import _resources
+from slope_daemon._busio import bus_event
 from slope_daemon._frameclock import FrameClock
 from slope_daemon.config import load_config
 from slope_daemon.encode import Encoder
 from slope_daemon.pipeline import Pipeline, build_pipeline
-from slope_daemon.records import Estimate, Status
+from slope_daemon.records import BusEvent, Estimate, Status, Step
 from slope_daemon.replay import estimates
 from slope_daemon.sim import simulate
 
@@ -278,22 +279,38 @@ def run_replay_checked(pipeline: Pipeline, frames: list[can.Message],
     judge = Judge(slack_s=0.0)
     outputs: list[tuple[float, Estimate]] = []
     mark = [0]
-    on_message = pipeline.on_message
+    on_message, on_bus_event = pipeline.on_message, pipeline.on_bus_event
     ours = set(pipeline.decoder.keys)
+    pulled: list[can.Message] = []  # the frame replay took last (the one a bus event comes from)
 
-    def receiving(msg: can.Message, now_s: float | None = None) -> Estimate | None:
+    def pull() -> Iterator[can.Message]:
+        for msg in frames:
+            pulled[:] = [msg]
+            yield msg
+
+    def offered(msg: can.Message) -> None:
         if msg is resume:
             mark[0] = len(outputs)
-        if msg.is_error_frame:
-            judge.error_frame(msg.arbitration_id)
-        elif (msg.arbitration_id, msg.is_extended_id) in ours and math.isfinite(msg.timestamp):
+
+    def receiving(msg: can.Message, now_s: float | None = None) -> Step:
+        assert not msg.is_error_frame, "an error frame must go through the bus adapter"
+        offered(msg)
+        if (msg.arbitration_id, msg.is_extended_id) in ours and math.isfinite(msg.timestamp):
             judge.see(msg.timestamp)  # only our frames move the time base
-        est = on_message(msg, now_s)
+        step = on_message(msg, now_s)
         judge.sample(good_kind(msg), msg.timestamp)
-        return est
+        return step
+
+    def bus_event(ev: BusEvent) -> None:
+        (msg,) = pulled
+        assert msg.is_error_frame
+        offered(msg)
+        judge.error_frame(msg.arbitration_id)
+        on_bus_event(ev)
 
     pipeline.on_message = receiving  # type: ignore[method-assign]
-    for e in estimates(pipeline, iter(frames)):
+    pipeline.on_bus_event = bus_event  # type: ignore[method-assign]
+    for e in estimates(pipeline, pull()):
         judge.output(e, e.t)
         outputs.append((e.t, e))
     return judge, outputs[mark[0]:]
@@ -335,7 +352,7 @@ class LiveDriver:
             if due > tau_end:
                 return
             self.tau = due
-            e = self.p.on_timer(self.clock.now())
+            e = self.p.on_timer(self.clock.now()).estimate
             if e is None:
                 return
             self._out(e)
@@ -347,16 +364,16 @@ class LiveDriver:
     def frame(self, msg: can.Message) -> None:
         """``msg`` is received now: it gets the wall-clock stamp of now."""
         msg.timestamp = self.tau + self.wall_offset
-        if msg.is_error_frame:
+        if msg.is_error_frame:  # as the service does: through the bus adapter
             self.judge.error_frame(msg.arbitration_id)
-        else:
-            self.clock.on_frame(msg.timestamp, self.tau)
-        jumps = self.p.stats.time_jumps
-        e = self.p.on_message(msg, self.tau + self.clock.offset_s)
-        if self.p.stats.time_jumps != jumps:  # as the service does
+            self.p.on_bus_event(bus_event(msg))
+            return
+        self.clock.on_frame(msg.timestamp, self.tau)
+        step = self.p.on_message(msg, self.tau + self.clock.offset_s)
+        if step.clock_step:  # as the service does
             self.clock.follow_step(msg.timestamp, self.tau)
         self.judge.sample(good_kind(msg), self.tau)
-        self._out(e)
+        self._out(step.estimate)
 
     def at(self, tau: float, msg: can.Message) -> None:
         self.timers_until(tau)

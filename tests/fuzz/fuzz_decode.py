@@ -2,10 +2,11 @@
 
 Each input is a short session: a profile, then frames built from the fuzzer's bytes (one of our IDs or an
 alias, extended flag, remote/FD/error flags, any length up to 64, any payload, a timestamp that moves by a
-fuzzed amount, jumps included) fed to ``Pipeline.on_message`` with a ``now_s``, with timer slots served at
-``next_deadline`` in between; or a line for the candump / GVRET log parsers. The target fails on any
-exception and on a non-finite slope, sigma or grade. Run it with ``tests/fuzz/run`` (bounded time);
-:func:`one_input` is also called by ``test_fuzz_decode_smoke.py`` on seeded inputs without atheris.
+fuzzed amount, jumps included) fed to ``Pipeline.on_message`` with a ``now_s`` (error frames through the bus
+adapter), with timer slots served at ``next_deadline`` in between; or a line for the candump / GVRET log
+parsers. The target fails on any exception and on a non-finite slope, sigma or grade. Run it with
+``tests/fuzz/run`` (bounded time); :func:`one_input` is also called by ``test_fuzz_decode_smoke.py`` on
+seeded inputs without atheris.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 
 import can
 
+from slope_daemon._busio import bus_event
 from slope_daemon.config import Config, load_config
 from slope_daemon.estimator import make_estimator
 from slope_daemon.logs import _parse_candump, _parse_gvret
@@ -57,7 +59,6 @@ def _pipeline(profile: str) -> Pipeline:
         _CONFIGS[profile] = load_config(None, overrides={"filter": {"profile": profile}})
         _PIPELINES[profile] = build_pipeline(_CONFIGS[profile])
     cfg, base = _CONFIGS[profile], _PIPELINES[profile]
-    base.decoder.drops.clear()
     return Pipeline(base.decoder, make_estimator(cfg.filter, cfg.calibration), base.output_period_s)
 
 
@@ -79,13 +80,16 @@ def _frames(fdp: Provider) -> None:
         stamp = t if math.isfinite(move) else move
         now = max(now, t) if math.isfinite(t) else now
         if p.next_deadline() <= now:  # as the service: one timer slot at the present, missed ones skipped
-            _check(p.on_timer(now))
+            _check(p.on_timer(now).estimate)
         n = LENGTHS[fdp.byte() % len(LENGTHS)]
         fid = IDS[head % len(IDS)]
         msg = can.Message(timestamp=stamp, arbitration_id=fid, is_extended_id=bool(head & 0x08),
                           is_remote_frame=bool(head & 0x10), is_fd=bool(head & 0x20),
                           is_error_frame=bool(head & 0x40) and not head & 0x80, data=fdp.take(n), check=False)
-        _check(p.on_message(msg, now + (fdp.byte() % 4) * 0.1))
+        if msg.is_error_frame:  # as the service: through the bus adapter
+            p.on_bus_event(bus_event(msg))
+        else:
+            _check(p.on_message(msg, now + (fdp.byte() % 4) * 0.1).estimate)
 
 
 def _lines(fdp: Provider) -> None:

@@ -1,0 +1,45 @@
+"""_busio.py: the bus adapter's filters (kernel and python-can software filters), error frames as events."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from slope_daemon._busio import bus_event, input_filters
+from slope_daemon.records import BusEvent
+
+INPUTS = [(0x130, False), (0x1A4, False)]
+
+
+def test_filters_cover_exactly_the_input_ids_as_data_frames() -> None:
+    filters = input_filters(INPUTS)
+    assert sorted(f["can_id"] for f in filters) == [0x130, 0x1A4]
+    assert all(f["can_mask"] == 0x7FF | 0x80000000 | 0x40000000 and f["extended"] is False for f in filters)
+    (ext,) = input_filters([(0x18FEF100, True)])
+    assert ext == {"can_id": 0x18FEF100, "can_mask": 0x1FFFFFFF | 0x80000000 | 0x40000000, "extended": True}
+
+
+def test_filters_also_work_as_python_can_software_filters() -> None:
+    """Interfaces without hardware filters (virtual, pcan, ...) apply can_filters in python-can itself:
+    an extended input ID must pass there too, and only the frame format it was configured for."""
+    bus = can.Bus(interface="virtual", channel="filters-test", receive_own_messages=True)
+    try:
+        bus.set_filters(input_filters([*INPUTS, (0x18FEF100, True)]))  # type: ignore[arg-type]
+        assert bus._matches_filters(can.Message(arbitration_id=0x18FEF100, is_extended_id=True))
+        assert bus._matches_filters(can.Message(arbitration_id=0x130, is_extended_id=False))
+        assert not bus._matches_filters(can.Message(arbitration_id=0x130, is_extended_id=True))
+        assert not bus._matches_filters(can.Message(arbitration_id=0x131, is_extended_id=False))
+    finally:
+        bus.shutdown()
+
+
+@pytest.mark.parametrize(("err_class", "event"), [
+    (0x040, BusEvent(bus_off=True)),  # CAN_ERR_BUSOFF
+    (0x100, BusEvent(restarted=True)),  # CAN_ERR_RESTARTED
+    (0x140, BusEvent(bus_off=True, restarted=True)),
+    (0x004, BusEvent()),  # CAN_ERR_CRTL (controller problems): counted, no state change
+    (0x1FFFFFFF & ~0x140, BusEvent()),
+])
+def test_socketcan_error_classes_become_bus_events(err_class: int, event: BusEvent) -> None:
+    frame = can.Message(timestamp=1.0, arbitration_id=err_class, is_error_frame=True, dlc=8)
+    assert bus_event(frame) == event
