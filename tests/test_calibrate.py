@@ -26,7 +26,7 @@ from slope_daemon.calibrate import (
     sim_calibrator,
 )
 from slope_daemon.config import CalibrationConfig, load_config
-from slope_daemon.errors import CalibrationError
+from slope_daemon.errors import CalibrationError, LogError
 from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump
 from slope_daemon.sim import road as rd
 from slope_daemon.sim import vehicle as vh
@@ -158,6 +158,16 @@ def test_short_log_is_refused() -> None:
     first = msgs[0].timestamp
     with pytest.raises(CalibrationError, match="too short"):
         fit(decode_frames(load_config(), [m for m in msgs if m.timestamp < first + 20.0]))
+
+
+def test_a_log_without_readable_frames_is_a_log_error(tmp_path: Path) -> None:
+    """As for replay, tune and smooth (exit 9): not a calibration the data cannot support (exit 10)."""
+    log = tmp_path / "none.log"
+    write_candump(simulate("flat-calibration", 1).frames[:10], log, "can0")
+    want = r"no readable CAN frames on channel 'can1' \(channels in the log: can0\)"
+    with pytest.raises(LogError, match=want):
+        run_calibrate(load_config(), log, tmp_path / "cal.toml", "can1")
+    assert not (tmp_path / "cal.toml").exists()
 
 
 def test_config_toml_round_trips_defaults() -> None:

@@ -161,3 +161,20 @@ def test_hostile_log_gives_a_report(tmp_path: Path, uphill: object) -> None:
     assert "frames 4695, 100.0 Hz over 47.0 s of traffic" in report  # the rate ignores the jump
     assert "WARNING CLOCK: [accel] the log's time goes back 1 time " in report
     assert not any(w.startswith("WARNING RATE") for w in _warnings(report))
+
+
+def test_a_dropped_frame_counts_once_for_each_input_of_its_message(small_dbc: Path, tmp_path: Path) -> None:
+    """Was: check swapped the decoder's drop counter, and the second input of a message got the first's
+    whole count added again on every dropped frame (1 + 2 + ... + 10 = 55 here)."""
+    cfg = load_config(None, overrides={"dbc": {"files": [str(small_dbc)]}, "bus": {"fd": True},
+                                       "speed": {"message": "FdFrame", "signal": "FdSpeed"},
+                                       "accel": {"message": "FdFrame", "signal": "FdAccel"}})
+    good = bytearray(32)
+    good[8:10] = (3600).to_bytes(2, "little")  # FdSpeed 36 km/h
+    good[25:27] = (32768 + 500).to_bytes(2, "little")  # FdAccel 0.05 g
+    log = tmp_path / "fd.log"
+    payloads = [bytes(24) if k % 10 == 0 else bytes(good) for k in range(100)]  # every 10th too short
+    log.write_text("".join(f"({1000 + k * 0.01:.6f}) can0 200##0{d.hex()}\n" for k, d in enumerate(payloads)))
+    report = run_check(cfg, log, "can0")
+    assert report.count("dropped: wrong dlc 10 (10.0 %)") == 2, report
+    assert report.count("samples 90 good (90.0 %)") == 2, report
