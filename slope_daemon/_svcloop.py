@@ -1,8 +1,9 @@
 """The live daemon: CAN frames in, ROAD_SLOPE frames out, on python-can (SocketCAN by default).
 
 One thread, one loop: ``recv`` waits at most until the pipeline's next publishing deadline (monotonic
-deadlines, frame timestamps for the data, see :mod:`slope_daemon._frameclock`); every received frame goes to
-:meth:`Pipeline.on_message`, which says when an update-driven publish is due; the timer publishes otherwise.
+deadlines, frame timestamps for the data, see :mod:`slope_daemon._frameclock`); every received data frame goes
+to :meth:`Pipeline.on_message`, which says when an update-driven publish is due and when the frames' clock
+stepped; the timer publishes otherwise. Error frames go through the bus adapter to ``on_bus_event``.
 The pipeline decides *what* is due; this module drives it and keeps the process alive:
 
 - transmit queue full (ENOBUFS): the frame is dropped and counted, never retried or waited for;
