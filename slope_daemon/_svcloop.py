@@ -9,10 +9,14 @@ The pipeline decides *what* is due; this module drives it and keeps the process 
 - interface down, removed or absent: logged once, reported in the systemd status, retried every second;
   ``READY=1`` goes out after the first attempt to open it, successful or not (a missing interface is then
   reported in ``STATUS=`` rather than failing the start and looping through restarts);
-- SIGTERM/SIGINT: stop within 0.1 s (``STOPPING=1``), exit 0; SIGHUP: rebuild config and DBC, keep the old
-  ones when the new are invalid;
+- SIGTERM/SIGINT: ``STOPPING=1``, exit 0, within 0.1 s (the longest wait for a frame), within 0.5 s during a
+  bus outage (the longest wait without a bus); SIGHUP: rebuild config and DBC, keep the old ones when the new
+  are invalid;
 - anything else raised in the loop is a bug: it propagates (:func:`slope_daemon.service.serve` logs it
   and returns exit code 1).
+
+The present comes from one injected monotonic clock (``Service(clock=...)``), so tests drive time without
+sleeping; the only waits are ``bus.recv(timeout)`` and, without a bus, ``idle(timeout)``.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol, TextIO
+from typing import TextIO
 
 import can
 
@@ -35,35 +39,22 @@ from ._frameclock import FrameClock
 from ._svcstatus import StatusReporter
 from .encode import Encoder
 from .errors import SlopeError
-from .pipeline import PipelineStats
+from .pipeline import Pipeline
 from .records import Estimate, csv_row
 from .sdnotify import SdNotifier
 
 log = logging.getLogger(__name__)
 
-MAX_WAIT_S = 0.1  # longest single wait: bounds the stop latency and the housekeeping jitter
+MAX_WAIT_S = 0.1  # longest single wait for a frame: bounds the stop latency and the housekeeping jitter
+OUTAGE_WAIT_S = 5 * MAX_WAIT_S  # longest single wait without a bus (the stop latency of a signal then)
 DRAIN_MAX = 256  # frames read before a due timer publish, at most
-
-
-class PipelineLike(Protocol):
-    """What the service needs of :class:`slope_daemon.pipeline.Pipeline`."""
-
-    stats: PipelineStats
-    fault: str | None
-
-    @property
-    def input_filters(self) -> list[dict[str, Any]]: ...
-    def on_message(self, msg: Any, now_s: float | None = None) -> Estimate | None: ...
-    def on_timer(self, t_s: float) -> Estimate | None: ...
-    def next_deadline(self) -> float: ...
-    def set_fault(self, reason: str | None) -> None: ...
 
 
 @dataclass(frozen=True)
 class Runtime:
     """Everything a (re)load builds: the pipeline, the encoder and where to talk."""
 
-    pipeline: PipelineLike
+    pipeline: Pipeline
     encoder: Encoder
     bus: BusOptions
 
@@ -83,11 +74,17 @@ class ServiceStats:
 class Service:
     """Run with :meth:`run` (blocks); :meth:`stop` and :meth:`request_reload` may be called from other
     threads and from signal handlers. ``build`` is called once at start (its errors propagate) and again on
-    each reload. ``on_publish`` sees every published estimate (the demo prints from it)."""
+    each reload. ``on_publish`` sees every published estimate (the demo prints from it).
+
+    ``clock`` is the one monotonic clock (s) of the loop: deadlines, retries, status and watchdog ticks and
+    the :class:`FrameClock` all read it. ``idle(timeout_s)`` is how the loop waits while it has no bus
+    (default: until :meth:`stop` or the timeout); tests pass a fake clock and an ``idle`` that advances it."""
 
     def __init__(self, build: Callable[[], Runtime], *, notifier: SdNotifier | None = None,
                  out: TextIO | None = None, bus_factory: BusFactory = open_bus, retry_s: float = 1.0,
-                 on_publish: Callable[[Estimate], None] | None = None) -> None:
+                 on_publish: Callable[[Estimate], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 idle: Callable[[float], object] | None = None) -> None:
         self._build = build
         self.notifier = notifier if notifier is not None else SdNotifier({})
         self._out = out
@@ -95,12 +92,13 @@ class Service:
         self.retry_s = retry_s
         self._on_publish = on_publish
         self._stop = threading.Event()
+        self._idle = idle if idle is not None else self._stop.wait
         self._reload = threading.Event()
         # set by signal handlers, which must not take the Events' locks (the loop may hold them)
         self._stop_signalled = False
         self._reload_signalled = False
         self.stats = ServiceStats()
-        self.clock = FrameClock()
+        self.clock = FrameClock(monotonic=clock)  # clock.monotonic is the loop's clock
         self.bus: can.BusABC | None = None
         self.runtime: Runtime | None = None
         self.last: Estimate | None = None
@@ -117,7 +115,8 @@ class Service:
         self._reload.set()
 
     def signal_stop(self) -> None:
-        """:meth:`stop` for a signal handler: a plain flag, no lock (the loop sees it within 0.5 s)."""
+        """:meth:`stop` for a signal handler: a plain flag, no lock (the loop sees it within 0.1 s, 0.5 s
+        during a bus outage)."""
         self._stop_signalled = True
 
     def signal_reload(self) -> None:
@@ -130,13 +129,13 @@ class Service:
 
     def run(self) -> None:
         self.runtime = self._build()
-        self._open_bus(time.monotonic())
+        self._open_bus(self.clock.monotonic())
         _freeze_heap()
         self.notifier.ready(self._status.text())
         clean = False
         try:
             while not self.stopping:
-                now = time.monotonic()
+                now = self.clock.monotonic()
                 if self._reload_signalled or self._reload.is_set():
                     self._reload_signalled = False
                     self._do_reload()
@@ -145,7 +144,7 @@ class Service:
                     if now >= self._next_open:
                         self._open_bus(now)
                     if self.bus is None:
-                        self._stop.wait(min(MAX_WAIT_S * 5, max(0.0, self._next_open - now)))
+                        self._idle(min(OUTAGE_WAIT_S, max(0.0, self._next_open - now)))
                         continue
                 self._step(self.bus, self.runtime)
             clean = True
@@ -172,13 +171,13 @@ class Service:
                 self._publish(est, bus, rt)
                 if self.bus is not bus:
                     return
-        now = time.monotonic()
+        now = self.clock.monotonic()
         wait = min(self.clock.to_monotonic(pipeline.next_deadline()) - now, MAX_WAIT_S,
                    self._status.next_tick - now)
         wait = wait if wait > 0.0 else 0.0  # also for a NaN deadline
         self._receive(bus, pipeline, rt, wait)
 
-    def _receive(self, bus: can.BusABC, pipeline: PipelineLike, rt: Runtime, wait_s: float) -> bool:
+    def _receive(self, bus: can.BusABC, pipeline: Pipeline, rt: Runtime, wait_s: float) -> bool:
         """Wait up to ``wait_s`` for one frame and process it; False when none came (or the bus broke)."""
         try:
             msg = bus.recv(wait_s)
@@ -191,7 +190,7 @@ class Service:
                 # a downed SocketCAN interface succeeds, only the receive then fails with ENETDOWN)
                 self._recovered()
             return False
-        received = time.monotonic()
+        received = self.clock.monotonic()
         self.stats.frames_in += 1
         if self._outage_since is not None:
             self._recovered()
@@ -262,7 +261,7 @@ class Service:
         channel = self.runtime.bus.channel if self.runtime is not None else "?"
         self.stats.bus_losses += 1
         self._close_bus()
-        self._outage(time.monotonic(), f"{channel} lost ({why})")
+        self._outage(self.clock.monotonic(), f"{channel} lost ({why})")
 
     def _outage(self, now: float, problem: str) -> None:
         """The bus cannot be used: retry in ``retry_s``; log and report once per outage."""
@@ -278,7 +277,7 @@ class Service:
         if self._outage_since is not None:
             assert self.runtime is not None
             log.info("%s: bus working again after %.1f s", self.runtime.bus.channel,
-                     time.monotonic() - self._outage_since)
+                     self.clock.monotonic() - self._outage_since)
             self._outage_since = None
             self._status.next_tick = 0.0
         self.bus_problem = None
@@ -295,7 +294,7 @@ class Service:
         self._reload.clear()
         old = self.runtime
         assert old is not None
-        self.notifier.notify("RELOADING=1", f"MONOTONIC_USEC={time.monotonic_ns() // 1000}")
+        self.notifier.reloading()
         if self.notifier.watchdog_interval_s is not None:
             self.notifier.watchdog()  # loading DBC files may take a while
         try:
@@ -330,7 +329,7 @@ class Service:
         self._close_bus()
         self.bus = bus
         if bus is None:
-            self._outage(time.monotonic(), problem)
+            self._outage(self.clock.monotonic(), problem)
         else:
             self.stats.bus_opens += 1
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from typing import TYPE_CHECKING
 
 from .pipeline import PipelineStats
@@ -21,7 +20,7 @@ class StatusReporter:
         self.next_tick = 0.0
         self._next_ping = 0.0
         self._last_counts = (0, 0, 0, 0, 0)
-        self._last_t = time.monotonic()
+        self._last_t = svc.clock.monotonic()
 
     def counts(self) -> str:
         s = self.svc.stats

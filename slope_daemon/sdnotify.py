@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import time
 from collections.abc import Mapping
 
 log = logging.getLogger(__name__)
@@ -36,7 +37,8 @@ def watchdog_interval_s(environ: Mapping[str, str], pid: int) -> float | None:
 
 
 class SdNotifier:
-    """Sends ``READY=1``, ``STATUS=...``, ``WATCHDOG=1``, ``STOPPING=1``; a no-op without ``NOTIFY_SOCKET``.
+    """Sends ``READY=1``, ``STATUS=...``, ``WATCHDOG=1``, ``RELOADING=1``, ``STOPPING=1``; a no-op without
+    ``NOTIFY_SOCKET``.
 
     A failing send is logged once (until one succeeds again) and never raises: losing a notification must not
     take the daemon down; a missed watchdog ping is what systemd itself watches for.
@@ -90,7 +92,9 @@ class SdNotifier:
         return self.notify("STOPPING=1", *((f"STATUS={status}",) if status is not None else ()))
 
     def reloading(self) -> bool:
-        return self.notify("RELOADING=1")
+        """``RELOADING=1`` with the ``MONOTONIC_USEC`` systemd requires (``Type=notify-reload``): the real
+        ``CLOCK_MONOTONIC``, whatever clock the caller runs on."""
+        return self.notify("RELOADING=1", f"MONOTONIC_USEC={time.monotonic_ns() // 1000}")
 
     def close(self) -> None:
         if self._sock is not None:

@@ -16,7 +16,7 @@ from types import FrameType
 from typing import Any
 
 from ._busio import BusFactory, BusOptions, open_bus
-from ._svcloop import PipelineLike, Runtime, Service, ServiceStats
+from ._svcloop import Runtime, Service, ServiceStats
 from .config import Config
 from .dbc import VehicleDbc, load_vehicle
 from .encode import Encoder
@@ -24,7 +24,7 @@ from .errors import EXIT_BUG, EXIT_OK, IdCollisionError, SlopeError
 from .pipeline import Pipeline, build_pipeline
 from .sdnotify import SdNotifier
 
-__all__ = ["BusOptions", "PipelineLike", "Runtime", "Service", "ServiceStats", "build_runtime",
+__all__ = ["BusOptions", "Runtime", "Service", "ServiceStats", "build_runtime",
            "check_output_id", "run_demo", "run_service", "serve", "signals_stop"]
 
 log = logging.getLogger(__name__)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -32,9 +33,14 @@ def test_messages_arrive(receiver: tuple[socket.socket, str]) -> None:
     assert sock.recv(4096) == b"WATCHDOG=1"
     assert n.status("rates 100/s")
     assert sock.recv(4096) == b"STATUS=rates 100/s"
+    before_us = time.monotonic_ns() // 1000
+    assert n.reloading()
+    key, stamp = sock.recv(4096).decode().split("\n")
+    assert key == "RELOADING=1" and stamp.startswith("MONOTONIC_USEC=")
+    assert before_us <= int(stamp.removeprefix("MONOTONIC_USEC=")) <= time.monotonic_ns() // 1000
     assert n.stopping()
     assert sock.recv(4096) == b"STOPPING=1"
-    assert n.sent == 4
+    assert n.sent == 5
     n.close()
 
 
