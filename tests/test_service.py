@@ -1,26 +1,30 @@
-"""The live service on python-can's ``virtual`` bus (and on bus doubles), driving the real Service.
+"""The live service, driving the real :class:`Service` on a fake monotonic clock and bus doubles.
 
-Timing is noisy on shared machines: the assertions count frames and statuses with generous bounds.
+The clock moves only when the loop waits (a bus double's ``recv``, the ``idle`` wait without a bus) or a
+test moves it (a stall), so no test sleeps and the counts are exact to a frame or two. The last tests run
+the real process (signals, sd_notify) and the demo in real time.
 """
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import errno
+import heapq
 import io
 import itertools
 import logging
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +44,8 @@ from slope_daemon.service import Runtime, Service, build_runtime, serve
 
 SLOPE_DEG = 3.0
 G = 9.80665
+T0 = 1000.0  # the fake monotonic clock's start, s
+RECV_S = 1e-5  # what one recv call takes on the fake clock (time always moves on), s
 
 
 def virtual_cfg(channel: str, **output: Any) -> Config:
@@ -54,281 +60,107 @@ def channel() -> str:
     return f"test-{uuid.uuid4().hex[:8]}"
 
 
-class Feeder:
-    """Sends the example vehicle's frames in real time: accel every 10 ms, speed every 20 ms."""
+class FakeClock:
+    """The loop's monotonic clock: moves only when told; ``at(t, fn)`` runs ``fn`` when the clock passes ``t``
+    (in time order), and moving past ``limit`` fails the test (a loop that does not stop)."""
 
-    def __init__(self, channel: str, stamp: Callable[[], float] | None = None) -> None:
-        db = cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))
-        self.acc = db.get_message_by_name("Accelerometer")
-        self.spd = db.get_message_by_name("WheelSpeeds")
-        self.stamp = stamp  # frame timestamps (the "kernel" clock) when given; else the send time
-        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=stamp is not None)
-        self.running = threading.Event()
-        self.running.set()
-        self._quit = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self.sent = 0
+    def __init__(self) -> None:
+        self.t = T0
+        self.limit = math.inf
+        self._events: list[tuple[float, int, Callable[[], None]]] = []
+        self._n = itertools.count()
 
-    def _frames(self, n: int) -> list[can.Message]:
-        a = G * math.sin(math.radians(SLOPE_DEG))
-        out = [can.Message(arbitration_id=self.acc.frame_id, is_extended_id=False, data=self.acc.encode(
-            {"LongAccel": a, "LatAccel": 0, "YawRate": 0, "LongAccelValid": 1, "LatAccelValid": 1,
-             "YawRateValid": 1, "AccelCounter": n % 16}))]
+    def __call__(self) -> float:
+        return self.t
+
+    def at(self, t: float, fn: Callable[[], None]) -> None:
+        heapq.heappush(self._events, (t, next(self._n), fn))
+
+    def advance_to(self, t: float) -> None:
+        if t > self.limit:
+            raise AssertionError(f"still running at {self.t - T0:.3f} s")
+        while self._events and self._events[0][0] <= t:
+            te, _n, fn = heapq.heappop(self._events)
+            self.t = max(self.t, te)
+            fn()
+        self.t = max(self.t, t)
+
+    def idle(self, timeout_s: float) -> bool:
+        """The service's wait without a bus."""
+        self.advance_to(self.t + timeout_s)
+        return False
+
+
+Traffic = list[tuple[float, can.Message]]  # (monotonic arrival, frame stamped with the wall clock)
+
+
+@cache
+def _payloads(n: int) -> tuple[bytes, bytes]:
+    db = cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))
+    a = G * math.sin(math.radians(SLOPE_DEG))
+    acc = db.get_message_by_name("Accelerometer").encode(
+        {"LongAccel": a, "LatAccel": 0, "YawRate": 0, "LongAccelValid": 1, "LatAccelValid": 1,
+         "YawRateValid": 1, "AccelCounter": n})
+    spd = db.get_message_by_name("WheelSpeeds").encode(
+        {"VehicleSpeed": 36.0, "WheelSpeedFL": 36, "WheelSpeedFR": 36, "WheelSpeedRL": 36, "WheelSpeedRR": 36,
+         "WheelSpeedCounter": n})
+    return acc, spd
+
+
+def traffic(wall_offset_s: float, until_s: float, gaps: Sequence[tuple[float, float]] = (),
+            steps: Sequence[tuple[float, float]] = ()) -> Traffic:
+    """The example vehicle on a 3 deg grade at 36 km/h from T0 to T0 + ``until_s``: accel every 10 ms, speed
+    every 20 ms, none within the ``gaps`` (s after T0); stamped with the wall clock (monotonic +
+    ``wall_offset_s``, stepped by ``step`` from each ``(t, step)`` in ``steps`` on)."""
+    out: Traffic = []
+    for n in range(round(until_s / 0.01)):
+        rel = n * 0.01
+        if any(a <= rel < b for a, b in gaps):
+            continue
+        stamp = T0 + rel + wall_offset_s + sum(step for t, step in steps if rel >= t)
+        acc, spd = _payloads(n % 16)
+        out.append((T0 + rel, can.Message(timestamp=stamp, arbitration_id=0x130, is_extended_id=False,
+                                          data=acc)))
         if n % 2 == 0:
-            data = self.spd.encode({"VehicleSpeed": 36.0, "WheelSpeedFL": 36, "WheelSpeedFR": 36,
-                                    "WheelSpeedRL": 36, "WheelSpeedRR": 36, "WheelSpeedCounter": n % 16})
-            out.append(can.Message(arbitration_id=self.spd.frame_id, is_extended_id=False, data=data))
-        return out
-
-    def _run(self) -> None:
-        t0 = time.monotonic()
-        n = 0
-        while not self._quit.is_set():
-            if self.running.is_set():
-                for m in self._frames(n):
-                    if self.stamp is not None:
-                        m.timestamp = self.stamp()
-                    self.bus.send(m)
-                    self.sent += 1
-            n += 1
-            time.sleep(max(0.0, t0 + n * 0.01 - time.monotonic()))
-
-    def __enter__(self) -> Feeder:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._quit.set()
-        self._thread.join(5)
-        self.bus.shutdown()
+            out.append((T0 + rel, can.Message(timestamp=stamp, arbitration_id=0x1A4, is_extended_id=False,
+                                              data=spd)))
+    return out
 
 
-@dataclass
-class Listener:
-    """Collects ROAD_SLOPE frames from the bus: (receive time, raw bytes, checked frame)."""
+class FakeBus(can.BusABC):
+    """A bus on the fake clock. ``recv`` gives the ``script`` first (a frame, None for a quiet wait, an
+    exception to raise), then the traffic that arrives within the timeout (waiting for it on the clock),
+    never the traffic that came before the bus was opened. ``send`` records (clock, frame), or raises what
+    ``send_errors(n)`` gives for the n-th send."""
 
-    channel: str
-    frames: list[tuple[float, bytes, SlopeFrame]] = field(default_factory=list)
-    others: int = 0
-
-    def __post_init__(self) -> None:
-        self.checker = FrameChecker()
-        self.bus = can.Bus(interface="virtual", channel=self.channel)
-        self._quit = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._quit.is_set():
-            m = self.bus.recv(0.05)
-            if m is None:
-                continue
-            if m.arbitration_id == 0x3F0:
-                data = bytes(m.data)
-                self.frames.append((m.timestamp, data, self.checker.check(data)))
-            else:
-                self.others += 1
-
-    def statuses(self) -> list[int]:
-        """The status sequence with repeats collapsed."""
-        out: list[int] = []
-        for _t, _d, f in self.frames:
-            if not out or out[-1] != f.status:
-                out.append(f.status)
-        return out
-
-    def close(self) -> None:
-        self._quit.set()
-        self._thread.join(5)
-        self.bus.shutdown()
-
-
-@contextlib.contextmanager
-def running(svc: Service) -> Iterator[threading.Thread]:
-    """Run ``svc`` in a thread; stop it on exit and re-raise what the loop raised."""
-    errors: list[BaseException] = []
-
-    def target() -> None:
-        try:
-            svc.run()
-        except BaseException as exc:
-            errors.append(exc)
-
-    th = threading.Thread(target=target, daemon=True)
-    th.start()
-    try:
-        yield th
-    finally:
-        svc.stop()
-        th.join(5)
-        assert not th.is_alive(), "service did not stop within 5 s"
-    if errors:
-        raise errors[0]
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
-
-
-# -- the whole loop on the virtual bus -------------------------------------------------------------------
-
-
-def test_frames_counter_crc_cadence_and_status_cycle(channel: str) -> None:
-    cfg = virtual_cfg(channel)
-    svc = Service(lambda: build_runtime(cfg))
-    listener = Listener(channel)
-    db = cantools.database.load_file(str(shipped_dbc_path()), strict=True)
-    try:
-        with running(svc), Feeder(channel) as feeder:
-            assert wait_for(lambda: any(f.status == Status.VALID for _t, _d, f in listener.frames))
-            time.sleep(1.0)
-            n_feeding = len(listener.frames)
-            feeder.running.clear()  # inputs stop
-            t_stop = time.time()
-            assert wait_for(lambda: listener.frames[-1][2].status == Status.INPUT_TIMEOUT)
-            time.sleep(0.5)  # the timer keeps the period with no input at all
-            n_gap = len(listener.frames)
-            gap_frames = [x for x in listener.frames if x[0] > t_stop + 0.2]
-            feeder.running.set()  # inputs return
-            assert wait_for(lambda: listener.frames[-1][2].status == Status.VALID)
-    finally:
-        listener.close()
-    seq = listener.statuses()
-    assert seq[0] == Status.INIT
-    assert seq.index(Status.VALID) < seq.index(Status.INPUT_TIMEOUT)
-    assert seq[-1] == Status.VALID and Status.FAULT not in seq
-    # every frame decodes with the shipped DBC; CRC right, counter in sequence (the virtual bus loses none)
-    for _t, data, f in listener.frames:
-        d = db.decode_message(0x3F0, data, decode_choices=False)
-        assert d["SlopeCounter"] == f.counter and d["SlopeStatus"] == f.status
-    assert listener.checker.crc_errors == 0 and listener.checker.lost_frames == 0
-    assert listener.checker.repeated == 0
-    valid = [f for _t, _d, f in listener.frames if f.status == Status.VALID]
-    assert abs(valid[-1].slope_deg - SLOPE_DEG) < 0.5
-    # cadence: about 100 frames/s while fed and while inputs are missing (generous bounds)
-    span = listener.frames[n_feeding - 1][0] - listener.frames[0][0]
-    assert 0.6 * span / 0.01 < n_feeding < 1.3 * span / 0.01 + 5
-    if len(gap_frames) > 2:
-        gap_span = gap_frames[-1][0] - gap_frames[0][0]
-        assert 0.6 * gap_span / 0.01 < len(gap_frames) < 1.3 * gap_span / 0.01 + 5
-    assert n_gap > n_feeding
-    assert svc.stats.frames_out == len(listener.frames)
-    assert svc.stats.tx_dropped == 0 and svc.stats.bus_losses == 0
-
-
-@pytest.mark.parametrize("step_s", [3600.0, -3600.0, -0.4])
-def test_wall_clock_steps_keep_the_cadence(channel: str, step_s: float) -> None:
-    """The frames' clock (SocketCAN: wall clock) steps while running: no crash, no burst, no stall."""
-    shift = [0.0]
-    cfg = virtual_cfg(channel)
-    svc = Service(lambda: build_runtime(cfg))
-    listener = Listener(channel)
-    try:
-        with running(svc), Feeder(channel, stamp=lambda: time.time() + shift[0]):
-            assert wait_for(lambda: any(f.status == Status.VALID for _t, _d, f in listener.frames))
-            time.sleep(0.3)
-            n0 = len(listener.frames)
-            shift[0] = step_s
-            time.sleep(2.0)
-            n1 = len(listener.frames)
-            assert wait_for(lambda: listener.frames[-1][2].status == Status.VALID)
-    finally:
-        listener.close()
-    times = [t for t, _d, _f in listener.frames]  # the listener's clock did not step
-    assert 120 < n1 - n0 < 260  # about 100/s through the step
-    burst = max(sum(1 for u in times[i:i + 12] if u - t < 0.03) for i, t in enumerate(times))
-    assert burst <= 6, f"{burst} frames within 30 ms"
-    assert max(b - a for a, b in itertools.pairwise(times[n0:])) < 0.2  # never silent
-    assert listener.checker.lost_frames == 0
-
-
-def test_listen_only_prints_csv_and_never_transmits(channel: str) -> None:
-    cfg = virtual_cfg(channel)
-    out = io.StringIO()
-    rt = build_runtime(cfg, listen_only=True)
-    svc = Service(lambda: rt, out=out)
-    listener = Listener(channel)
-    try:
-        with running(svc), Feeder(channel):
-            assert wait_for(lambda: out.getvalue().count("\n") > 50)
-    finally:
-        listener.close()
-    assert listener.frames == []
-    lines = out.getvalue().splitlines()
-    assert all(len(line.split(",")) == 7 for line in lines)
-    assert lines[0].split(",")[4] == "init"
-
-
-def test_listen_only_stops_cleanly_when_stdout_closes(channel: str) -> None:
-    r, w = os.pipe()
-    os.close(r)
-    with open(w, "w", encoding="utf-8") as out:
-        svc = Service(lambda: build_runtime(virtual_cfg(channel), listen_only=True), out=out)
-        th = threading.Thread(target=svc.run, daemon=True)
-        th.start()
-        th.join(5)
-        assert not th.is_alive() and svc.stopping
-
-
-def test_stall_does_not_burst(channel: str) -> None:
-    """The loop stalls 250 ms once: afterwards no burst of stale frames, the period resumes."""
-    cfg = virtual_cfg(channel)
-    stalled = threading.Event()
-
-    def stall(_e: object) -> None:
-        if svc.stats.frames_out == 150 and not stalled.is_set():
-            stalled.set()
-            time.sleep(0.25)
-
-    svc = Service(lambda: build_runtime(cfg), on_publish=stall)
-    listener = Listener(channel)
-    try:
-        with running(svc), Feeder(channel):
-            assert wait_for(stalled.is_set)
-            time.sleep(0.6)
-    finally:
-        listener.close()
-    times = [t for t, _d, _f in listener.frames]
-    burst = max(sum(1 for u in times[i:i + 12] if u - t < 0.03) for i, t in enumerate(times))
-    assert burst <= 6, f"{burst} frames within 30 ms"
-    assert svc.runtime is not None and svc.runtime.pipeline.stats.stale_unpublished > 0
-    assert any(b - a > 0.2 for a, b in itertools.pairwise(times))  # the stall is visible
-
-
-def test_id_collision_refused_unless_allowed(channel: str) -> None:
-    with pytest.raises(IdCollisionError, match="Accelerometer"):
-        build_runtime(virtual_cfg(channel, frame_id=0x130))
-    rt = build_runtime(virtual_cfg(channel, frame_id=0x130), allow_id_collision=True)
-    assert rt.encoder.frame_id == 0x130
-    assert build_runtime(virtual_cfg(channel, frame_id=0x3F1)).encoder.frame_id == 0x3F1
-
-
-# -- a bus that misbehaves ----------------------------------------------------------------------------
-
-
-class FlakyBus(can.BusABC):
-    """A bus double: recv gives scripted frames or raises; send raises ENOBUFS and others on a schedule."""
-
-    def __init__(self, script: list[Any], send_errors: Callable[[int], BaseException | None]) -> None:
-        super().__init__(channel="flaky")
-        self.script = script
+    def __init__(self, clock: FakeClock, feed: Traffic | None = None, script: Sequence[Any] = (),
+                 send_errors: Callable[[int], BaseException | None] = lambda n: None,
+                 channel: str = "fake") -> None:
+        super().__init__(channel=channel)
+        self.channel = channel
+        self.clock = clock
+        self.feed = feed if feed is not None else []
+        self.i = bisect.bisect_left([t for t, _m in self.feed], clock.t)
+        self.script = list(script)
         self.send_errors = send_errors
         self.sends = 0
-        self.sent: list[can.Message] = []
+        self.sent: list[tuple[float, can.Message]] = []
         self.closed = False
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        item = self.script.pop(0) if self.script else None
-        if isinstance(item, BaseException):
-            raise item
-        if item is not None:
-            return item  # type: ignore[no-any-return]
-        time.sleep(min(timeout or 0.0, 0.01))
+        deadline = self.clock.t + (timeout or 0.0)
+        if self.script:
+            item = self.script.pop(0)
+            if isinstance(item, BaseException):
+                raise item
+            if item is not None:
+                return item  # type: ignore[no-any-return]
+        elif self.i < len(self.feed) and self.feed[self.i][0] <= deadline:
+            arrival, msg = self.feed[self.i]
+            self.i += 1
+            self.clock.advance_to(max(arrival, self.clock.t) + RECV_S)
+            return msg
+        self.clock.advance_to(max(deadline, self.clock.t + RECV_S))
         return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -336,55 +168,55 @@ class FlakyBus(can.BusABC):
         exc = self.send_errors(self.sends)
         if exc is not None:
             raise exc
-        self.sent.append(msg)
+        self.sent.append((self.clock.t, msg))
 
     def shutdown(self) -> None:
         self.closed = True
         super().shutdown()
 
 
-def test_flaky_bus_does_not_kill_the_service(channel: str) -> None:
-    cfg = virtual_cfg(channel)
-    opened: list[FlakyBus] = []
-    attempts = [0]
-    now = time.time()
-    err = can.Message(arbitration_id=0x040, is_error_frame=True, timestamp=now, data=bytes(8))
+def checked(sent: Sequence[tuple[float, can.Message]],
+            checker: FrameChecker | None = None) -> list[tuple[float, bytes, SlopeFrame]]:
+    """The ROAD_SLOPE frames sent: (clock, raw bytes, checked frame)."""
+    chk = checker if checker is not None else FrameChecker()
+    return [(t, bytes(m.data), chk.check(bytes(m.data))) for t, m in sent]
+
+
+def statuses(frames: Sequence[tuple[float, bytes, SlopeFrame]]) -> list[int]:
+    """The status sequence with repeats collapsed."""
+    out: list[int] = []
+    for _t, _d, f in frames:
+        if not out or out[-1] != f.status:
+            out.append(f.status)
+    return out
+
+
+def max_burst(times: Sequence[float]) -> int:
+    """The most frames sent within 25 ms (3 at the 10 ms period)."""
+    return max(sum(1 for u in times[i:i + 12] if u - t < 0.025) for i, t in enumerate(times))
+
+
+def run_for(svc: Service, clock: FakeClock, seconds: float) -> None:
+    """Run the service on the fake clock until ``stop()`` at T0 + ``seconds`` (returns when the loop ends)."""
+    clock.at(T0 + seconds, svc.stop)
+    clock.limit = T0 + seconds + 5.0
+    svc.run()
+
+
+def make_service(clock: FakeClock, build: Callable[[], Runtime], **kwargs: Any) -> Service:
+    return Service(build, clock=clock, idle=clock.idle, **kwargs)
+
+
+def one_bus(clock: FakeClock, buses: list[FakeBus], feed: Callable[[], Traffic] = list,
+            **kwargs: Any) -> Callable[[BusOptions, Filters], can.BusABC]:
+    """A bus factory: each open gives a new :class:`FakeBus` on ``feed()``, appended to ``buses``."""
 
     def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
-        attempts[0] += 1
-        if attempts[0] == 2:
-            raise OSError(errno.ENODEV, "No such device")  # absent at the first retry
-        script: list[Any] = ([err, *[None] * 30,
-                              can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)]
-                             if not opened else [])
-
-        def send_errors(n: int) -> BaseException | None:
-            if n % 3 == 0:
-                return can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
-            if n % 7 == 0:
-                return can.CanOperationError("Transmit buffer full")
-            if n % 11 == 0:
-                return can.CanOperationError("Failed to transmit: Invalid argument", errno.EINVAL)
-            return None
-
-        bus = FlakyBus(script, send_errors)
-        opened.append(bus)
+        bus = FakeBus(clock, feed(), channel=opts.channel, **kwargs)
+        buses.append(bus)
         return bus
 
-    notes: list[str] = []
-    svc = Service(lambda: build_runtime(cfg), bus_factory=factory, retry_s=0.05)
-    svc.notifier = _RecordingNotifier(notes)
-    with running(svc):
-        assert wait_for(lambda: len(opened) >= 2 and len(opened[-1].sent) > 30)
-    assert svc.stats.bus_losses == 1 and svc.stats.bus_opens == 2
-    assert svc.stats.tx_dropped > 5 and svc.stats.tx_errors > 0
-    assert all(b.closed for b in opened)
-    assert svc.runtime is not None and svc.runtime.pipeline.stats.bus_off == 1
-    first = [FrameChecker().check(bytes(m.data)) for m in opened[0].sent]
-    assert Status.FAULT in {f.status for f in first}  # bus-off error frame -> FAULT
-    last = [FrameChecker().check(bytes(m.data)) for m in opened[-1].sent]
-    assert Status.FAULT not in {f.status for f in last}  # reopening the interface ended the bus-off
-    assert any("not available" in n for n in notes) or any("lost" in n for n in notes)
+    return factory
 
 
 class _RecordingNotifier(SdNotifier):
@@ -401,47 +233,207 @@ class _RecordingNotifier(SdNotifier):
         return True
 
 
-def test_absent_interface_is_retried_and_reported(channel: str) -> None:
+# -- the whole loop -------------------------------------------------------------------------------------
+
+
+def test_frames_counter_crc_cadence_and_status_cycle(channel: str) -> None:
+    """Fed 3 s, inputs gone 1.5 s, fed again: INIT, VALID, INPUT_TIMEOUT, VALID at 100 frames/s throughout."""
     cfg = virtual_cfg(channel)
-    attempts: list[float] = []
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=one_bus(clock, buses, lambda: feed))
+    feed[:] = traffic(svc.clock.offset_s, 6.0, gaps=[(3.0, 4.5)])
+    run_for(svc, clock, 6.0)
+    frames = checked(buses[0].sent, checker := FrameChecker())
+    seq = statuses(frames)
+    assert seq[0] == Status.INIT
+    assert seq.index(Status.VALID) < seq.index(Status.INPUT_TIMEOUT)
+    assert seq[-1] == Status.VALID and Status.FAULT not in seq
+    # every frame decodes with the shipped DBC; CRC right, counter in sequence
+    db = cantools.database.load_file(str(shipped_dbc_path()), strict=True)
+    for _t, data, f in frames:
+        d = db.decode_message(0x3F0, data, decode_choices=False)
+        assert d["SlopeCounter"] == f.counter and d["SlopeStatus"] == f.status
+    assert checker.crc_errors == 0 and checker.lost_frames == 0 and checker.repeated == 0
+    fed = [f for t, _d, f in frames if T0 + 1.0 <= t < T0 + 3.0]
+    assert all(f.status == Status.VALID for f in fed) and abs(fed[-1].slope_deg - SLOPE_DEG) < 0.5
+    gap = [f for t, _d, f in frames if T0 + 3.2 <= t < T0 + 4.5]  # the timer keeps the period without input
+    assert all(f.status == Status.INPUT_TIMEOUT for f in gap)
+    assert 198 <= len(fed) <= 202 and 128 <= len(gap) <= 132  # 100 frames/s, fed or not
+    assert svc.stats.frames_out == len(frames)
+    assert svc.stats.tx_dropped == 0 and svc.stats.bus_losses == 0
+
+
+@pytest.mark.parametrize("step_s", [3600.0, -3600.0, -0.4])
+def test_wall_clock_steps_keep_the_cadence(channel: str, step_s: float) -> None:
+    """The frames' clock (SocketCAN: wall clock) steps while running: no crash, no burst, no stall."""
+    cfg = virtual_cfg(channel)
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=one_bus(clock, buses, lambda: feed))
+    feed[:] = traffic(svc.clock.offset_s, 5.0, steps=[(2.0, step_s)])
+    run_for(svc, clock, 5.0)
+    frames = checked(buses[0].sent, checker := FrameChecker())
+    times = [t for t, _d, _f in frames]  # the monotonic clock did not step
+    assert 195 <= sum(1 for t in times if T0 + 2.0 <= t < T0 + 4.0) <= 205  # about 100/s through the step
+    assert max_burst(times) <= 4, f"{max_burst(times)} frames within 25 ms"
+    assert max(b - a for a, b in itertools.pairwise(times)) < 0.2  # never silent
+    assert checker.lost_frames == 0
+    assert frames[-1][2].status == Status.VALID
+
+
+def test_listen_only_prints_csv_and_never_transmits(channel: str) -> None:
+    cfg = virtual_cfg(channel)
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+    out = io.StringIO()
+    rt = build_runtime(cfg, listen_only=True)
+    svc = make_service(clock, lambda: rt, out=out, bus_factory=one_bus(clock, buses, lambda: feed))
+    feed[:] = traffic(svc.clock.offset_s, 1.0)
+    run_for(svc, clock, 1.0)
+    assert buses[0].sends == 0
+    lines = out.getvalue().splitlines()
+    assert 98 <= len(lines) <= 102 and svc.stats.frames_out == len(lines)
+    assert all(len(line.split(",")) == 7 for line in lines)
+    assert lines[0].split(",")[4] == "init" and lines[-1].split(",")[4] == "valid"
+
+
+def test_listen_only_stops_cleanly_when_stdout_closes(channel: str) -> None:
+    clock = FakeClock()
+    clock.limit = T0 + 5.0
+    r, w = os.pipe()
+    os.close(r)
+    with open(w, "w", encoding="utf-8") as out:
+        svc = make_service(clock, lambda: build_runtime(virtual_cfg(channel), listen_only=True), out=out,
+                           bus_factory=one_bus(clock, []))
+        svc.run()  # returns by itself: the first line finds the pipe closed
+        assert svc.stopping and svc.stats.frames_out == 0
+
+
+def test_stall_does_not_burst(channel: str) -> None:
+    """The loop stalls 250 ms once: afterwards no burst of stale frames, no false timeout, the period
+    resumes."""
+    cfg = virtual_cfg(channel)
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+    stalled: list[float] = []
+
+    def stall(_e: object) -> None:
+        if svc.stats.frames_out == 150 and not stalled:
+            stalled.append(clock.t)
+            clock.advance_to(clock.t + 0.25)  # the frames meanwhile wait in the socket
+
+    svc = make_service(clock, lambda: build_runtime(cfg), on_publish=stall,
+                       bus_factory=one_bus(clock, buses, lambda: feed))
+    feed[:] = traffic(svc.clock.offset_s, 3.0)
+    run_for(svc, clock, 3.0)
+    frames = checked(buses[0].sent)
+    times = [t for t, _d, _f in frames]
+    assert stalled and max_burst(times) <= 4, f"{max_burst(times)} frames within 25 ms"
+    assert svc.runtime is not None and svc.runtime.pipeline.stats.stale_unpublished > 0
+    assert any(b - a > 0.2 for a, b in itertools.pairwise(times))  # the stall is visible
+    # the frames that waited are read before the overdue timer slot: it is served with them, not timed out
+    assert statuses(frames) == [Status.INIT, Status.VALID]
+    after = [f for t, _d, f in frames if t > stalled[0] + 0.5]  # then the period and VALID again
+    assert 98 <= len(after) <= 102 and all(f.status == Status.VALID for f in after)
+
+
+def test_id_collision_refused_unless_allowed(channel: str) -> None:
+    with pytest.raises(IdCollisionError, match="Accelerometer"):
+        build_runtime(virtual_cfg(channel, frame_id=0x130))
+    rt = build_runtime(virtual_cfg(channel, frame_id=0x130), allow_id_collision=True)
+    assert rt.encoder.frame_id == 0x130
+    assert build_runtime(virtual_cfg(channel, frame_id=0x3F1)).encoder.frame_id == 0x3F1
+
+
+# -- a bus that misbehaves ----------------------------------------------------------------------------
+
+
+def test_flaky_bus_does_not_kill_the_service(channel: str) -> None:
+    cfg = virtual_cfg(channel)
+    clock = FakeClock()
+    opened: list[FakeBus] = []
+    attempts = [0]
+    notes: list[str] = []
+
+    def send_errors(n: int) -> BaseException | None:
+        if n % 3 == 0:
+            return can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+        if n % 7 == 0:
+            return can.CanOperationError("Transmit buffer full")
+        if n % 11 == 0:
+            return can.CanOperationError("Failed to transmit: Invalid argument", errno.EINVAL)
+        return None
 
     def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
-        attempts.append(time.monotonic())
+        attempts[0] += 1
+        if attempts[0] == 2:
+            raise OSError(errno.ENODEV, "No such device")  # absent at the first retry
+        err = can.Message(arbitration_id=0x040, is_error_frame=True, timestamp=svc.clock.now(), data=bytes(8))
+        script: list[Any] = ([err, *[None] * 30,
+                              can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)]
+                             if not opened else [])
+        bus = FakeBus(clock, script=script, send_errors=send_errors)
+        opened.append(bus)
+        return bus
+
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=factory, retry_s=0.05,
+                       notifier=_RecordingNotifier(notes))
+    run_for(svc, clock, 1.0)
+    assert attempts[0] == 3 and svc.stats.bus_losses == 1 and svc.stats.bus_opens == 2
+    assert svc.stats.tx_dropped > 5 and svc.stats.tx_errors > 0
+    assert all(b.closed for b in opened)
+    assert svc.runtime is not None and svc.runtime.pipeline.stats.bus_off == 1
+    first = checked(opened[0].sent)
+    assert Status.FAULT in {f.status for _t, _d, f in first}  # bus-off error frame -> FAULT
+    last = checked(opened[-1].sent)
+    assert len(last) > 30 and Status.FAULT not in {f.status for _t, _d, f in last}  # reopened: bus-off over
+    assert any("lost" in n for n in notes)  # the outage is reported at once
+
+
+def test_absent_interface_is_retried_and_reported(channel: str) -> None:
+    cfg = virtual_cfg(channel)
+    clock = FakeClock()
+    attempts: list[float] = []
+    buses: list[FakeBus] = []
+    ok = one_bus(clock, buses)
+
+    def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
+        attempts.append(clock.t)
         if len(attempts) < 3:
             raise OSError(errno.ENODEV, "No such device")
-        return open_bus(opts, filters)
+        return ok(opts, filters)
 
     notes: list[str] = []
-    svc = Service(lambda: build_runtime(cfg), bus_factory=factory, retry_s=0.2)
-    svc.notifier = _RecordingNotifier(notes)
-    listener = Listener(channel)
-    try:
-        with running(svc):
-            assert wait_for(lambda: len(listener.frames) > 10)
-    finally:
-        listener.close()
-    assert len(attempts) == 3
-    assert all(b - a >= 0.15 for a, b in itertools.pairwise(attempts))  # no busy loop
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=factory, retry_s=0.2,
+                       notifier=_RecordingNotifier(notes))
+    run_for(svc, clock, 1.0)
+    assert attempts == pytest.approx([T0, T0 + 0.2, T0 + 0.4])  # every retry_s, no busy loop
     assert notes[0] == "READY=1" and "not available" in notes[1]
-    assert svc.bus_problem is None
+    assert svc.bus_problem is None and len(buses[0].sent) > 50
 
 
 def test_interface_down_logs_once_and_resumes(channel: str, caplog: pytest.LogCaptureFixture) -> None:
     """Down, not gone: the socket opens but every send fails with ENETDOWN, for three retries."""
     caplog.set_level(logging.INFO)
     cfg = virtual_cfg(channel)
-    opened: list[FlakyBus] = []
+    clock = FakeClock()
+    opened: list[FakeBus] = []
 
     def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
         down = len(opened) < 3
-        bus = FlakyBus([], lambda n: can.CanOperationError("Failed to transmit: Network is down",
-                                                           errno.ENETDOWN) if down else None)
+        bus = FakeBus(clock, send_errors=lambda n: can.CanOperationError(
+            "Failed to transmit: Network is down", errno.ENETDOWN) if down else None)
         opened.append(bus)
         return bus
 
-    svc = Service(lambda: build_runtime(cfg), bus_factory=factory, retry_s=0.05)
-    with running(svc):
-        assert wait_for(lambda: len(opened) == 4 and len(opened[-1].sent) > 10)
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=factory, retry_s=0.05)
+    run_for(svc, clock, 0.5)
+    assert len(opened) == 4 and len(opened[-1].sent) > 10
     assert svc.stats.bus_losses == 3 and svc.bus_problem is None
     warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
     assert len(warnings) == 1 and "lost" in warnings[0], warnings
@@ -450,7 +442,10 @@ def test_interface_down_logs_once_and_resumes(channel: str, caplog: pytest.LogCa
 
 def test_reload_keeps_old_on_error_and_counter_continues(channel: str) -> None:
     cfg = virtual_cfg(channel)
+    clock = FakeClock()
+    buses: list[FakeBus] = []
     results: list[Runtime | Exception] = []
+    seen: list[Runtime | None] = []
 
     def build() -> Runtime:
         if len(results) == 1:
@@ -462,22 +457,16 @@ def test_reload_keeps_old_on_error_and_counter_continues(channel: str) -> None:
             raise r
         return r
 
-    svc = Service(build)
-    listener = Listener(channel)
-    try:
-        with running(svc):
-            assert wait_for(lambda: len(listener.frames) > 20)
-            svc.request_reload()
-            assert wait_for(lambda: svc.stats.reload_failures == 1)
-            first = svc.runtime
-            svc.request_reload()
-            assert wait_for(lambda: svc.stats.reloads == 1)
-            assert svc.runtime is not first
-            n = len(listener.frames)
-            assert wait_for(lambda: len(listener.frames) > n + 20)
-    finally:
-        listener.close()
-    assert listener.checker.lost_frames == 0 and listener.checker.repeated == 0
+    svc = make_service(clock, build, bus_factory=one_bus(clock, buses))
+    for t in (0.5, 1.0):
+        clock.at(T0 + t, svc.request_reload)
+        clock.at(T0 + t + 0.25, lambda: seen.append(svc.runtime))
+    run_for(svc, clock, 1.5)
+    assert svc.stats.reload_failures == 1 and svc.stats.reloads == 1
+    assert seen == [results[0], results[2]] and results[0] is not results[2]
+    frames = checked(buses[0].sent, checker := FrameChecker())
+    assert sum(1 for t, _d, _f in frames if t > T0 + 1.0) > 40  # publishing on after the reload
+    assert checker.lost_frames == 0 and checker.repeated == 0  # the counter continues
 
 
 def test_reload_bad_bus_type_keeps_running_and_channel_switch_moves(channel: str) -> None:
@@ -485,26 +474,26 @@ def test_reload_bad_bus_type_keeps_running_and_channel_switch_moves(channel: str
     cfgs = [virtual_cfg(channel), load_config(overrides={"bus": {"interface": "bogus", "channel": channel}}),
             virtual_cfg(other)]
     builds = [0]
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    fake = one_bus(clock, buses)
 
     def build() -> Runtime:
         builds[0] += 1
         return build_runtime(cfgs[min(builds[0], 3) - 1])
 
-    svc = Service(build)
-    first, second = Listener(channel), Listener(other)
-    try:
-        with running(svc):
-            assert wait_for(lambda: len(first.frames) > 10)
-            svc.request_reload()  # interface type "bogus": refused, the old bus stays
-            assert wait_for(lambda: svc.stats.reload_failures == 1)
-            n = len(first.frames)
-            assert wait_for(lambda: len(first.frames) > n + 10)
-            svc.request_reload()  # another channel: the service moves there
-            assert wait_for(lambda: len(second.frames) > 10)
-    finally:
-        first.close()
-        second.close()
-    assert svc.stats.reloads == 1 and svc.stats.bus_opens == 2
+    def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
+        return fake(opts, filters) if opts.interface == "virtual" else open_bus(opts, filters)
+
+    svc = make_service(clock, build, bus_factory=factory)
+    clock.at(T0 + 0.5, svc.request_reload)  # interface type "bogus": refused, the old bus stays
+    clock.at(T0 + 1.0, svc.request_reload)  # another channel: the service moves there
+    run_for(svc, clock, 1.5)
+    assert [b.channel for b in buses] == [channel, other]
+    assert svc.stats.reload_failures == 1 and svc.stats.reloads == 1 and svc.stats.bus_opens == 2
+    first, second = checked(buses[0].sent), checked(buses[1].sent)
+    assert sum(1 for t, _d, _f in first if T0 + 0.5 < t < T0 + 1.0) > 40  # the refused reload: on as before
+    assert buses[0].closed and first[-1][0] <= T0 + 1.0 and len(second) > 40
 
 
 def test_bug_in_the_loop_ends_non_zero(channel: str, caplog: pytest.LogCaptureFixture) -> None:
@@ -526,27 +515,35 @@ def test_sd_notify_messages_arrive(channel: str, tmp_path: Path) -> None:
     path = tmp_path / "notify"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(path))
-    sock.settimeout(5.0)
     cfg = virtual_cfg(channel)
-    svc = Service(lambda: build_runtime(cfg),
-                  notifier=SdNotifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "200000"}))
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=one_bus(clock, buses, lambda: feed),
+                       notifier=SdNotifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "200000"}))
+    feed[:] = traffic(svc.clock.offset_s, 2.0)
+    clock.at(T0 + 1.5, svc.request_reload)
     got: list[str] = []
-    try:
-        with running(svc), Feeder(channel):
-            end = time.monotonic() + 5.0
-            while time.monotonic() < end and not (sum(g == "WATCHDOG=1" for g in got) >= 3
-                                                  and any(g.startswith("STATUS=") for g in got[1:])):
+    sock.setblocking(False)
+
+    def read() -> None:  # often: the kernel queues only a few datagrams, then the sender blocks
+        with contextlib.suppress(BlockingIOError):
+            while True:
                 got.append(sock.recv(4096).decode())
-        while True:
-            got.append(sock.recv(4096).decode())
-            if got[-1].startswith("STOPPING=1"):
-                break
+        clock.at(clock.t + 0.05, read)
+
+    try:
+        read()
+        run_for(svc, clock, 2.0)
+        read()
     finally:
         sock.close()
     assert got[0].startswith("READY=1")
-    assert sum(g == "WATCHDOG=1" for g in got) >= 3
+    assert 20 <= sum(g == "WATCHDOG=1" for g in got) <= 22  # every 0.1 s (half of WATCHDOG_USEC), reload
     status = [g for g in got if g.startswith("STATUS=")]
-    assert any("accel" in s and "/s" in s and "tx-dropped" in s for s in status)
+    assert any(re.search(r"; accel 10[01]/s speed 5[01]/s out 10[01]/s; .*tx-dropped 0", s) for s in status)
+    reloading = [g for g in got if g.startswith("RELOADING=1\nMONOTONIC_USEC=")]
+    assert len(reloading) == 1 and got[got.index(reloading[0]) + 2].startswith("READY=1")
     assert got[-1].startswith("STOPPING=1")
 
 
