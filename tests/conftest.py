@@ -1,7 +1,9 @@
-"""Shared fixtures: the real-data folder, a config-file writer and small hand-written DBC files."""
+"""Shared fixtures: the real-data folder, a config-file writer, small hand-written DBC files and the simulated
+drives' results cached per session."""
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import textwrap
@@ -9,6 +11,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+
+from slope_daemon.ablation import run_variant
+from slope_daemon.calibrate import sim_calibrator
+from slope_daemon.config import CalibrationConfig
+from slope_daemon.metrics import Metrics
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DATA_DIR = REPO_ROOT.parent / "shared" / "data"
@@ -147,3 +154,36 @@ def _text_signals(path: Path, message: str) -> dict[str, tuple[int, int, bool, b
 def text_signals() -> Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]:
     """``text_signals(dbc_path, message)``: the message's SG_ lines parsed by regex, without cantools."""
     return _text_signals
+
+
+# -- simulated drives, once per session ---------------------------------------------------------------
+# The fixed-seed drives are deterministic, so one result serves every test that asks for it. What costs is
+# the calibration fit and the replay through the pipeline (the simulation itself takes tens of ms).
+
+SimCalibration = Callable[[int], CalibrationConfig]
+VariantMetrics = Callable[..., Metrics]
+
+
+@functools.cache
+def _sim_calibration(seed: int) -> CalibrationConfig:
+    return sim_calibrator(seed)
+
+
+@functools.cache
+def _variant_metrics(scenario: str, seed: int, switches: tuple[tuple[str, bool], ...] = (),
+                     calibration: CalibrationConfig | None = None) -> Metrics:
+    return run_variant(scenario, seed, dict(switches), calibration)
+
+
+@pytest.fixture(scope="session")
+def sim_calibration() -> SimCalibration:
+    """:func:`slope_daemon.calibrate.sim_calibrator`, once per seed and process (a calibrator for
+    ``run_suite``: its worker processes keep their own cache)."""
+    return _sim_calibration
+
+
+@pytest.fixture(scope="session")
+def variant_metrics() -> VariantMetrics:
+    """``variant_metrics(scenario, seed, switches=(("name", False), ...), calibration=None)``:
+    :func:`slope_daemon.ablation.run_variant` once per distinct call."""
+    return _variant_metrics

@@ -7,14 +7,15 @@ measurably worse on a drive where the feature matters (seed 1, the car's own fla
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from slope_daemon.ablation import BASELINE, VARIANTS, Variant, run_ablation, run_variant, variant_calibration
-from slope_daemon.calibrate import sim_calibrator
+from slope_daemon.ablation import BASELINE, VARIANTS, Variant, run_ablation, variant_calibration
 from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
 from slope_daemon.errors import ConfigError
+from slope_daemon.metrics import Metrics
 from slope_daemon.pipeline import build_pipeline
 from slope_daemon.replay import estimates
 from slope_daemon.sim import messages, simulate
@@ -22,11 +23,13 @@ from slope_daemon.sim import messages, simulate
 SWITCHES = ("pitch_compensation", "dropout_handling", "bump_rejection", "standstill_mode",
             "grade_change_detector", "slope_rate_state", "vibration_noise")
 SEED = 1
+SimCalibration = Callable[[int], CalibrationConfig]  # the fixtures of conftest.py
+VariantMetrics = Callable[..., Metrics]
 
 
 @pytest.fixture(scope="module")
-def cal() -> CalibrationConfig:
-    return sim_calibrator(SEED)
+def cal(sim_calibration: SimCalibration) -> CalibrationConfig:
+    return sim_calibration(SEED)
 
 
 def test_switches_default_on() -> None:
@@ -72,19 +75,21 @@ CASES = [
 
 
 @pytest.mark.parametrize(("switch", "scenario", "metric", "on_max", "off_min"), CASES)
-def test_switching_a_feature_off_makes_its_target_worse(cal: CalibrationConfig, switch: str, scenario: str,
-                                                        metric: str, on_max: float, off_min: float) -> None:
-    on = getattr(run_variant(scenario, SEED, {}, cal), metric)
-    off = getattr(run_variant(scenario, SEED, {switch: False}, cal), metric)
+def test_switching_a_feature_off_makes_its_target_worse(cal: CalibrationConfig,
+                                                        variant_metrics: VariantMetrics, switch: str,
+                                                        scenario: str, metric: str, on_max: float,
+                                                        off_min: float) -> None:
+    on = getattr(variant_metrics(scenario, SEED, (), cal), metric)  # shared by the switches of a scenario
+    off = getattr(variant_metrics(scenario, SEED, ((switch, False),), cal), metric)
     assert on <= on_max
     assert off >= off_min
 
 
-def test_the_offset_matters_at_standstill(cal: CalibrationConfig) -> None:
+def test_the_offset_matters_at_standstill(cal: CalibrationConfig, variant_metrics: VariantMetrics) -> None:
     no_offset = variant_calibration(Variant("x", calibration="no offset"), cal)
     assert no_offset is not None and no_offset.accel_offset_mps2 == 0.0
     assert no_offset.pitch_gain_rad_per_mps2 == cal.pitch_gain_rad_per_mps2
-    assert run_variant("standstill-slope", SEED, {}, no_offset).standstill_err_deg >= 0.3  # ~0.57 deg
+    assert variant_metrics("standstill-slope", SEED, (), no_offset).standstill_err_deg >= 0.3  # ~0.57 deg
     assert variant_calibration(Variant("x", calibration="none"), cal) is None
 
 

@@ -9,21 +9,24 @@ same car's ``flat-calibration`` drive.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pytest
 
 from slope_daemon.accuracy import SUITE, Case, run_suite
-from slope_daemon.calibrate import sim_calibrator
+from slope_daemon.config import CalibrationConfig
 from slope_daemon.metrics import Metrics
 
+SimCalibration = Callable[[int], CalibrationConfig]  # the fixture of conftest.py
 SEEDS = (1, 2)
 SCENARIOS = tuple(s for s in SUITE if s != "tsdc-trip")  # tsdc-trip needs ../shared/data; see below
 
 
 @pytest.fixture(scope="module")
-def results() -> dict[tuple[str, str, int], Metrics]:
+def results(sim_calibration: SimCalibration) -> dict[tuple[str, str, int], Metrics]:
     cases = [Case(s, seed, p, cal) for s in SCENARIOS for seed in SEEDS
              for p, cal in (("paper", False), ("default", False), ("default", True))]
-    out = run_suite(cases, sim_calibrator, jobs=2)
+    out = run_suite(cases, sim_calibration, jobs=2)
     return {(c.scenario, c.profile + ("+cal" if c.calibrated else ""), c.seed): m
             for c, m in zip(cases, out, strict=True)}
 
@@ -71,9 +74,9 @@ def test_sigma_is_honest(results, scenario: str) -> None:  # type: ignore[no-unt
         assert results[(scenario, "default+cal", seed)].sigma2_fraction >= 0.90
 
 
-def test_real_grade_trip(data_dir) -> None:  # type: ignore[no-untyped-def]
+def test_real_grade_trip(data_dir, sim_calibration: SimCalibration) -> None:  # type: ignore[no-untyped-def]
     """The TSDC trip: a real GPS-logged speed profile with its measured grade (needs ../shared/data)."""
     cases = [Case("tsdc-trip", 1, "paper"), Case("tsdc-trip", 1, "default", True)]
-    paper, default = run_suite(cases, sim_calibrator, jobs=2)
+    paper, default = run_suite(cases, sim_calibration, jobs=2)
     assert default.rmse_deg < paper.rmse_deg / 2
     assert default.sigma2_fraction >= 0.90
