@@ -1,7 +1,7 @@
 """Signal helpers of the calibration fit (also used by ``smooth`` and ``tune`` through
 :mod:`slope_daemon.calibrate`): Gaussian kernels, resampling with hole detection, mask erosion, a weighted
-moving mean, the unit-gain pitch mode and a segment-restarted first-order high-pass. Arrays are float64 on
-a uniform grid of step ``dt_s`` (s)."""
+moving mean, the unit-gain pitch mode (the estimator's discretisation) and a segment-restarted first-order
+high-pass. Arrays are float64 on a uniform grid of step ``dt_s`` (s)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .prefilter import pitch_step
 
 FloatArray = NDArray[np.float64]
 
@@ -51,20 +53,18 @@ def moving_mean(x: FloatArray, w: NDArray[np.bool_], n: int) -> tuple[FloatArray
 
 
 def pitch_mode(u: FloatArray, freq_hz: float, damping: float, dt_s: float) -> FloatArray:
-    """The unit-gain 2nd-order mode ``p'' + 2 zeta w p' + w^2 p = w^2 u`` (exact for ``u`` held over each
-    step, from rest at ``u[0]``), by eigen-decomposition of the 2x2 system (``damping != 1``)."""
+    """The unit-gain 2nd-order mode ``p'' + 2 zeta w p' + w^2 p = w^2 u`` on the grid, from rest at ``u[0]``:
+    ``out[k]`` is the mode before the step driven by ``u[k]``. Each step is :func:`.prefilter.pitch_step`,
+    the discretisation the estimator's :class:`.prefilter.PitchModel` uses, so the calibration fits the
+    mode the estimator then runs."""
     w = 2.0 * math.pi * freq_hz
-    A = np.array([[0.0, 1.0], [-w * w, -2.0 * damping * w]])  # x' = A x + B u, x = [p, p']
-    lam, V = np.linalg.eig(A)
-    Ad = np.real(V @ np.diag(np.exp(lam * dt_s)) @ np.linalg.inv(V))  # Ad = expm(A dt)
-    Bd = np.linalg.solve(A, (Ad - np.eye(2)) @ np.array([0.0, w * w]))  # Bd = A^-1 (Ad - I) B
-    a00, a01, a10, a11 = (float(v) for v in Ad.ravel())
-    b0, b1 = float(Bd[0]), float(Bd[1])
+    w2 = w * w
+    c = 2.0 * damping * w
     out = np.empty(len(u))
-    x0, x1 = (float(u[0]) if len(u) else 0.0), 0.0
+    theta, rate = (float(u[0]) if len(u) else 0.0), 0.0
     for k, uk in enumerate(u.tolist()):
-        out[k] = x0
-        x0, x1 = a00 * x0 + a01 * x1 + b0 * uk, a10 * x0 + a11 * x1 + b1 * uk
+        out[k] = theta
+        theta, rate = pitch_step(theta, rate, uk, dt_s, w2, c)
     return out
 
 

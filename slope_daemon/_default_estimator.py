@@ -5,7 +5,9 @@ the 4-state :class:`.kalman.KalmanFilter` (predict to the sample's time, gated u
 :class:`.adaptive.VibrationNoise` and grade changes from :class:`.adaptive.ManeuverDetector` ->
 :class:`.records.Estimate` (sigma with the calibration's offset uncertainty, status and reason).
 
-``default`` (:class:`DefaultEstimator`): a 4-state filter ``x = [v, a, s, c]`` (speed m/s, vehicle
+``default`` (:class:`DefaultEstimator`): the model of :class:`._default_model.DefaultModel` (``F``, ``Q``,
+``H`` and its constants, shared with the RTS smoother :mod:`.smooth`), a 4-state filter
+``x = [v, a, s, c]`` (speed m/s, vehicle
 acceleration dv/dt m/s^2, ``s = sin(slope)``, its rate ``c = ds/dt`` 1/s) on the samples' own timestamps.
 Every sample predicts the state to its own time (``dt`` from the timestamps, clamped) and updates with what
 arrived:
@@ -34,73 +36,88 @@ arrived:
 * every feature above can be switched off (``FilterConfig.pitch_compensation`` ... ``vibration_noise``, for
   the ablation benchmark :mod:`.ablation`): the switch is applied once in ``__init__`` by choosing
   constants (an infinite gate or threshold, a zero gain or variance), so the per-sample code is the same;
-* time going back more than ``BACK_RESET_S`` or jumping forward more than ``GAP_S`` resets the filter
+* windows are in seconds (``quiet_window_s``, ``vib_tau_s``, ``reject_reopen_s``, ...) and become sample
+  counts with the accelerometer's *measured* frame period (:class:`.prefilter.SamplePeriod`, flagged frames
+  included; the nominal 10 ms until measured, re-counted when the period moves more than 5 %), so a 10 Hz
+  input keeps the time constants;
+* the convergence latch (INIT "converging" until the sigma is below ``sigma_valid_rad``) is set by the
+  accelerometer updates, after which the pipeline publishes; :meth:`DefaultEstimator.estimate` is a pure read;
+* time going back more than ``BACK_RESET_S`` or jumping forward more than the model's ``gap_s`` resets the
+  filter
   (INIT until it has re-converged); smaller reorderings (jitter between the two messages) count as dt = 0.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._estimator_base import ACCEL_LIMIT_MPS2, SIGMA_LIMIT_RAD, SPEED_LIMIT_MPS, Estimator, finite_or
+from ._default_model import DIM_X, A, C, DefaultModel, S, V
+from ._estimator_base import (
+    ACCEL_LIMIT_MPS2,
+    SIGMA_LIMIT_RAD,
+    SLOPE_LIMIT_SIN,
+    SPEED_LIMIT_MPS,
+    Estimator,
+    finite_or,
+)
 from .adaptive import ManeuverDetector, VibrationNoise
 from .kalman import G_MPS2, KalmanFilter
-from .prefilter import PitchModel, RollingVariance
+from .prefilter import PitchModel, RollingVariance, SamplePeriod
 from .records import Estimate, Kind, Status
 
 if TYPE_CHECKING:
     from .config import CalibrationConfig, FilterConfig
 
 BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
-GAP_S = 1.0  # a gap longer than this re-initialises speed and acceleration
-V_ZERO_MPS = 0.05  # a speed reading below this is "0": below the wheel-speed sensors' threshold
-A_STILL_MPS2 = 0.05  # ... and the estimated acceleration below this (a car pulling away is not standing)
-STANDSTILL_S = 0.3  # speed must read 0 this long before a quiet accelerometer means standstill
+A_STILL_MPS2 = 0.05  # standstill needs the estimated acceleration below this (a car pulling away: not)
 SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing"
 ACCEL_STALE_S = 0.05
+NOMINAL_PERIOD_S = 0.01  # the accelerometer's sample period until it is measured, s
+PERIOD_BAND = 0.05  # the windows' sample counts are re-counted when the period moves more than this (5 %)
+PERIOD_MIN_INTERVALS = 20  # the accelerometer period is measured from this many intervals on ...
+PERIOD_MEMORY = 500  # ... averaged over about this many (100 Hz: 5 s; the timestamps' jitter averages out)
+CONVERGE_MIN_S = 0.5  # INIT for at least this long after start-up or a reset, s
+RATE_MAX_DT_S = 0.1  # the slope-rate average takes accelerometer intervals shorter than this, s
+LOST_SIN = 0.9  # |sin(slope)| beyond this, |v| beyond LOST_SPEED_MPS or a NaN P_ss: numerically lost
+LOST_SPEED_MPS = 1e3
+INIT_SIN_LIMIT = 0.5  # the first accelerometer sample's slope sine is clamped to this
+INIT_SLOPE_VAR = 1e-6  # ... and its variance is the acceleration's share plus this (sine^2)
+Z_V, Z_A = 0, 1  # the filter's measurement slots (its y[j], S[j]): speed, accelerometer
+
+
+def _samples(window_s: float, period_s: float) -> int:
+    """A window in seconds as a count of samples of the period ``period_s`` (at least 1)."""
+    n = int(window_s / period_s + 0.5)
+    return n if n > 1 else 1
 
 
 class DefaultEstimator(Estimator):
-    """Our estimator; see the module docstring. Tuning constants are class attributes (SI units)."""
+    """Our estimator; see the module docstring. The model's constants are in :attr:`model`
+    (:class:`._default_model.DefaultModel`), the estimator's own tuning constants are class attributes."""
 
     profile = "default"
-    q_jerk = 4.0  # white jerk spectral density, (m/s^3)^2 * s = m^2/s^5
-    q_slope_per_m = 1e-7  # slope (sine) random-walk density per metre travelled, 1/m
-    q_curv = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3
-    init_rate_var = 1e-6  # initial slope-rate variance, 1/s^2
-    q_slope_floor = 1e-9  # ... and per second at standstill, 1/s
-    r_speed = 0.012**2  # speed noise variance (sensor noise 0.01 m/s + 0.01 km/h quantisation), m^2/s^2
     r_accel0 = 0.03**2  # initial white-equivalent accelerometer noise variance, m^2/s^4 (then measured)
-    r_zupt_v = 0.01**2  # standstill pseudo-measurements: speed 0, m^2/s^2 ...
-    r_zupt_a = 0.01**2  # ... and acceleration 0, m^2/s^4
-    vib_beta = 0.01  # vibration-level average weight per accelerometer sample (~1 s)
+    vib_tau_s = 1.0  # time constant of the vibration-level average (VibrationNoise's beta = period / this), s
     vib_scale = 3.0  # R = this * measured variance + floor: vibration is coloured (see VibrationNoise)
-    r_accel_floor = 0.01**2  # sensor noise and quantisation, m^2/s^4
     init_accel_var = 1.0  # vehicle acceleration variance at start-up (and after a gap), m^2/s^4
-    gate = 16.0  # chi-square gate, 1 dof (4 sigma)
+    gate_speed = 64.0  # chi-square gate of a speed sample, 1 dof (8 sigma)
     bump_hold_s = 1.5  # after a rejected accelerometer sample the pitch mode rings this long, s ...
     bump_r_scale = 1e4  # ... and the accelerometer noise variance is multiplied by this meanwhile
-    max_rejects = 30  # consecutive rejected accelerometer samples before the gate re-opens
-    quiet_var = 0.05**2  # accelerometer variance over the quiet window that allows standstill, m^2/s^4
-    dropout_mps = 2.0 / 3.6  # wheel-speed sensors read 0 below this, m/s
-    cusum_drift = 0.5  # manoeuvre detector on the normalised speed innovations: drift ...
-    cusum_drift_per_mps = 0.015  # ... growing above 10 m/s (vertical curves get longer with design speed)
-    cusum_threshold = 6.0  # ... and threshold
-    step_var = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
-    step_rate_var = 1e-4  # ... and slope-rate variance, 1/s^2
-    step_speed_gain = 0.6  # ... and the speed variance added, times the squared speed innovation
+    reject_reopen_s = 0.3  # rejected accelerometer samples in a row for longer than this re-open the gate, s
+    reject_degraded_s = 0.03  # ... and for this long make the status DEGRADED "accel rejected", s
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
-    rate_tau_s = 0.2  # time constant of the slope-rate average (0.05 per sample at 10 ms)
-    sigma_floor_rad = math.radians(0.05)  # model error not in P, added in quadrature (with the offset's)
+    rate_tau_s = 0.2  # time constant of the slope-rate average, s
     sigma_valid_rad = math.radians(1.0)  # INIT until the slope sigma is below this
 
-    def __init__(self, cfg: FilterConfig, cal: CalibrationConfig) -> None:
+    def __init__(self, cfg: FilterConfig, cal: CalibrationConfig, model: DefaultModel | None = None) -> None:
+        model = DefaultModel() if model is None else model
         self.offset = float(cal.accel_offset_mps2)
         offset_sigma = float(cal.accel_offset_sigma_mps2) / G_MPS2  # as a slope sine
-        self.sigma_sys2 = self.sigma_floor_rad**2 + offset_sigma * offset_sigma
+        self.sigma_sys2 = model.sigma_floor_rad**2 + offset_sigma * offset_sigma
         self.accel_sign = float(cal.accel_sign)
         self.speed_scale = float(cal.speed_scale)
         if cfg.pitch_compensation:
@@ -109,36 +126,49 @@ class DefaultEstimator(Estimator):
             self.pitch = PitchModel(0.0, 0.0, 0.0)
         self.dropout_handling = bool(cfg.dropout_handling)
         # switches as constants: the hot path below is the same whichever are on
-        self.gate_a = self.gate if cfg.bump_rejection else math.inf  # accel gate: inf = never reject
-        if not cfg.standstill_mode:
-            self.quiet_var = -math.inf  # no variance is below this: never standstill
+        self.gate_a = model.gate if cfg.bump_rejection else math.inf  # accel gate: inf = never reject
+        # -inf: no variance is below it, never standstill
+        self.quiet_var = model.quiet_std_mps2**2 if cfg.standstill_mode else -math.inf
         if not cfg.slope_rate_state:  # the rate state stays at c = 0 with zero variance for ever
-            self.q_curv = self.init_rate_var = self.step_rate_var = 0.0
-        vib_beta = self.vib_beta if cfg.vibration_noise else 0.0  # beta = 0: R stays at the initial value
-        delay = float(cfg.speed_delay_s)
-        self.kf = KalmanFilter(4, 2)
-        self.h_v = np.array([1.0, -delay, 0.0, 0.0])  # z_v = v(t - delay) ~ v - delay * a
-        self.h_a = np.array([0.0, 1.0, G_MPS2, 0.0])  # z_a = a + g * s
-        self.noise_a = VibrationNoise(self.r_accel0, vib_beta, self.vib_scale, self.r_accel_floor)
-        self.quiet = RollingVariance(50)
-        threshold = self.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
-        self.cusum = ManeuverDetector(self.cusum_drift, threshold)
+            model = dataclasses.replace(model, q_curv=0.0, init_rate_var=0.0, step_rate_var=0.0)
+        self.model = model
+        self.vib_on = bool(cfg.vibration_noise)  # off: beta = 0, R stays at the initial value
+        self.kf = KalmanFilter(DIM_X, 2)
+        self.h_v = model.h_v(float(cfg.speed_delay_s))
+        self.h_a = model.h_a()
+        self.noise_a = VibrationNoise(self.r_accel0, 0.0, self.vib_scale, model.r_accel_floor)
+        self.quiet = RollingVariance(1)
+        threshold = model.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
+        self.cusum = ManeuverDetector(model.cusum_drift, threshold)
+        self.period = SamplePeriod(NOMINAL_PERIOD_S, model.gap_s, PERIOD_MIN_INTERVALS, PERIOD_MEMORY)
         self.reset()
+
+    def _set_period(self, period_s: float) -> None:
+        """Turn the windows in seconds into sample counts for the accelerometer period ``period_s``."""
+        self._p_lo = period_s * (1.0 - PERIOD_BAND)
+        self._p_hi = period_s * (1.0 + PERIOD_BAND)
+        self.quiet.resize(_samples(self.model.quiet_window_s, period_s))
+        self.noise_a.beta = 1.0 / _samples(self.vib_tau_s, period_s) if self.vib_on else 0.0
+        self.max_rejects = _samples(self.reject_reopen_s, period_s)
+        self.rejects_degraded = _samples(self.reject_degraded_s, period_s)
 
     def reset(self) -> None:
         kf = self.kf
         kf.x[:] = 0.0
-        kf.P[:] = np.diag([1.0, 2.0**2, 0.2**2, self.init_rate_var])
+        kf.P[:] = self.model.p0()
         kf.Q[:] = 0.0
-        kf.F[:] = np.eye(4)
+        kf.F[:] = np.eye(DIM_X)
         self.pitch.reset()
         self.noise_a.reset()
         self.quiet.reset()
         self.cusum.reset()
+        self.period.reset()
+        self._set_period(self.period.period_s)
         self.t = math.nan  # time of the state, s
         self.t_start = math.nan
         self.t_speed = -math.inf  # last good speed / accelerometer sample
         self.t_accel = -math.inf
+        self.t_frame_a = -math.inf  # last accelerometer frame, good or not (the period's clock)
         self.t_zero = math.nan  # since when the speed reads 0 (NaN: it does not)
         self.missing = {Kind.SPEED: -math.inf, Kind.ACCEL: -math.inf}
         self.v_in = math.nan
@@ -149,7 +179,7 @@ class DefaultEstimator(Estimator):
         self.s_prev = 0.0
         self.s_rate = 0.0  # recent slope rate of the estimate, 1/s
         self.t_bump = -math.inf  # last rejected accelerometer sample (a bump kick)
-        self.valid_once = False
+        self.valid_once = False  # the convergence latch (set by the accelerometer updates)
         self.standstill = False
 
     # -- time -------------------------------------------------------------------------------------------
@@ -165,34 +195,27 @@ class DefaultEstimator(Estimator):
                 return False
             return True  # out of order by jitter: treat as simultaneous
         kf = self.kf
-        if dt > GAP_S:  # a gap: speed, acceleration and the road under the car are unknown again
+        if dt > self.model.gap_s:  # a gap: speed, acceleration and the road under the car are unknown again
             self.reset()
             self.t = self.t_start = t
             return True
-        v = kf.x.item(0)
-        av = v if v > 0.0 else -v
-        q_s = self.q_slope_per_m * av + self.q_slope_floor
-        qj = self.q_jerk
-        dt2 = dt * dt
-        F = kf.F
-        Q = kf.Q
-        F[0, 1] = dt  # v(k) = v(k-1) + a(k-1) dt
-        Q[0, 0] = qj * dt2 * dt / 3.0  # Q = qj [[dt^3/3, dt^2/2], [dt^2/2, dt]] (white jerk) ...
-        Q[0, 1] = Q[1, 0] = qj * dt2 / 2.0
-        Q[1, 1] = qj * dt
-        F[2, 3] = dt  # s(k) = s(k-1) + c(k-1) dt
-        qc = self.q_curv * av * av * av  # slope-rate noise: white slope curvature per metre, ~ |v|^3 in time
-        Q[2, 2] = q_s * dt + qc * dt2 * dt / 3.0  # ... + slope random walk q_s dt + integrated rate noise
-        Q[2, 3] = Q[3, 2] = qc * dt2 / 2.0
-        Q[3, 3] = qc * dt
+        self.model.fill(kf.F, kf.Q, dt, kf.x.item(V))
         kf.predict()  # x = F x, P = F P F^T + Q
-        self.pitch.step(dt, kf.x.item(1))
+        self.pitch.step(dt, kf.x.item(A))
         self.t = t
         return True
-
     # -- inputs -----------------------------------------------------------------------------------------
     def on_missing(self, t_s: float, kind: Kind) -> None:
         self.missing[kind] = t_s
+        if kind is Kind.ACCEL:
+            self._accel_frame(t_s)
+
+    def _accel_frame(self, t_s: float) -> None:
+        """An accelerometer frame (good or not) at ``t_s``: measure the period, re-count the windows."""
+        p = self.period.push(t_s - self.t_frame_a)
+        self.t_frame_a = t_s
+        if not self._p_lo <= p <= self._p_hi:
+            self._set_period(p)
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
         if not (math.isfinite(speed_mps) and abs(speed_mps) <= SPEED_LIMIT_MPS and math.isfinite(t_s)):
@@ -204,18 +227,20 @@ class DefaultEstimator(Estimator):
             return
         self.t_speed = t_s
         kf = self.kf
-        if v < V_ZERO_MPS:  # reads 0: the speed is somewhere in [0, dropout]
+        model = self.model
+        if v < model.v_zero_mps:  # reads 0: the speed is somewhere in [0, dropout]
             if self.t_zero != self.t_zero:
                 self.t_zero = t_s
             if self.dropout_handling:
-                xv = kf.x.item(0)
-                if not self.have_speed:
-                    kf.x[0] = 0.5 * self.dropout_mps
-                    kf.P[0, 0] = self.dropout_mps**2 / 12.0
-                elif xv > self.dropout_mps:
-                    kf.update_state(0, self.dropout_mps, self.r_speed)
+                xv = kf.x.item(V)
+                dropout = model.dropout_mps
+                if not self.have_speed:  # uniform in [0, dropout]: its mean and variance
+                    kf.x[V] = 0.5 * dropout
+                    kf.P[V, V] = dropout**2 / 12.0
+                elif xv > dropout:
+                    kf.update_state(V, dropout, model.r_speed)
                 elif xv < 0.0:
-                    kf.update_state(0, 0.0, self.r_speed)
+                    kf.update_state(V, 0.0, model.r_speed)
                 self.have_speed = True
                 return
             # dropout handling off: the 0 is a speed measurement like any other (below)
@@ -223,22 +248,31 @@ class DefaultEstimator(Estimator):
             self.quiet.reset()
             self.t_zero = math.nan
         if not self.have_speed:
-            kf.x[0] = v
-            kf.P[0, 0] = self.r_speed
-        elif kf.update_row(self.h_v, v, self.r_speed, 0, self.gate * 4.0):
-            self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * max(v - 10.0, 0.0)
-            if self.cusum.push(kf.y.item(0) / math.sqrt(kf.S.item(0))):
+            kf.x[V] = v
+            kf.P[V, V] = model.r_speed
+        elif kf.update_row(self.h_v, v, model.r_speed, Z_V, self.gate_speed):
+            self.cusum.drift = model.drift_at(v)
+            if self.cusum.push(kf.y.item(Z_V) / math.sqrt(kf.S.item(Z_V))):
                 # innovations biased: the grade changed. Let the slope and its rate move, and the speed
                 # error that piled up go into the speed (not into an overshoot of the slope)
-                kf.P[2, 2] += self.step_var
-                kf.P[3, 3] += self.step_rate_var
-                kf.P[0, 0] += self.step_speed_gain * kf.y.item(0) ** 2
+                kf.P[S, S] += model.step_var
+                kf.P[C, C] += model.step_rate_var
+                kf.P[V, V] += model.step_speed_gain * kf.y.item(Z_V) ** 2
         else:
-            kf.P[0, 0] += kf.y.item(0) ** 2  # a jump the model did not expect: trust the sensor
-            kf.update_row(self.h_v, v, self.r_speed, 0)
+            kf.P[V, V] += kf.y.item(Z_V) ** 2  # a jump the model did not expect: trust the sensor
+            kf.update_row(self.h_v, v, model.r_speed, Z_V)
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
+        self._accel_frame(t_s)
+        if not self._on_accel(t_s, accel_mps2):
+            return False
+        if not self.valid_once and self._converged(
+                self._sigma(finite_or(self.kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)), t_s):
+            self.valid_once = True  # the latch: VALID from now on (until a reset)
+        return True
+
+    def _on_accel(self, t_s: float, accel_mps2: float) -> bool:
         if not (math.isfinite(accel_mps2) and abs(accel_mps2) <= ACCEL_LIMIT_MPS2 and math.isfinite(t_s)):
             self.missing[Kind.ACCEL] = t_s
             return False
@@ -248,32 +282,34 @@ class DefaultEstimator(Estimator):
         dt_a = t_s - self.t_accel
         self.t_accel = t_s
         kf = self.kf
+        model = self.model
         x = kf.x
-        s = x.item(2)
+        s = x.item(S)
         c2 = 1.0 - s * s  # cos^2(slope); remove offset and pitch: f = a + g sin(i + theta) + offset
         g_cos = G_MPS2 * math.sqrt(c2) if c2 > 0.0 else 0.0
         z = self.accel_sign * accel_mps2 - self.offset - g_cos * self.pitch.theta
         zero = self.t_zero
         if zero == zero:  # speed reads 0: standing or creeping? (the quiet window runs only meanwhile)
             var = self.quiet.push(z)
-            self.standstill = (t_s - zero >= STANDSTILL_S and var < self.quiet_var
-                               and abs(x.item(1)) < A_STILL_MPS2)
+            self.standstill = (t_s - zero >= model.standstill_s and var < self.quiet_var
+                               and abs(x.item(A)) < A_STILL_MPS2)
         else:
             self.standstill = False
         if not self.have_accel:  # first sample: a + g*s = z is known, the split is not
             self._init_accel(z)
             return True
         if self.standstill:
-            kf.update_state(0, 0.0, self.r_zupt_v)  # standing: v = 0 ...
-            kf.update_state(1, 0.0, self.r_zupt_a)  # ... and a = 0
+            kf.update_state(V, 0.0, model.r_zupt_v)  # standing: v = 0 ...
+            kf.update_state(A, 0.0, model.r_zupt_a)  # ... and a = 0
         hold = t_s - self.t_bump < self.bump_hold_s
         r = self.noise_a.push(z, hold)  # R from the vibration level
         if hold:  # the body still rings after a bump: lean on the speed
             r *= self.bump_r_scale
-        if kf.update_row(self.h_a, z, r, 1, self.gate_a):
+        if kf.update_row(self.h_a, z, r, Z_A, self.gate_a):
             self.rejects = 0
-            s_new = x.item(2)
-            if 0.0 < dt_a < 0.1:  # an average in time, not per sample: frames stamped in pairs (USB adapters)
+            s_new = x.item(S)
+            # an average in time, not per sample: frames stamped in pairs (USB adapters)
+            if 0.0 < dt_a < RATE_MAX_DT_S:
                 # must not turn filter noise over a tiny dt into a large rate
                 w = min(dt_a / self.rate_tau_s, 1.0)
                 self.s_rate += w * ((s_new - self.s_prev) / dt_a - self.s_rate)
@@ -282,44 +318,52 @@ class DefaultEstimator(Estimator):
             self.rejects += 1
             self.t_bump = t_s
             if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
-                kf.P[1, 1] += kf.y.item(1) ** 2
-                kf.update_row(self.h_a, z, r, 1)
+                kf.P[A, A] += kf.y.item(Z_A) ** 2
+                kf.update_row(self.h_a, z, r, Z_A)
                 self.rejects = 0
-        if not (abs(x.item(2)) < 0.9 and abs(x.item(0)) < 1e3 and math.isfinite(kf.P.item(10))):
+        if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS
+                and math.isfinite(kf.P.item(S, S))):
             self.reset()  # numerically lost (cannot happen with plausible inputs): start again
         return True
 
     def _init_accel(self, z: float) -> None:
         kf = self.kf
         sa2 = self.init_accel_var
-        kf.x[1] = 0.0
-        kf.x[2] = finite_or(z / G_MPS2, 0.0, 0.5)
+        kf.x[A] = 0.0
+        kf.x[S] = finite_or(z / G_MPS2, 0.0, INIT_SIN_LIMIT)
         P = kf.P
-        P[0, 1] = P[1, 0] = P[0, 2] = P[2, 0] = P[1, 3] = P[3, 1] = P[2, 3] = P[3, 2] = 0.0
-        kf.x[3] = 0.0
-        P[1, 1] = sa2
-        P[2, 2] = sa2 / G_MPS2**2 + 1e-6
-        P[1, 2] = P[2, 1] = -sa2 / G_MPS2
+        P[V, A] = P[A, V] = P[V, S] = P[S, V] = P[A, C] = P[C, A] = P[S, C] = P[C, S] = 0.0
+        kf.x[C] = 0.0
+        P[A, A] = sa2
+        P[S, S] = sa2 / G_MPS2**2 + INIT_SLOPE_VAR
+        P[A, S] = P[S, A] = -sa2 / G_MPS2
         self.have_accel = True
 
     # -- output -----------------------------------------------------------------------------------------
-    def estimate(self, t_s: float) -> Estimate:
+    def _sigma(self, s: float) -> float:
+        """The reported slope sigma (rad) of the current state; ``s``: its clamped slope sine."""
         kf = self.kf
-        s = finite_or(kf.x.item(2), 0.0, 0.7)
-        slope = math.asin(s)
-        p_ss = kf.P.item(10)
+        p_ss = kf.P.item(S, S)
         var = p_ss / (1.0 - s * s) if p_ss == p_ss and p_ss > 0.0 else SIGMA_LIMIT_RAD**2
         lag = self.lag_s * self.s_rate  # while the grade changes the estimate lags: say so
         var += lag * lag
-        sigma = min(math.sqrt(var + self.sigma_sys2), SIGMA_LIMIT_RAD)
+        return min(math.sqrt(var + self.sigma_sys2), SIGMA_LIMIT_RAD)
+
+    def _converged(self, sigma: float, t_s: float) -> bool:
+        """Data from both inputs, the sigma below ``sigma_valid_rad`` and ``CONVERGE_MIN_S`` since start."""
+        return (self.have_speed and self.t_accel != -math.inf and sigma < self.sigma_valid_rad
+                and t_s - self.t_start >= CONVERGE_MIN_S)
+
+    def estimate(self, t_s: float) -> Estimate:
+        """The estimate at ``t_s`` (a pure read: the state does not change, however often it is asked)."""
+        s = finite_or(self.kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)
+        slope = math.asin(s)
+        sigma = self._sigma(s)
         status, reason = Status.VALID, ""
         if not self.have_speed or self.t_accel == -math.inf:
             status, reason = Status.INIT, "no data"
-        elif not self.valid_once:
-            if sigma < self.sigma_valid_rad and t_s - self.t_start >= 0.5:
-                self.valid_once = True
-            else:
-                status, reason = Status.INIT, "converging"
+        elif not (self.valid_once or self._converged(sigma, t_s)):
+            status, reason = Status.INIT, "converging"
         if status is Status.VALID:
             # a missing sample counts only if it is newer than the last good one and not in the future
             # (after a clock step back, a flag stamped in the old base must not hold DEGRADED for an hour)
@@ -327,6 +371,6 @@ class DefaultEstimator(Estimator):
                 status, reason = Status.DEGRADED, "speed missing"
             elif t_s - self.t_accel > ACCEL_STALE_S or self.t_accel < self.missing[Kind.ACCEL] <= t_s:
                 status, reason = Status.DEGRADED, "accel missing"
-            elif self.rejects >= 3 or t_s - self.t_bump < self.bump_hold_s:
+            elif self.rejects >= self.rejects_degraded or t_s - self.t_bump < self.bump_hold_s:
                 status, reason = Status.DEGRADED, "accel rejected"
         return Estimate(t_s, slope, sigma, status, self.v_in, self.a_in, reason)

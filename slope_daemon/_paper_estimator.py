@@ -42,6 +42,8 @@ if TYPE_CHECKING:
 
 R1 = (0.3129, 0.0831)  # the paper's measured variances of speed (m^2/s^2) and acceleration (m^2/s^4), eq. 7
 R3_GAIN = 1e4  # R3 = 1e4 * R1, the paper's best fixed choice
+V, A_SENX, SLOPE = 0, 1, 2  # the paper's state indices: speed, accelerometer reading, slope (rad)
+DIVERGED_SLOPE_RAD = 10.0  # a state slope beyond this (or a NaN P_ii) is divergence: reset
 
 
 class PaperEstimator(Estimator):
@@ -50,8 +52,8 @@ class PaperEstimator(Estimator):
     def __init__(self, cfg: FilterConfig, adaptive: bool = True) -> None:
         self.profile = "paper" if adaptive else "paper-fixed"
         self.adaptive = adaptive
-        self.T_s = cfg.period_s
-        self.window = cfg.window
+        self.T_s = cfg.period_s  # the paper's fixed step T (eq. 4), s
+        self.window = cfg.window  # the paper's N (eq. 8), samples: its definition counts samples
         self.q_scale = float(cfg.fixed_q_scale)  # paper-fixed Q = q_scale * I
         self.r_scale = float(cfg.fixed_r_scale)  # paper-fixed R = r_scale * R1
         self.kf = KalmanFilter(3, 2)
@@ -69,7 +71,7 @@ class PaperEstimator(Estimator):
         kf.P[:] = np.eye(3)  # P0 = I
         q, r = (1.0, R3_GAIN) if self.adaptive else (self.q_scale, self.r_scale)
         kf.Q[:] = np.eye(3) * q  # Q = Q2 = I (paper-fixed: fixed_q_scale * I)
-        kf.R[:] = np.diag([R1[0] * r, R1[1] * r])  # R3 (paper-fixed: r_scale*R1; adaptive: R(k))
+        kf.R[:] = (R1[0] * r, R1[1] * r)  # R3 (paper-fixed: r_scale*R1; adaptive: R(k))
         self.lp_v.reset()
         self.lp_a.reset()
         self.rule.reset()
@@ -96,22 +98,22 @@ class PaperEstimator(Estimator):
         z[1] = self.lp_a.step(accel_mps2)  # eq. 5
         if self.adaptive:
             r_v, r_a = self.rule.push(self.v_raw, accel_mps2)  # R(k) = diag(D(v), D(a)) * p, eq. 8-9
-            kf.R[0, 0] = r_v
-            kf.R[1, 1] = r_a
+            kf.R[0] = r_v
+            kf.R[1] = r_a
         if self.k == 0:
-            kf.x[0] = z[0]  # x0 = [v0, a0, 0]
-            kf.x[1] = z[1]
+            kf.x[V] = z[0]  # x0 = [v0, a0, 0]
+            kf.x[A_SENX] = z[1]
         else:
             kf.predict()  # x = A x, P = A P A^T + Q
             kf.update(z)  # K = P H^T (H P H^T + R)^-1, x = x + K (z - H x), P = (I - K H) P
         self.k += 1
-        if not (abs(kf.x.item(2)) < 10.0 and math.isfinite(kf.P.item(8))):
+        if not (abs(kf.x.item(SLOPE)) < DIVERGED_SLOPE_RAD and math.isfinite(kf.P.item(SLOPE, SLOPE))):
             self.reset()  # diverged on absurd input: start again rather than publish garbage
         return True
 
     def estimate(self, t_s: float) -> Estimate:
-        slope = finite_or(self.kf.x.item(2), 0.0, SLOPE_LIMIT_RAD)
-        sigma = finite_or(math.sqrt(max(self.kf.P.item(8), 0.0)), SIGMA_LIMIT_RAD, SIGMA_LIMIT_RAD)
+        slope = finite_or(self.kf.x.item(SLOPE), 0.0, SLOPE_LIMIT_RAD)
+        sigma = finite_or(math.sqrt(max(self.kf.P.item(SLOPE, SLOPE), 0.0)), SIGMA_LIMIT_RAD, SIGMA_LIMIT_RAD)
         if self.k < self.window:
             status, reason = Status.INIT, "converging" if self.k else "no data"
         else:

@@ -7,61 +7,29 @@ Data flow (each profile in its own module, both built from the same parts)::
     samples -> prefilter (low-pass / pitch model) -> kalman (predict, update) + adaptive (R, manoeuvres)
             -> estimator (status, sigma, clamps) -> Estimate
 
-* :mod:`._estimator_base`: the :class:`Estimator` base class (the API the pipeline uses), input limits,
-  output clamps, :func:`finite_or`;
+* :mod:`._estimator_base`: the :class:`Estimator` interface (the one API the pipeline uses, a Protocol),
+  input limits, output clamps, :func:`finite_or`;
+* :mod:`._default_model`: :class:`DefaultModel`, the ``default`` model (``F``, ``Q``, ``H``, constants) shared
+  by :class:`DefaultEstimator` and the RTS smoother :mod:`.smooth`;
 * :mod:`._paper_estimator`: :class:`PaperEstimator`, ``paper`` / ``paper-fixed`` (Guan et al. 2024);
 * :mod:`._default_estimator`: :class:`DefaultEstimator`, ``default``;
-* here: :func:`make_estimator`, the profile by name; every public name above is re-exported.
+* here: :func:`make_estimator`, the profile by name, and the classes above (the constants stay in their
+  defining modules).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ._default_estimator import (
-    A_STILL_MPS2,
-    ACCEL_STALE_S,
-    BACK_RESET_S,
-    GAP_S,
-    SPEED_STALE_S,
-    STANDSTILL_S,
-    V_ZERO_MPS,
-    DefaultEstimator,
-)
-from ._estimator_base import (
-    ACCEL_LIMIT_MPS2,
-    SIGMA_LIMIT_RAD,
-    SLOPE_LIMIT_RAD,
-    SPEED_LIMIT_MPS,
-    Estimator,
-    finite_or,
-)
-from ._paper_estimator import R1, R3_GAIN, PaperEstimator
+from ._default_estimator import DefaultEstimator
+from ._default_model import DefaultModel
+from ._estimator_base import Estimator
+from ._paper_estimator import PaperEstimator
 
 if TYPE_CHECKING:
     from .config import CalibrationConfig, FilterConfig
 
-__all__ = [
-    "ACCEL_LIMIT_MPS2",
-    "ACCEL_STALE_S",
-    "A_STILL_MPS2",
-    "BACK_RESET_S",
-    "GAP_S",
-    "R1",
-    "R3_GAIN",
-    "SIGMA_LIMIT_RAD",
-    "SLOPE_LIMIT_RAD",
-    "SPEED_LIMIT_MPS",
-    "SPEED_STALE_S",
-    "STANDSTILL_S",
-    "V_ZERO_MPS",
-    "DefaultEstimator",
-    "Estimator",
-    "PaperEstimator",
-    "finite_or",
-    "make_estimator",
-]
-
+__all__ = ["DefaultEstimator", "DefaultModel", "Estimator", "PaperEstimator", "make_estimator"]
 
 
 def make_estimator(cfg: FilterConfig, cal: CalibrationConfig) -> Estimator:

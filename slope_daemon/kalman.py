@@ -6,9 +6,11 @@ Names follow the textbook/filterpy convention: state ``x``, covariance ``P``, tr
 Hot-path discipline: every array is allocated once in ``__init__`` and the steps write into it (``out``
 arguments, no temporaries, no views made per call), with as few numpy calls as the equations allow, since a
 numpy call on 3-4 elements costs its dispatch, not its arithmetic. The measurement noise is diagonal in every
-model here, so :meth:`KalmanFilter.update` processes the measurement rows one at a time (sequential scalar
-updates): the innovation variance is a scalar, the gain is a division, and no matrix is ever inverted. For a
-diagonal ``R`` this is algebraically identical to the joint update ``K = P H^T (H P H^T + R)^-1``.
+model here (independent sensors), so ``R`` is stored as the vector of its variances (``R[j]`` = variance of
+row ``j``; a full matrix cannot be written into it: numpy refuses the shape) and :meth:`KalmanFilter.update`
+processes the measurement rows one at a time (sequential scalar updates): the innovation variance is a
+scalar, the gain is a division, and no matrix is ever inverted. For a diagonal ``R`` this is algebraically
+identical to the joint update ``K = P H^T (H P H^T + R)^-1``.
 
 Storage: ``x`` and ``P`` are the rows of one ``(dim_x + 1, dim_x)`` array ``[x^T ; P]`` (``x`` is row 0,
 ``P`` the rows below). One matrix-vector product with it gives ``H x`` and ``P H^T`` together, one product
@@ -49,10 +51,11 @@ def paper_H() -> FloatArray:
 
 
 class KalmanFilter:
-    """Linear KF ``x' = F x + w, w ~ N(0, Q)``; ``z = H x + v, v ~ N(0, R)`` with diagonal ``R``.
+    """Linear KF ``x' = F x + w, w ~ N(0, Q)``; ``z = H x + v, v ~ N(0, diag(R))``.
 
-    Set ``x``, ``P``, ``F``, ``Q``, ``H``, ``R`` by writing into the arrays (``kf.F[0, 1] = dt``,
-    ``kf.R[0, 0] = r``), not by rebinding them. :meth:`update_row` is the building block; it also serves
+    ``R`` is the vector of the measurement noise variances (shape ``(dim_z,)``): independent measurement
+    rows. Set ``x``, ``P``, ``F``, ``Q``, ``H``, ``R`` by writing into the arrays (``kf.F[0, 1] = dt``,
+    ``kf.R[0] = r``), not by rebinding them. :meth:`update_row` is the building block; it also serves
     models whose measurement rows arrive at different times.
     """
 
@@ -67,7 +70,7 @@ class KalmanFilter:
         self.F: FloatArray = np.eye(n)  # state transition
         self.Q: FloatArray = np.eye(n)  # process noise covariance
         self.H: FloatArray = np.zeros((dim_z, n))  # measurement matrix
-        self.R: FloatArray = np.eye(dim_z)  # measurement noise covariance (diagonal)
+        self.R: FloatArray = np.ones(dim_z)  # measurement noise variances: R = diag(self.R)
         self._Kx: FloatArray = np.zeros(n + 1)  # [-y S^-1 ; K]: the coefficients of the rank-1 update
         self.K: FloatArray = self._Kx[1:]  # gain of the last scalar update (view)
         self.y: FloatArray = np.zeros(dim_z)  # innovations of the last update, one per row
@@ -94,9 +97,10 @@ class KalmanFilter:
         np.copyto(self.x, self._Fx)  # x = F x
 
     def update(self, z: FloatArray) -> None:
-        """Measurement update with all rows of ``H``, one scalar row at a time (``R`` must be diagonal)."""
+        """Measurement update with all rows of ``H`` and noise ``diag(R)``, one scalar row at a time."""
+        R = self.R
         for j in range(self.dim_z):
-            self.update_row(self._Hrows[j], float(z[j]), self.R.item(j, j), j)
+            self.update_row(self._Hrows[j], float(z[j]), R.item(j), j)
 
     def update_row(self, h: FloatArray, z: float, r: float, j: int = 0, gate: float = math.inf) -> bool:
         """Scalar update with one measurement row ``h`` (shape (dim_x,)) and noise variance ``r``.

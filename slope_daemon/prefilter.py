@@ -1,4 +1,5 @@
-"""Input pre-processing: the paper's first-order low-pass (eq. 5) and an O(1) rolling variance (eq. 8).
+"""Input pre-processing: the paper's first-order low-pass (eq. 5), an O(1) rolling variance (eq. 8), the
+measured sample period of an input (:class:`SamplePeriod`) and the body-pitch mode (:func:`pitch_step`).
 
 Both are plain-Python scalar recursions (one float in, one float out): on 3-element state a numpy call costs
 more than the arithmetic, and these run once per sample.
@@ -64,6 +65,16 @@ class RollingVariance:
         self._buf = [0.0] * n
         self.reset()
 
+    def resize(self, n: int) -> None:
+        """Make the window ``n`` samples long; a new length empties it (a window in seconds of a stream
+        whose measured sample period changed)."""
+        if n != self.n:
+            if n < 1:
+                raise ValueError(f"rolling-variance window must be >= 1 sample, got {n!r}")
+            self.n = n
+            self._buf = [0.0] * n
+            self.reset()
+
     def reset(self) -> None:
         self.count = 0  # samples in the window, <= n
         self.mean = 0.0  # mean of the window
@@ -111,22 +122,75 @@ class RollingVariance:
         self._since_sync = 0
 
 
+class SamplePeriod:
+    """The measured sample period of one input (s) from its sample-to-sample intervals.
+
+    The mean of the intervals (an average over the last ~``memory`` of them once that many arrived), so
+    frames stamped in pairs (intervals 0 and 2T) still give ``T``. Intervals that are negative (time went
+    back) or longer than ``max_interval_s`` (a gap) are not intervals of the stream and are ignored.
+    :attr:`period_s` is ``nominal_s`` until ``min_intervals`` have arrived.
+    """
+
+    __slots__ = ("_count", "_mean", "max_interval_s", "memory", "min_intervals", "nominal_s", "period_s")
+
+    def __init__(self, nominal_s: float, max_interval_s: float, min_intervals: int = 10,
+                 memory: int = 100) -> None:
+        self.nominal_s = nominal_s
+        self.max_interval_s = max_interval_s
+        self.min_intervals = min_intervals
+        self.memory = memory
+        self._count = 0
+        self._mean = 0.0
+        self.period_s = nominal_s
+
+    def push(self, dt_s: float) -> float:
+        """Add one interval (s); return :attr:`period_s`."""
+        if 0.0 <= dt_s <= self.max_interval_s:
+            n = self._count + 1
+            self._count = n
+            self._mean += (dt_s - self._mean) / (n if n < self.memory else self.memory)
+            if n >= self.min_intervals:
+                self.period_s = self._mean
+        return self.period_s
+
+    def reset(self) -> None:
+        self._count = 0
+        self._mean = 0.0
+        self.period_s = self.nominal_s
+
+
+PITCH_MAX_DT_S = 0.05  # a longer step is cut to this: a gap cannot make the pitch integration unstable
+
+
+def pitch_step(theta: float, rate: float, target: float, dt_s: float, w2: float,
+               c: float) -> tuple[float, float]:
+    """One step of the pitch mode ``theta'' + c theta' + w2 theta = w2 target``: the ONE discretisation,
+    used by :class:`PitchModel` (per sample) and by :func:`._calsignal.pitch_mode` (calibration, smoother).
+
+    Semi-implicit (symplectic) Euler, rate first: ``rate += dt (w2 (target - theta) - c rate)``, then
+    ``theta += dt rate``, with ``dt`` clamped to ``[0, PITCH_MAX_DT_S]``; stable for ``w dt < 2 - c dt``
+    (``w dt`` ~ 0.1 for a 1.5 Hz mode at 100 Hz). Returns ``(theta, rate)`` after the step."""
+    dt = PITCH_MAX_DT_S if dt_s > PITCH_MAX_DT_S else (dt_s if dt_s > 0.0 else 0.0)
+    rate += dt * (w2 * (target - theta) - c * rate)
+    return theta + dt * rate, rate
+
+
 class PitchModel:
     """Body pitch from longitudinal acceleration: the calibrated suspension model, in radians nose-up.
 
     ``theta'' + 2*zeta*w*theta' + w^2*theta = w^2 * k * a`` with ``w = 2*pi*freq_hz``: a damped 1-2 Hz mode
     that settles at ``k * a`` (``k`` = ``pitch_gain_rad_per_mps2``). ``freq_hz = 0`` means a static pitch
-    ``theta = k * a``. Integrated with semi-implicit Euler per step (``w*dt`` ~ 0.1 at 100 Hz), ``dt``
-    clamped to 50 ms so that a gap cannot make it unstable.
+    ``theta = k * a``. Each sample is one :func:`pitch_step` to the sample's time.
     """
 
-    __slots__ = ("_c", "_rate", "gain", "omega", "theta", "zeta")
+    __slots__ = ("_c", "_rate", "_w2", "gain", "omega", "theta", "zeta")
 
     def __init__(self, gain_rad_per_mps2: float, freq_hz: float, damping: float) -> None:
         self.gain = gain_rad_per_mps2
         self.omega = 2.0 * math.pi * freq_hz
         self.zeta = damping
         self._c = 2.0 * damping * self.omega
+        self._w2 = self.omega * self.omega
         self.theta = 0.0  # pitch, rad
         self._rate = 0.0  # pitch rate, rad/s
 
@@ -135,10 +199,8 @@ class PitchModel:
         if self.omega <= 0.0:
             self.theta = self.gain * accel_mps2
             return self.theta
-        dt = 0.05 if dt_s > 0.05 else (dt_s if dt_s > 0.0 else 0.0)
-        w2 = self.omega * self.omega
-        self._rate += dt * (w2 * (self.gain * accel_mps2 - self.theta) - self._c * self._rate)
-        self.theta += dt * self._rate
+        self.theta, self._rate = pitch_step(self.theta, self._rate, self.gain * accel_mps2, dt_s, self._w2,
+                                            self._c)
         return self.theta
 
     def reset(self, accel_mps2: float = 0.0) -> None:

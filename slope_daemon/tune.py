@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from ._paper_estimator import R1
 from .calibrate import Samples, decode_frames, gaussian, resample
 from .config import Config, FilterConfig
 from .dbc import VehicleDbc, load_vehicle
 from .errors import LogError
-from .estimator import R1
 from .logs import ReadStats, read_log
 from .metrics import Metrics, evaluate, load_truth
 from .pipeline import build_pipeline

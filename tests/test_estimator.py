@@ -61,7 +61,7 @@ def test_paper_matrices_and_fixed_R3() -> None:
     np.testing.assert_array_equal(e.kf.H, paper_H())
     np.testing.assert_array_equal(e.kf.Q, np.eye(3))
     drive(e, 2.0, lambda t: 10.0, lambda t: 0.02)
-    np.testing.assert_allclose(e.kf.R, np.diag([3129.0, 831.0]), rtol=1e-12)
+    np.testing.assert_allclose(e.kf.R, [3129.0, 831.0], rtol=1e-12)  # the variances of R3
 
 
 def test_paper_profile_is_the_paper_step_by_step() -> None:

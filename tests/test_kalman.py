@@ -46,8 +46,9 @@ def test_predict_update_match_textbook_on_paper_model(seed: int) -> None:
     kf.x[:] = x
     kf.P[:] = P
     for _ in range(200):
-        R = np.diag(rng.uniform(0.01, 1e4, 2))  # diagonal, as R(k) of the paper
-        kf.R[:] = R
+        r = rng.uniform(0.01, 1e4, 2)  # variances, as R(k) of the paper
+        R = np.diag(r)
+        kf.R[:] = r
         z = rng.normal(size=2) * 3.0
         x, P = textbook_step(x, P, kf.F, kf.Q, kf.H, R, z)
         kf.predict()
@@ -177,10 +178,11 @@ def test_optimised_steps_match_a_plain_reference_over_thousands_of_gated_steps()
                 assert_close(kf.K, K)
         elif op == 3:
             H = rng.normal(size=(2, n))
-            R = np.diag(rng.uniform(0.01, 3.0, 2))
+            r = rng.uniform(0.01, 3.0, 2)
+            R = np.diag(r)
             kf.H[:] = H
-            kf.R[:] = R
-            kf.R[1, 1] = R[1, 1] = 0.5  # in place, as the paper estimator writes R(k)
+            kf.R[:] = r
+            kf.R[1] = R[1, 1] = 0.5  # in place, as the paper estimator writes R(k)
             z2 = H @ x + rng.normal(size=2)
             kf.update(z2)
             for j in range(2):
@@ -231,3 +233,26 @@ def test_writes_through_x_and_P_are_seen_by_the_next_steps() -> None:
     np.testing.assert_allclose(kf.x, [0.0, 0.5, 0.0], rtol=0, atol=1e-15)
     np.testing.assert_allclose(kf.P, np.diag([1.0, 0.5, 1.0]), rtol=0, atol=1e-15)
     np.testing.assert_allclose(kf.K, [0.0, 0.5, 0.0], rtol=0, atol=1e-15)
+
+
+def test_r_holds_variances_and_a_full_covariance_cannot_be_written_into_it() -> None:
+    """``R`` is the vector of the rows' noise variances: the joint update with ``diag(R)``; a full
+    (correlated) ``R`` is refused by its shape instead of silently losing its off-diagonal terms."""
+    rng = np.random.default_rng(7)
+    kf = KalmanFilter(3, 2)
+    kf.H[:] = rng.normal(size=(2, 3))
+    x = rng.normal(size=3)
+    P = random_spd(rng, 3, 0.5)
+    kf.x[:] = x
+    kf.P[:] = P
+    r = np.array([0.3, 2.0])
+    kf.R[:] = r
+    z = rng.normal(size=2)
+    kf.update(z)
+    S = kf.H @ P @ kf.H.T + np.diag(r)  # S = H P H^T + R
+    K = P @ kf.H.T @ np.linalg.inv(S)  # K = P H^T S^-1, the joint update
+    np.testing.assert_allclose(kf.x, x + K @ (z - kf.H @ x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(kf.P, P - K @ kf.H @ P, rtol=0, atol=1e-12)
+    assert kf.R.shape == (2,)
+    with pytest.raises(ValueError):
+        kf.R[:] = np.array([[0.3, 0.1], [0.1, 2.0]])

@@ -1,0 +1,111 @@
+"""The ``default`` profile's model, one object for the causal filter and the offline RTS smoother.
+
+:class:`DefaultModel` holds the state layout (named indices :data:`V`, :data:`A`, :data:`S`, :data:`C`),
+the transition ``F`` and process noise ``Q`` for a step ``dt`` at a speed ``v``, the measurement rows, and the
+constants both :class:`._default_estimator.DefaultEstimator` and :mod:`.smooth` use. Pure: no I/O.
+
+State ``x = [v, a, s, c]``: speed (m/s), vehicle acceleration dv/dt (m/s^2), ``s = sin(slope)`` and its rate
+``c = ds/dt`` (1/s). Between two samples ``dt`` apart::
+
+    F = [[1, dt, 0, 0 ], [0, 1, 0, 0], [0, 0, 1, dt], [0, 0, 0, 1]]
+    Q[v, a] = q_jerk [[dt^3/3, dt^2/2], [dt^2/2, dt]]                  (white jerk)
+    Q[s, c] = qc [[dt^3/3, dt^2/2], [dt^2/2, dt]] + diag(q_s dt, 0)    (white slope curvature per metre)
+    qc = q_curv |v|^3,   q_s = q_slope_per_m |v| + q_slope_floor
+
+(the road's slope is a function of distance, so it cannot change under a car that stands still).
+Measurements: speed ``z_v = v(t - delay) ~ v - delay * a`` (:meth:`DefaultModel.h_v`), accelerometer
+``z_a = a + g s`` (:meth:`DefaultModel.h_a`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .units import G_MPS2
+
+FloatArray = NDArray[np.float64]
+
+V, A, S, C = 0, 1, 2, 3  # state indices: speed, acceleration, sin(slope), its rate
+DIM_X = 4
+
+
+@dataclass(frozen=True)
+class DefaultModel:
+    """The ``default`` model's constants (SI units) and its ``F``, ``Q``, ``H`` (module docstring)."""
+
+    q_jerk: float = 4.0  # white jerk spectral density, (m/s^3)^2 * s = m^2/s^5
+    q_slope_per_m: float = 1e-7  # slope (sine) random-walk density per metre travelled, 1/m
+    # ... in the RTS smoother, which has no grade-change detector (the causal filter's CUSUM impulse below,
+    # tried in the smoother, moved its slope a detection delay late): 10x larger (see smooth)
+    q_slope_per_m_smoother: float = 1e-6
+    q_curv: float = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3
+    q_slope_floor: float = 1e-9  # slope random-walk density per second (also at standstill), 1/s
+    init_rate_var: float = 1e-6  # initial slope-rate variance, 1/s^2
+    r_speed: float = 0.012**2  # speed noise variance (0.01 m/s noise + 0.01 km/h quantisation), m^2/s^2
+    r_zupt_v: float = 0.01**2  # standstill pseudo-measurements: speed 0, m^2/s^2 ...
+    r_zupt_a: float = 0.01**2  # ... and acceleration 0, m^2/s^4
+    r_accel_floor: float = 0.01**2  # accelerometer sensor noise and quantisation, m^2/s^4
+    gate: float = 16.0  # chi-square gate of an accelerometer sample, 1 dof (4 sigma)
+    v_zero_mps: float = 0.05  # a speed reading below this is "0": below the wheel-speed sensors' threshold
+    dropout_mps: float = 2.0 / 3.6  # ... which read 0 below this speed, m/s
+    standstill_s: float = 0.3  # speed must read 0 this long before a quiet accelerometer means standstill
+    quiet_std_mps2: float = 0.05  # accelerometer std over the quiet window that allows standstill, m/s^2
+    quiet_window_s: float = 0.5  # ... that window, s
+    gap_s: float = 1.0  # a hole longer than this: speed, acceleration and the road are unknown again, s
+    sigma_floor_rad: float = math.radians(0.05)  # model error not in P, added in quadrature to the sigma
+    # ... in the smoother, whose two-sided P is far smaller, so the errors it omits (pitch model, dropout)
+    # dominate: with 0.05 deg only 78 % of garage-ramp's errors were within 2 sigma (see smooth)
+    sigma_floor_smoother_rad: float = math.radians(0.1)
+    # grade changes the slow slope model lags behind: a CUSUM on the normalised speed innovations
+    # (:class:`.adaptive.ManeuverDetector`) trips, and the covariance gets an impulse of process noise
+    cusum_drift: float = 0.5  # the CUSUM's drift ...
+    cusum_drift_per_mps: float = 0.015  # ... growing above cusum_drift_from_mps (vertical curves get longer
+    cusum_drift_from_mps: float = 10.0  # with design speed, and highway vibration colours the innovations)
+    cusum_threshold: float = 6.0  # ... and its threshold
+    step_var: float = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
+    step_rate_var: float = 1e-4  # ... and slope-rate variance, 1/s^2
+    step_speed_gain: float = 0.6  # ... and the speed variance added, times the squared speed innovation
+    def for_smoother(self) -> DefaultModel:
+        """The model of the offline smoother: the same, with the ``*_smoother`` values."""
+        return dataclasses.replace(self, q_slope_per_m=self.q_slope_per_m_smoother,
+                                   sigma_floor_rad=self.sigma_floor_smoother_rad)
+
+    def drift_at(self, v: float) -> float:
+        """The CUSUM's drift at the speed ``v`` (m/s)."""
+        return self.cusum_drift + self.cusum_drift_per_mps * max(v - self.cusum_drift_from_mps, 0.0)
+
+    def h_a(self) -> FloatArray:
+        """The accelerometer row: ``z_a = a + g s``."""
+        return np.array([0.0, 1.0, G_MPS2, 0.0])
+
+    def h_v(self, delay_s: float) -> FloatArray:
+        """The speed row for a speed signal ``delay_s`` late: ``z_v = v(t - delay) ~ v - delay * a``."""
+        return np.array([1.0, -delay_s, 0.0, 0.0])
+
+    def p0(self) -> FloatArray:
+        """The covariance at start-up (speed 1 m/s, acceleration 2 m/s^2, slope sine 0.2 std)."""
+        return np.diag([1.0, 2.0**2, 0.2**2, self.init_rate_var])
+
+    def fill(self, F: FloatArray, Q: FloatArray, dt: float, v: float) -> None:
+        """Write the ``dt`` entries of ``F`` and all of ``Q`` for a step ``dt`` (s) at speed ``v`` (m/s).
+
+        ``F`` must hold the identity elsewhere (only ``F[v, a]`` and ``F[s, c]`` depend on ``dt``) and ``Q``
+        zeros outside the two 2x2 blocks written here."""
+        av = v if v > 0.0 else -v
+        q_s = self.q_slope_per_m * av + self.q_slope_floor
+        qj = self.q_jerk
+        dt2 = dt * dt
+        F[V, A] = dt  # v(k) = v(k-1) + a(k-1) dt
+        Q[V, V] = qj * dt2 * dt / 3.0  # Q = qj [[dt^3/3, dt^2/2], [dt^2/2, dt]] (white jerk) ...
+        Q[V, A] = Q[A, V] = qj * dt2 / 2.0
+        Q[A, A] = qj * dt
+        F[S, C] = dt  # s(k) = s(k-1) + c(k-1) dt
+        qc = self.q_curv * av * av * av  # slope-rate noise: white slope curvature per metre, ~ |v|^3 in time
+        Q[S, S] = q_s * dt + qc * dt2 * dt / 3.0  # ... + slope random walk q_s dt + integrated rate noise
+        Q[S, C] = Q[C, S] = qc * dt2 / 2.0
+        Q[C, C] = qc * dt
