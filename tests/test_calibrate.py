@@ -27,6 +27,7 @@ from slope_daemon.calibrate import (
 )
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.errors import CalibrationError
+from slope_daemon.prefilter import PitchModel
 from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump
 from slope_daemon.sim import road as rd
 from slope_daemon.sim import vehicle as vh
@@ -194,6 +195,18 @@ def test_pitch_mode_settles_at_unit_gain_and_rings_like_a_second_order_mode() ->
     assert p[-1] == pytest.approx(1.0, abs=1e-6)
     overshoot = p.max() - 1.0
     assert overshoot == pytest.approx(math.exp(-math.pi * 0.3 / math.sqrt(1 - 0.09)), abs=0.01)
+
+
+def test_pitch_mode_is_the_estimators_pitch_model_on_a_grid() -> None:
+    """One discretisation: the calibration's array mode is the estimator's per-sample PitchModel (the
+    array reports the state before the step driven by u[k])."""
+    rng = np.random.default_rng(4)
+    u = np.cumsum(rng.normal(0.0, 0.1, 300))
+    p = pitch_mode(u, 1.4, 0.4, 0.01)
+    pm = PitchModel(1.0, 1.4, 0.4)
+    pm.reset(float(u[0]))
+    assert p[0] == u[0]
+    assert [pm.step(0.01, float(uk)) for uk in u[:-1]] == p[1:].tolist()
 
 
 def test_gaussian_derivative_differentiates_a_ramp() -> None:

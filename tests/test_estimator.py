@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
 import numpy as np
 import pytest
 
+from slope_daemon._default_model import S
+from slope_daemon._estimator_base import SLOPE_LIMIT_RAD, SLOPE_LIMIT_SIN
 from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
-from slope_daemon.estimator import DefaultEstimator, Estimator, PaperEstimator, make_estimator
+from slope_daemon.estimator import DefaultEstimator, DefaultModel, Estimator, PaperEstimator, make_estimator
 from slope_daemon.kalman import G_MPS2, paper_F, paper_H
 from slope_daemon.prefilter import LowPass
 from slope_daemon.records import Estimate, Kind, Status
@@ -346,3 +349,94 @@ def test_frames_stamped_in_pairs_do_not_inflate_sigma() -> None:
         return float(np.max(sigmas))
 
     assert run(paired=True) < 1.2 * run(paired=False)
+
+
+def state(e: DefaultEstimator) -> tuple[object, ...]:
+    """What the default estimator's later outputs depend on."""
+    return (e.kf.x.tobytes(), e.kf.P.tobytes(), e.valid_once, e.rejects, e.s_rate, e.t, e.noise_a.var,
+            e.period.period_s, e.quiet.count, e.pitch.theta)
+
+
+def test_default_estimate_is_a_pure_read() -> None:
+    """Asking for the estimate, however often and whenever, changes nothing: the same samples give the same
+    published results whether estimate() was asked once per sample, never, or ten times per sample."""
+    asked, quiet = make("default"), make("default")
+    assert isinstance(asked, DefaultEstimator) and isinstance(quiet, DefaultEstimator)
+    rng = np.random.default_rng(3)
+    for k in range(300):  # through the convergence latch (INIT -> VALID after 0.5 s)
+        t = 0.01 * k
+        v, f = 10.0 + 0.01 * rng.standard_normal(), 0.3 + 0.03 * rng.standard_normal()
+        for e in (asked, quiet):
+            if k % 2 == 0:
+                e.on_speed(t, v)
+            e.on_accel(t + 0.005, f)
+        for j in range(10):  # at the sample, later, much later (a status request after a stall)
+            before = state(asked)
+            first = asked.estimate(t + 0.005 + j * 0.3)
+            assert asked.estimate(t + 0.005 + j * 0.3) == first
+            assert state(asked) == before
+        assert state(asked) == state(quiet)
+        assert asked.estimate(t + 0.005) == quiet.estimate(t + 0.005)
+    assert asked.valid_once and asked.estimate(3.0).status is Status.VALID
+
+
+def test_the_convergence_latch_is_set_by_the_accelerometer_updates() -> None:
+    e = make("default")
+    assert isinstance(e, DefaultEstimator)
+    out = drive(e, 0.45, lambda t: 10.0, lambda t: 0.0)
+    assert not e.valid_once and out[-1].reason == "converging"
+    assert e.estimate(0.52).reason != "converging"  # converged and 0.5 s old at 0.52 s, but a read ...
+    assert not e.valid_once  # ... latches nothing
+    e.on_accel(0.52, 0.0)
+    assert e.valid_once
+
+
+def drive_at(e: DefaultEstimator, period_s: float, duration_s: float, flag_every: int = 0) -> None:
+    """Speed and accelerometer samples every ``period_s`` (every ``flag_every``-th accelerometer frame
+    flagged invalid) with 5 % timestamp jitter."""
+    rng = np.random.default_rng(1)
+    for k in range(int(duration_s / period_s)):
+        t = k * period_s + float(rng.normal(0.0, 0.05 * period_s))
+        e.on_speed(t, 10.0)
+        if flag_every and k % flag_every == 0:
+            e.on_missing(t + 1e-4, Kind.ACCEL)
+        else:
+            e.on_accel(t + 1e-4, 0.02 * float(rng.standard_normal()))
+
+
+@pytest.mark.parametrize(("period_s", "flag_every"), [(0.01, 0), (0.01, 7), (0.1, 0), (0.02, 0)])
+def test_default_windows_are_seconds_of_the_measured_accelerometer_period(period_s: float,
+                                                                          flag_every: int) -> None:
+    e = make("default")
+    assert isinstance(e, DefaultEstimator)
+    drive_at(e, period_s, 60 * period_s, flag_every)  # flagged frames are frames of the stream too
+    assert e.period.period_s == pytest.approx(period_s, rel=0.02)
+    n = round(0.01 / period_s * 100)  # samples per second
+    assert e.quiet.n == round(n * e.model.quiet_window_s)
+    assert e.noise_a.beta == 1.0 / round(n * e.vib_tau_s)
+    assert e.max_rejects == max(1, round(n * e.reject_reopen_s))
+    if period_s == 0.01:  # at 100 Hz the counts of the sample-counting code before (byte-identical)
+        assert (e.quiet.n, e.noise_a.beta, e.max_rejects, e.rejects_degraded) == (50, 0.01, 30, 3)
+
+
+def test_the_slope_clamp_is_one_constant_and_its_degrees_are_right() -> None:
+    assert math.degrees(SLOPE_LIMIT_RAD) == pytest.approx(44.43, abs=0.01)
+    assert math.sin(SLOPE_LIMIT_RAD) == pytest.approx(SLOPE_LIMIT_SIN)
+    for profile in PROFILES:
+        e = make(profile)
+        drive(e, 1.0, lambda t: 1.0, lambda t: 0.0)
+        if isinstance(e, DefaultEstimator):
+            e.kf.x[S] = 0.85  # state beyond the clamp (below the "numerically lost" reset)
+        else:
+            e.kf.x[2] = 0.9
+        assert abs(e.estimate(1.0).slope_rad) == pytest.approx(SLOPE_LIMIT_RAD, abs=1e-12)
+
+
+def test_the_default_estimator_runs_the_model_it_is_given() -> None:
+    stiff = dataclasses.replace(DefaultModel(), q_slope_per_m=0.0, q_curv=0.0, q_slope_floor=0.0)
+    e = DefaultEstimator(FilterConfig(), CalibrationConfig(), stiff)
+    ref = make("default")
+    assert isinstance(ref, DefaultEstimator) and e.model is stiff
+    drive(e, 2.0, lambda t: 10.0, lambda t: 0.0)
+    drive(ref, 2.0, lambda t: 10.0, lambda t: 0.0)
+    assert e.kf.Q[S, S] == 0.0 < ref.kf.Q[S, S]

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance
+from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance, SamplePeriod, pitch_step
 
 
 def test_lowpass_is_eq5() -> None:
@@ -87,3 +87,43 @@ def test_pitch_model_rings_like_a_damped_oscillator() -> None:
     assert max(ys) - 1.0 == pytest.approx(expected, abs=0.01)
     pm.step(10.0, 1.0)  # a huge dt is clamped, stays finite
     assert math.isfinite(pm.theta)
+
+
+def test_pitch_model_steps_are_the_one_pitch_step() -> None:
+    pm = PitchModel(0.004, 1.3, 0.45)
+    theta = rate = 0.0
+    w = 2.0 * math.pi * 1.3
+    for k in range(200):
+        a, dt = math.sin(0.1 * k), 0.01 + 0.002 * math.cos(k)
+        theta, rate = pitch_step(theta, rate, 0.004 * a, dt, w * w, 2.0 * 0.45 * w)
+        assert pm.step(dt, a) == theta
+    assert pitch_step(0.0, 0.0, 1.0, 10.0, w * w, 0.0) == pitch_step(0.0, 0.0, 1.0, 0.05, w * w, 0.0)
+    assert pitch_step(0.3, 0.1, 1.0, -1.0, w * w, 0.0) == (0.3, 0.1)  # time going back: no step
+
+
+def test_rolling_variance_resize_keeps_or_empties_the_window() -> None:
+    rv = RollingVariance(4)
+    for x in (1.0, 2.0, 3.0, 4.0):
+        rv.push(x)
+    rv.resize(4)  # same length: kept
+    assert rv.count == 4 and rv.var == pytest.approx(1.25)
+    rv.resize(2)  # new length: empty, then a 2-sample window
+    assert rv.count == 0 and rv.n == 2
+    for x in (10.0, 1.0, 3.0):
+        rv.push(x)
+    assert rv.var == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="window"):
+        rv.resize(0)
+
+
+def test_sample_period_is_the_mean_interval_and_ignores_gaps() -> None:
+    sp = SamplePeriod(0.01, 1.0, min_intervals=10, memory=100)
+    for _ in range(9):
+        assert sp.push(0.1) == 0.01  # the nominal period until 10 intervals arrived
+    assert sp.push(0.1) == pytest.approx(0.1)
+    sp.reset()
+    for k in range(400):  # frames stamped in pairs: intervals 0 and 2T still give T; gaps are no intervals
+        sp.push(0.0 if k % 2 else 0.04)
+        sp.push(5.0)
+        sp.push(-0.3)
+    assert sp.period_s == pytest.approx(0.02, rel=0.02)

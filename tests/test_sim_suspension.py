@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from slope_daemon._calsignal import pitch_mode
 from slope_daemon.sim.suspension import discretise, pitch
 
 DT = 0.01
@@ -42,3 +43,14 @@ def test_discretisation_against_fine_euler_integration() -> None:
     for _ in range(10000):
         fine = fine + h * np.array([fine[1], w * w * (0.003 - fine[0]) - 2 * 0.4 * w * fine[1]])
     assert ad @ x + bd * 0.003 == pytest.approx(fine, rel=1e-3)
+
+
+def test_the_estimators_discretisation_describes_the_same_mode_at_100_hz() -> None:
+    """The truth keeps its own exact discretisation; the estimator's semi-implicit Euler step
+    (prefilter.pitch_step) must still follow it closely at 100 Hz, or the calibrated mode would be biased."""
+    f, zeta = 1.5, 0.3
+    u = np.concatenate((np.zeros(10), np.ones(600)))
+    truth = pitch(u, f, zeta, DT)
+    ours = pitch_mode(u, f, zeta, DT)
+    assert np.max(np.abs(ours - truth)) < 0.05  # of a unit step with a 37 % overshoot
+    assert ours[-1] == pytest.approx(truth[-1], abs=1e-3)

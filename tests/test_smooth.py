@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from slope_daemon._default_model import DIM_X, DefaultModel, S
 from slope_daemon.accuracy import columns
 from slope_daemon.calibrate import Samples, decode_frames, fit
 from slope_daemon.config import CalibrationConfig, load_config
@@ -51,6 +52,28 @@ def test_standstill_on_a_slope_gives_the_slope() -> None:
     still = sm.t_s > 1.0
     assert np.degrees(np.arcsin(sm.x[still, 2])) == pytest.approx(4.0, abs=0.05)
     assert np.all(np.isfinite(sm.var_s))
+
+
+def test_the_smoother_runs_the_default_model_with_its_two_named_differences() -> None:
+    """The smoother's state is the default model's (4 states); it differs from the causal model only in
+    the two smoother values the model names, and a model passed in is the model used."""
+    base = DefaultModel()
+    ours = base.for_smoother()
+    differ = {f.name for f in dataclasses.fields(base) if getattr(base, f.name) != getattr(ours, f.name)}
+    assert differ == {"q_slope_per_m", "sigma_floor_rad"}
+    assert (ours.q_slope_per_m, ours.sigma_floor_rad) == (base.q_slope_per_m_smoother,
+                                                          base.sigma_floor_smoother_rad)
+    rng = np.random.default_rng(2)
+    t_v = np.arange(0.0, 10.0, 0.02)
+    t_a = np.arange(0.005, 10.0, 0.01)
+    v = 5.0 + 0.5 * t_v  # accelerating up a 2 deg slope
+    a = 0.5 + G_MPS2 * math.sin(math.radians(2.0)) + 0.03 * rng.standard_normal(len(t_a))
+    samples = Samples(t_v, v, t_a, a, 0, Counter())
+    sm = smooth_samples(samples, CalibrationConfig())
+    assert sm.x.shape == (len(t_v) + len(t_a), DIM_X)
+    stiff = smooth_samples(samples, CalibrationConfig(), model=dataclasses.replace(ours, q_jerk=1e-6))
+    assert not np.array_equal(stiff.x, sm.x)
+    assert np.degrees(np.arcsin(sm.x[sm.t_s > 2.0, S])) == pytest.approx(2.0, abs=0.1)
 
 
 def test_run_smooth_writes_replay_rows(tmp_path: Path) -> None:
