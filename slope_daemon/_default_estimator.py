@@ -37,9 +37,9 @@ arrived:
   the ablation benchmark :mod:`.ablation`): the switch is applied once in ``__init__`` by choosing
   constants (an infinite gate or threshold, a zero gain or variance), so the per-sample code is the same;
 * windows are in seconds (``quiet_window_s``, ``vib_tau_s``, ``reject_reopen_s``, ...) and become sample
-  counts with the accelerometer's *measured* frame period (:class:`.prefilter.SamplePeriod`, flagged frames
-  included; the nominal 10 ms until measured, re-counted when the period moves more than 5 %), so a 10 Hz
-  input keeps the time constants;
+  counts with the accelerometer's *measured* frame period (:class:`.prefilter.SamplePeriod` over blocks of
+  20 frames, flagged frames included; the nominal 10 ms until measured, re-counted when the period moves
+  more than 5 %), so a 10 Hz input keeps the time constants and 100 Hz gives the former counts;
 * the convergence latch (INIT "converging" until the sigma is below ``sigma_valid_rad``) is set by the
   accelerometer updates, after which the pipeline publishes; :meth:`DefaultEstimator.estimate` is a pure read;
 * time going back more than ``BACK_RESET_S`` or jumping forward more than the model's ``gap_s`` resets the
@@ -78,8 +78,8 @@ SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing"
 ACCEL_STALE_S = 0.05
 NOMINAL_PERIOD_S = 0.01  # the accelerometer's sample period until it is measured, s
 PERIOD_BAND = 0.05  # the windows' sample counts are re-counted when the period moves more than this (5 %)
-PERIOD_MIN_INTERVALS = 20  # the accelerometer period is measured from this many intervals on ...
-PERIOD_MEMORY = 500  # ... averaged over about this many (100 Hz: 5 s; the timestamps' jitter averages out)
+PERIOD_BLOCK = 20  # the accelerometer period is measured over blocks of this many frame intervals ...
+PERIOD_MEMORY = 25  # ... averaged over about this many blocks (500 frames, 5 s at 100 Hz)
 CONVERGE_MIN_S = 0.5  # INIT for at least this long after start-up or a reset, s
 RATE_MAX_DT_S = 0.1  # the slope-rate average takes accelerometer intervals shorter than this, s
 LOST_SIN = 0.9  # |sin(slope)| beyond this, |v| beyond LOST_SPEED_MPS or a NaN P_ss: numerically lost
@@ -124,6 +124,7 @@ class DefaultEstimator(Estimator):
             self.pitch = PitchModel(cal.pitch_gain_rad_per_mps2, cal.pitch_freq_hz, cal.pitch_damping)
         else:  # static zero pitch: theta = 0 * a
             self.pitch = PitchModel(0.0, 0.0, 0.0)
+        self._pitch_step = self.pitch.step
         self.dropout_handling = bool(cfg.dropout_handling)
         # switches as constants: the hot path below is the same whichever are on
         self.gate_a = model.gate if cfg.bump_rejection else math.inf  # accel gate: inf = never reject
@@ -132,6 +133,7 @@ class DefaultEstimator(Estimator):
         if not cfg.slope_rate_state:  # the rate state stays at c = 0 with zero variance for ever
             model = dataclasses.replace(model, q_curv=0.0, init_rate_var=0.0, step_rate_var=0.0)
         self.model = model
+        self._fill = model.fill  # bound once: the hot path calls it per sample
         self.vib_on = bool(cfg.vibration_noise)  # off: beta = 0, R stays at the initial value
         self.kf = KalmanFilter(DIM_X, 2)
         self.h_v = model.h_v(float(cfg.speed_delay_s))
@@ -140,7 +142,7 @@ class DefaultEstimator(Estimator):
         self.quiet = RollingVariance(1)
         threshold = model.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
         self.cusum = ManeuverDetector(model.cusum_drift, threshold)
-        self.period = SamplePeriod(NOMINAL_PERIOD_S, model.gap_s, PERIOD_MIN_INTERVALS, PERIOD_MEMORY)
+        self.period = SamplePeriod(NOMINAL_PERIOD_S, model.gap_s, PERIOD_MEMORY)
         self.reset()
 
     def _set_period(self, period_s: float) -> None:
@@ -168,7 +170,8 @@ class DefaultEstimator(Estimator):
         self.t_start = math.nan
         self.t_speed = -math.inf  # last good speed / accelerometer sample
         self.t_accel = -math.inf
-        self.t_frame_a = -math.inf  # last accelerometer frame, good or not (the period's clock)
+        self.t_block_a = math.nan  # start of the current block of accelerometer frames (NaN: none yet) ...
+        self.n_frames_a = PERIOD_BLOCK - 1  # ... and its frames since (the first frame starts a block)
         self.t_zero = math.nan  # since when the speed reads 0 (NaN: it does not)
         self.missing = {Kind.SPEED: -math.inf, Kind.ACCEL: -math.inf}
         self.v_in = math.nan
@@ -199,23 +202,28 @@ class DefaultEstimator(Estimator):
             self.reset()
             self.t = self.t_start = t
             return True
-        self.model.fill(kf.F, kf.Q, dt, kf.x.item(V))
+        self._fill(kf.F, kf.Q, dt, kf.x.item(V))  # the model's F and Q for dt at the speed v
         kf.predict()  # x = F x, P = F P F^T + Q
-        self.pitch.step(dt, kf.x.item(A))
+        self._pitch_step(dt, kf.x.item(A))
         self.t = t
         return True
     # -- inputs -----------------------------------------------------------------------------------------
     def on_missing(self, t_s: float, kind: Kind) -> None:
         self.missing[kind] = t_s
-        if kind is Kind.ACCEL:
-            self._accel_frame(t_s)
+        if kind is Kind.ACCEL:  # a frame of the accelerometer's stream all the same
+            self.n_frames_a += 1
+            if self.n_frames_a >= PERIOD_BLOCK:
+                self._period_block(t_s)
 
-    def _accel_frame(self, t_s: float) -> None:
-        """An accelerometer frame (good or not) at ``t_s``: measure the period, re-count the windows."""
-        p = self.period.push(t_s - self.t_frame_a)
-        self.t_frame_a = t_s
-        if not self._p_lo <= p <= self._p_hi:
-            self._set_period(p)
+    def _period_block(self, t_s: float) -> None:
+        """The end of a block of accelerometer frames (good or not) at ``t_s``: measure the period over it
+        (not at the first frame: that only starts a block) and re-count the windows if it moved."""
+        if self.t_block_a == self.t_block_a:
+            p = self.period.push_block(t_s - self.t_block_a, self.n_frames_a)
+            if not self._p_lo <= p <= self._p_hi:
+                self._set_period(p)
+        self.t_block_a = t_s
+        self.n_frames_a = 0
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
         if not (math.isfinite(speed_mps) and abs(speed_mps) <= SPEED_LIMIT_MPS and math.isfinite(t_s)):
@@ -264,15 +272,9 @@ class DefaultEstimator(Estimator):
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
-        self._accel_frame(t_s)
-        if not self._on_accel(t_s, accel_mps2):
-            return False
-        if not self.valid_once and self._converged(
-                self._sigma(finite_or(self.kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)), t_s):
-            self.valid_once = True  # the latch: VALID from now on (until a reset)
-        return True
-
-    def _on_accel(self, t_s: float, accel_mps2: float) -> bool:
+        self.n_frames_a += 1  # counted here, measured per block (the hot path)
+        if self.n_frames_a >= PERIOD_BLOCK:
+            self._period_block(t_s)
         if not (math.isfinite(accel_mps2) and abs(accel_mps2) <= ACCEL_LIMIT_MPS2 and math.isfinite(t_s)):
             self.missing[Kind.ACCEL] = t_s
             return False
@@ -297,6 +299,7 @@ class DefaultEstimator(Estimator):
             self.standstill = False
         if not self.have_accel:  # first sample: a + g*s = z is known, the split is not
             self._init_accel(z)
+            self._latch(t_s)
             return True
         if self.standstill:
             kf.update_state(V, 0.0, model.r_zupt_v)  # standing: v = 0 ...
@@ -324,7 +327,15 @@ class DefaultEstimator(Estimator):
         if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS
                 and math.isfinite(kf.P.item(S, S))):
             self.reset()  # numerically lost (cannot happen with plausible inputs): start again
+        if not self.valid_once:
+            self._latch(t_s)
         return True
+
+    def _latch(self, t_s: float) -> None:
+        """The convergence latch, at an accelerometer update (the pipeline publishes after those):
+        VALID from now on (until a reset) once :meth:`_converged`, as :meth:`estimate` sees it."""
+        if self._converged(self._sigma(finite_or(self.kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)), t_s):
+            self.valid_once = True
 
     def _init_accel(self, z: float) -> None:
         kf = self.kf

@@ -32,6 +32,8 @@ FloatArray = NDArray[np.float64]
 
 V, A, S, C = 0, 1, 2, 3  # state indices: speed, acceleration, sin(slope), its rate
 DIM_X = 4
+# the entries fill() writes, as index pairs made once ("F[V, A]" would build the tuple per sample)
+_VV, _VA, _AV, _AA, _SS, _SC, _CS, _CC = (V, V), (V, A), (A, V), (A, A), (S, S), (S, C), (C, S), (C, C)
 
 
 @dataclass(frozen=True)
@@ -100,12 +102,12 @@ class DefaultModel:
         q_s = self.q_slope_per_m * av + self.q_slope_floor
         qj = self.q_jerk
         dt2 = dt * dt
-        F[V, A] = dt  # v(k) = v(k-1) + a(k-1) dt
-        Q[V, V] = qj * dt2 * dt / 3.0  # Q = qj [[dt^3/3, dt^2/2], [dt^2/2, dt]] (white jerk) ...
-        Q[V, A] = Q[A, V] = qj * dt2 / 2.0
-        Q[A, A] = qj * dt
-        F[S, C] = dt  # s(k) = s(k-1) + c(k-1) dt
+        F[_VA] = dt  # v(k) = v(k-1) + a(k-1) dt
+        Q[_VV] = qj * dt2 * dt / 3.0  # Q = qj [[dt^3/3, dt^2/2], [dt^2/2, dt]] (white jerk) ...
+        Q[_VA] = Q[_AV] = qj * dt2 / 2.0
+        Q[_AA] = qj * dt
+        F[_SC] = dt  # s(k) = s(k-1) + c(k-1) dt
         qc = self.q_curv * av * av * av  # slope-rate noise: white slope curvature per metre, ~ |v|^3 in time
-        Q[S, S] = q_s * dt + qc * dt2 * dt / 3.0  # ... + slope random walk q_s dt + integrated rate noise
-        Q[S, C] = Q[C, S] = qc * dt2 / 2.0
-        Q[C, C] = qc * dt
+        Q[_SS] = q_s * dt + qc * dt2 * dt / 3.0  # ... + slope random walk q_s dt + integrated rate noise
+        Q[_SC] = Q[_CS] = qc * dt2 / 2.0
+        Q[_CC] = qc * dt

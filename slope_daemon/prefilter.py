@@ -123,39 +123,44 @@ class RollingVariance:
 
 
 class SamplePeriod:
-    """The measured sample period of one input (s) from its sample-to-sample intervals.
+    """The measured sample period of one input (s), from blocks of its frames.
 
-    The mean of the intervals (an average over the last ~``memory`` of them once that many arrived), so
-    frames stamped in pairs (intervals 0 and 2T) still give ``T``. Intervals that are negative (time went
-    back) or longer than ``max_interval_s`` (a gap) are not intervals of the stream and are ignored.
-    :attr:`period_s` is ``nominal_s`` until ``min_intervals`` have arrived.
+    The caller counts frames and hands over, every block, the block's time span and its number of intervals
+    (:meth:`push_block`): the block's mean interval needs no per-frame work, and frames stamped in pairs
+    (intervals 0 and 2T) still give ``T``. The first block sets :attr:`period_s` (``nominal_s`` until
+    then); later ones are averaged over about ``memory`` blocks, each moving it by at most
+    ``1/memory`` of half the period, so a block with a hole (lost frames) cannot throw it. A block whose
+    span is not positive (time went back) or whose mean interval exceeds ``max_interval_s`` is ignored.
     """
 
-    __slots__ = ("_count", "_mean", "max_interval_s", "memory", "min_intervals", "nominal_s", "period_s")
+    __slots__ = ("_blocks", "max_interval_s", "memory", "nominal_s", "period_s")
 
-    def __init__(self, nominal_s: float, max_interval_s: float, min_intervals: int = 10,
-                 memory: int = 100) -> None:
+    def __init__(self, nominal_s: float, max_interval_s: float, memory: int = 25) -> None:
         self.nominal_s = nominal_s
         self.max_interval_s = max_interval_s
-        self.min_intervals = min_intervals
         self.memory = memory
-        self._count = 0
-        self._mean = 0.0
+        self._blocks = 0
         self.period_s = nominal_s
 
-    def push(self, dt_s: float) -> float:
-        """Add one interval (s); return :attr:`period_s`."""
-        if 0.0 <= dt_s <= self.max_interval_s:
-            n = self._count + 1
-            self._count = n
-            self._mean += (dt_s - self._mean) / (n if n < self.memory else self.memory)
-            if n >= self.min_intervals:
-                self.period_s = self._mean
+    def push_block(self, span_s: float, intervals: int) -> float:
+        """Add a block of ``intervals`` frame intervals spanning ``span_s``; return :attr:`period_s`."""
+        mean = span_s / intervals
+        if not 0.0 < mean <= self.max_interval_s:
+            return self.period_s
+        n = self._blocks + 1
+        self._blocks = n
+        if n == 1:
+            self.period_s = mean
+        else:
+            p = self.period_s
+            d = mean - p
+            lim = 0.5 * p
+            d = lim if d > lim else (-lim if d < -lim else d)  # one odd block moves it little
+            self.period_s = p + d / (n if n < self.memory else self.memory)
         return self.period_s
 
     def reset(self) -> None:
-        self._count = 0
-        self._mean = 0.0
+        self._blocks = 0
         self.period_s = self.nominal_s
 
 

@@ -116,14 +116,15 @@ def test_rolling_variance_resize_keeps_or_empties_the_window() -> None:
         rv.resize(0)
 
 
-def test_sample_period_is_the_mean_interval_and_ignores_gaps() -> None:
-    sp = SamplePeriod(0.01, 1.0, min_intervals=10, memory=100)
-    for _ in range(9):
-        assert sp.push(0.1) == 0.01  # the nominal period until 10 intervals arrived
-    assert sp.push(0.1) == pytest.approx(0.1)
+def test_sample_period_is_the_blocks_mean_interval_and_odd_blocks_move_it_little() -> None:
+    sp = SamplePeriod(0.01, 1.0, memory=10)
+    assert sp.period_s == 0.01  # nominal until the first block
+    assert sp.push_block(2.0, 20) == pytest.approx(0.1)  # the first block sets it
+    assert sp.push_block(-0.5, 20) == pytest.approx(0.1)  # time went back: ignored
+    assert sp.push_block(40.0, 20) == pytest.approx(0.1)  # a mean interval beyond 1 s: a gap, ignored
+    assert sp.push_block(0.4, 20) == pytest.approx(0.1 - 0.05 / 2)  # 5x off: moves it by half/n at most
+    for _ in range(200):  # a real change of rate is followed
+        sp.push_block(0.4, 20)
+    assert sp.period_s == pytest.approx(0.02, rel=1e-6)
     sp.reset()
-    for k in range(400):  # frames stamped in pairs: intervals 0 and 2T still give T; gaps are no intervals
-        sp.push(0.0 if k % 2 else 0.04)
-        sp.push(5.0)
-        sp.push(-0.3)
-    assert sp.period_s == pytest.approx(0.02, rel=0.02)
+    assert sp.period_s == 0.01
