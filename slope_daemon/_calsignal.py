@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .prefilter import pitch_step
+from .prefilter import PitchModel
 
 FloatArray = NDArray[np.float64]
 
@@ -54,17 +54,15 @@ def moving_mean(x: FloatArray, w: NDArray[np.bool_], n: int) -> tuple[FloatArray
 
 def pitch_mode(u: FloatArray, freq_hz: float, damping: float, dt_s: float) -> FloatArray:
     """The unit-gain 2nd-order mode ``p'' + 2 zeta w p' + w^2 p = w^2 u`` on the grid, from rest at ``u[0]``:
-    ``out[k]`` is the mode before the step driven by ``u[k]``. Each step is :func:`.prefilter.pitch_step`,
-    the discretisation the estimator's :class:`.prefilter.PitchModel` uses, so the calibration fits the
-    mode the estimator then runs."""
-    w = 2.0 * math.pi * freq_hz
-    w2 = w * w
-    c = 2.0 * damping * w
+    ``out[k]`` is the mode before the step driven by ``u[k]``. Each step is
+    :meth:`.prefilter.PitchModel.step`, the discretisation the estimator runs, so the calibration fits the
+    mode the estimator then uses."""
+    mode = PitchModel(1.0, freq_hz, damping)
+    mode.reset(float(u[0]) if len(u) else 0.0)
     out = np.empty(len(u))
-    theta, rate = (float(u[0]) if len(u) else 0.0), 0.0
     for k, uk in enumerate(u.tolist()):
-        out[k] = theta
-        theta, rate = pitch_step(theta, rate, uk, dt_s, w2, c)
+        out[k] = mode.theta
+        mode.step(dt_s, uk)
     return out
 
 

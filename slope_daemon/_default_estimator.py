@@ -110,6 +110,13 @@ class DefaultEstimator(Estimator):
     reject_reopen_s = 0.3  # rejected accelerometer samples in a row for longer than this re-open the gate, s
     reject_degraded_s = 0.03  # ... and for this long make the status DEGRADED "accel rejected", s
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
+    cusum_drift = 0.5  # manoeuvre detector on the normalised speed innovations: drift ...
+    cusum_drift_per_mps = 0.015  # ... growing above cusum_drift_from_mps (vertical curves get longer with
+    cusum_drift_from_mps = 10.0  # design speed, and highway vibration colours the innovations), m/s ...
+    cusum_threshold = 6.0  # ... and threshold
+    step_var = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
+    step_rate_var = 1e-4  # ... and slope-rate variance, 1/s^2
+    step_speed_gain = 0.6  # ... and the speed variance added, times the squared speed innovation
     rate_tau_s = 0.2  # time constant of the slope-rate average, s
     sigma_valid_rad = math.radians(1.0)  # INIT until the slope sigma is below this
 
@@ -131,17 +138,19 @@ class DefaultEstimator(Estimator):
         # -inf: no variance is below it, never standstill
         self.quiet_var = model.quiet_std_mps2**2 if cfg.standstill_mode else -math.inf
         if not cfg.slope_rate_state:  # the rate state stays at c = 0 with zero variance for ever
-            model = dataclasses.replace(model, q_curv=0.0, init_rate_var=0.0, step_rate_var=0.0)
+            model = dataclasses.replace(model, q_curv=0.0, init_rate_var=0.0)
+            self.step_rate_var = 0.0
         self.model = model
         self._fill = model.fill  # bound once: the hot path calls it per sample
+        self._gap_s = model.gap_s
         self.vib_on = bool(cfg.vibration_noise)  # off: beta = 0, R stays at the initial value
         self.kf = KalmanFilter(DIM_X, 2)
         self.h_v = model.h_v(float(cfg.speed_delay_s))
         self.h_a = model.h_a()
         self.noise_a = VibrationNoise(self.r_accel0, 0.0, self.vib_scale, model.r_accel_floor)
         self.quiet = RollingVariance(1)
-        threshold = model.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
-        self.cusum = ManeuverDetector(model.cusum_drift, threshold)
+        threshold = self.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
+        self.cusum = ManeuverDetector(self.cusum_drift, threshold)
         self.period = SamplePeriod(NOMINAL_PERIOD_S, model.gap_s, PERIOD_MEMORY)
         self.reset()
 
@@ -198,7 +207,7 @@ class DefaultEstimator(Estimator):
                 return False
             return True  # out of order by jitter: treat as simultaneous
         kf = self.kf
-        if dt > self.model.gap_s:  # a gap: speed, acceleration and the road under the car are unknown again
+        if dt > self._gap_s:  # a gap: speed, acceleration and the road under the car are unknown again
             self.reset()
             self.t = self.t_start = t
             return True
@@ -207,6 +216,7 @@ class DefaultEstimator(Estimator):
         self._pitch_step(dt, kf.x.item(A))
         self.t = t
         return True
+
     # -- inputs -----------------------------------------------------------------------------------------
     def on_missing(self, t_s: float, kind: Kind) -> None:
         self.missing[kind] = t_s
@@ -259,13 +269,14 @@ class DefaultEstimator(Estimator):
             kf.x[V] = v
             kf.P[V, V] = model.r_speed
         elif kf.update_row(self.h_v, v, model.r_speed, Z_V, self.gate_speed):
-            self.cusum.drift = model.drift_at(v)
+            fast = v - self.cusum_drift_from_mps
+            self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * (fast if fast > 0.0 else 0.0)
             if self.cusum.push(kf.y.item(Z_V) / math.sqrt(kf.S.item(Z_V))):
                 # innovations biased: the grade changed. Let the slope and its rate move, and the speed
                 # error that piled up go into the speed (not into an overshoot of the slope)
-                kf.P[S, S] += model.step_var
-                kf.P[C, C] += model.step_rate_var
-                kf.P[V, V] += model.step_speed_gain * kf.y.item(Z_V) ** 2
+                kf.P[S, S] += self.step_var
+                kf.P[C, C] += self.step_rate_var
+                kf.P[V, V] += self.step_speed_gain * kf.y.item(Z_V) ** 2
         else:
             kf.P[V, V] += kf.y.item(Z_V) ** 2  # a jump the model did not expect: trust the sensor
             kf.update_row(self.h_v, v, model.r_speed, Z_V)
@@ -334,7 +345,7 @@ class DefaultEstimator(Estimator):
     def _latch(self, t_s: float) -> None:
         """The convergence latch, at an accelerometer update (the pipeline publishes after those):
         VALID from now on (until a reset) once :meth:`_converged`, as :meth:`estimate` sees it."""
-        if self._converged(self._sigma(finite_or(self.kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)), t_s):
+        if self._converged(self.estimate(t_s).sigma_rad, t_s):
             self.valid_once = True
 
     def _init_accel(self, z: float) -> None:
@@ -351,15 +362,6 @@ class DefaultEstimator(Estimator):
         self.have_accel = True
 
     # -- output -----------------------------------------------------------------------------------------
-    def _sigma(self, s: float) -> float:
-        """The reported slope sigma (rad) of the current state; ``s``: its clamped slope sine."""
-        kf = self.kf
-        p_ss = kf.P.item(S, S)
-        var = p_ss / (1.0 - s * s) if p_ss == p_ss and p_ss > 0.0 else SIGMA_LIMIT_RAD**2
-        lag = self.lag_s * self.s_rate  # while the grade changes the estimate lags: say so
-        var += lag * lag
-        return min(math.sqrt(var + self.sigma_sys2), SIGMA_LIMIT_RAD)
-
     def _converged(self, sigma: float, t_s: float) -> bool:
         """Data from both inputs, the sigma below ``sigma_valid_rad`` and ``CONVERGE_MIN_S`` since start."""
         return (self.have_speed and self.t_accel != -math.inf and sigma < self.sigma_valid_rad
@@ -367,9 +369,14 @@ class DefaultEstimator(Estimator):
 
     def estimate(self, t_s: float) -> Estimate:
         """The estimate at ``t_s`` (a pure read: the state does not change, however often it is asked)."""
-        s = finite_or(self.kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)
+        kf = self.kf
+        s = finite_or(kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)
         slope = math.asin(s)
-        sigma = self._sigma(s)
+        p_ss = kf.P.item(S, S)
+        var = p_ss / (1.0 - s * s) if p_ss == p_ss and p_ss > 0.0 else SIGMA_LIMIT_RAD**2
+        lag = self.lag_s * self.s_rate  # while the grade changes the estimate lags: say so
+        var += lag * lag
+        sigma = min(math.sqrt(var + self.sigma_sys2), SIGMA_LIMIT_RAD)
         status, reason = Status.VALID, ""
         if not self.have_speed or self.t_accel == -math.inf:
             status, reason = Status.INIT, "no data"

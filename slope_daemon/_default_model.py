@@ -42,8 +42,8 @@ class DefaultModel:
 
     q_jerk: float = 4.0  # white jerk spectral density, (m/s^3)^2 * s = m^2/s^5
     q_slope_per_m: float = 1e-7  # slope (sine) random-walk density per metre travelled, 1/m
-    # ... in the RTS smoother, which has no grade-change detector (the causal filter's CUSUM impulse below,
-    # tried in the smoother, moved its slope a detection delay late): 10x larger (see smooth)
+    # ... in the RTS smoother, which has no grade-change detector (the causal filter's CUSUM, which lets
+    # the causal filter be this stiff, did not carry over to the smoother): 10x larger (see smooth)
     q_slope_per_m_smoother: float = 1e-6
     q_curv: float = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3
     q_slope_floor: float = 1e-9  # slope random-walk density per second (also at standstill), 1/s
@@ -63,23 +63,10 @@ class DefaultModel:
     # ... in the smoother, whose two-sided P is far smaller, so the errors it omits (pitch model, dropout)
     # dominate: with 0.05 deg only 78 % of garage-ramp's errors were within 2 sigma (see smooth)
     sigma_floor_smoother_rad: float = math.radians(0.1)
-    # grade changes the slow slope model lags behind: a CUSUM on the normalised speed innovations
-    # (:class:`.adaptive.ManeuverDetector`) trips, and the covariance gets an impulse of process noise
-    cusum_drift: float = 0.5  # the CUSUM's drift ...
-    cusum_drift_per_mps: float = 0.015  # ... growing above cusum_drift_from_mps (vertical curves get longer
-    cusum_drift_from_mps: float = 10.0  # with design speed, and highway vibration colours the innovations)
-    cusum_threshold: float = 6.0  # ... and its threshold
-    step_var: float = math.radians(2.0) ** 2  # slope variance added when it trips (a grade change), rad^2
-    step_rate_var: float = 1e-4  # ... and slope-rate variance, 1/s^2
-    step_speed_gain: float = 0.6  # ... and the speed variance added, times the squared speed innovation
     def for_smoother(self) -> DefaultModel:
         """The model of the offline smoother: the same, with the ``*_smoother`` values."""
         return dataclasses.replace(self, q_slope_per_m=self.q_slope_per_m_smoother,
                                    sigma_floor_rad=self.sigma_floor_smoother_rad)
-
-    def drift_at(self, v: float) -> float:
-        """The CUSUM's drift at the speed ``v`` (m/s)."""
-        return self.cusum_drift + self.cusum_drift_per_mps * max(v - self.cusum_drift_from_mps, 0.0)
 
     def h_a(self) -> FloatArray:
         """The accelerometer row: ``z_a = a + g s``."""

@@ -1,5 +1,5 @@
 """Input pre-processing: the paper's first-order low-pass (eq. 5), an O(1) rolling variance (eq. 8), the
-measured sample period of an input (:class:`SamplePeriod`) and the body-pitch mode (:func:`pitch_step`).
+measured sample period of an input (:class:`SamplePeriod`) and the body-pitch mode (:class:`PitchModel`).
 
 Both are plain-Python scalar recursions (one float in, one float out): on 3-element state a numpy call costs
 more than the arithmetic, and these run once per sample.
@@ -167,25 +167,18 @@ class SamplePeriod:
 PITCH_MAX_DT_S = 0.05  # a longer step is cut to this: a gap cannot make the pitch integration unstable
 
 
-def pitch_step(theta: float, rate: float, target: float, dt_s: float, w2: float,
-               c: float) -> tuple[float, float]:
-    """One step of the pitch mode ``theta'' + c theta' + w2 theta = w2 target``: the ONE discretisation,
-    used by :class:`PitchModel` (per sample) and by :func:`._calsignal.pitch_mode` (calibration, smoother).
-
-    Semi-implicit (symplectic) Euler, rate first: ``rate += dt (w2 (target - theta) - c rate)``, then
-    ``theta += dt rate``, with ``dt`` clamped to ``[0, PITCH_MAX_DT_S]``; stable for ``w dt < 2 - c dt``
-    (``w dt`` ~ 0.1 for a 1.5 Hz mode at 100 Hz). Returns ``(theta, rate)`` after the step."""
-    dt = PITCH_MAX_DT_S if dt_s > PITCH_MAX_DT_S else (dt_s if dt_s > 0.0 else 0.0)
-    rate += dt * (w2 * (target - theta) - c * rate)
-    return theta + dt * rate, rate
-
-
 class PitchModel:
     """Body pitch from longitudinal acceleration: the calibrated suspension model, in radians nose-up.
 
     ``theta'' + 2*zeta*w*theta' + w^2*theta = w^2 * k * a`` with ``w = 2*pi*freq_hz``: a damped 1-2 Hz mode
     that settles at ``k * a`` (``k`` = ``pitch_gain_rad_per_mps2``). ``freq_hz = 0`` means a static pitch
-    ``theta = k * a``. Each sample is one :func:`pitch_step` to the sample's time.
+    ``theta = k * a``.
+
+    :meth:`step` is the ONE discretisation of the mode, used per sample by the estimator and on a grid by
+    the calibration and the smoother (:func:`._calsignal.pitch_mode`): semi-implicit (symplectic) Euler,
+    rate first, ``rate += dt (w^2 (k a - theta) - 2 zeta w rate)``, then ``theta += dt rate``, with ``dt``
+    clamped to ``[0, PITCH_MAX_DT_S]`` so that a gap cannot make it unstable (stable for ``w dt < 2``;
+    ``w dt`` ~ 0.1 for a 1.5 Hz mode at 100 Hz).
     """
 
     __slots__ = ("_c", "_rate", "_w2", "gain", "omega", "theta", "zeta")
@@ -204,8 +197,9 @@ class PitchModel:
         if self.omega <= 0.0:
             self.theta = self.gain * accel_mps2
             return self.theta
-        self.theta, self._rate = pitch_step(self.theta, self._rate, self.gain * accel_mps2, dt_s, self._w2,
-                                            self._c)
+        dt = PITCH_MAX_DT_S if dt_s > PITCH_MAX_DT_S else (dt_s if dt_s > 0.0 else 0.0)
+        self._rate += dt * (self._w2 * (self.gain * accel_mps2 - self.theta) - self._c * self._rate)
+        self.theta += dt * self._rate
         return self.theta
 
     def reset(self, accel_mps2: float = 0.0) -> None:

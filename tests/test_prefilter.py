@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance, SamplePeriod, pitch_step
+from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance, SamplePeriod
 
 
 def test_lowpass_is_eq5() -> None:
@@ -89,16 +89,18 @@ def test_pitch_model_rings_like_a_damped_oscillator() -> None:
     assert math.isfinite(pm.theta)
 
 
-def test_pitch_model_steps_are_the_one_pitch_step() -> None:
+def test_pitch_model_step_is_semi_implicit_euler_with_a_clamped_step() -> None:
     pm = PitchModel(0.004, 1.3, 0.45)
     theta = rate = 0.0
     w = 2.0 * math.pi * 1.3
     for k in range(200):
         a, dt = math.sin(0.1 * k), 0.01 + 0.002 * math.cos(k)
-        theta, rate = pitch_step(theta, rate, 0.004 * a, dt, w * w, 2.0 * 0.45 * w)
-        assert pm.step(dt, a) == theta
-    assert pitch_step(0.0, 0.0, 1.0, 10.0, w * w, 0.0) == pitch_step(0.0, 0.0, 1.0, 0.05, w * w, 0.0)
-    assert pitch_step(0.3, 0.1, 1.0, -1.0, w * w, 0.0) == (0.3, 0.1)  # time going back: no step
+        rate += dt * (w * w * (0.004 * a - theta) - 2.0 * 0.45 * w * rate)  # rate first ...
+        theta += dt * rate  # ... then the pitch with the new rate
+        assert pm.step(dt, a) == pytest.approx(theta, rel=1e-12, abs=1e-18)
+    long, clamped = PitchModel(1.0, 1.5, 0.3), PitchModel(1.0, 1.5, 0.3)
+    assert long.step(10.0, 1.0) == clamped.step(0.05, 1.0)  # a gap is one 50 ms step
+    assert long.step(-1.0, 5.0) == long.theta == clamped.theta  # time going back: no step
 
 
 def test_rolling_variance_resize_keeps_or_empties_the_window() -> None:

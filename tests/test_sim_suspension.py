@@ -47,7 +47,7 @@ def test_discretisation_against_fine_euler_integration() -> None:
 
 def test_the_estimators_discretisation_describes_the_same_mode_at_100_hz() -> None:
     """The truth keeps its own exact discretisation; the estimator's semi-implicit Euler step
-    (prefilter.pitch_step) must still follow it closely at 100 Hz, or the calibrated mode would be biased."""
+    (prefilter.PitchModel.step) must still follow it closely at 100 Hz, or the calibrated mode is biased."""
     f, zeta = 1.5, 0.3
     u = np.concatenate((np.zeros(10), np.ones(600)))
     truth = pitch(u, f, zeta, DT)
