@@ -1,4 +1,5 @@
-"""Input pre-processing: the paper's first-order low-pass (eq. 5) and an O(1) rolling variance (eq. 8).
+"""Input pre-processing: the paper's first-order low-pass (eq. 5), an O(1) rolling variance (eq. 8), the
+measured sample period of an input (:class:`SamplePeriod`) and the body-pitch mode (:class:`PitchModel`).
 
 Both are plain-Python scalar recursions (one float in, one float out): on 3-element state a numpy call costs
 more than the arithmetic, and these run once per sample.
@@ -64,6 +65,16 @@ class RollingVariance:
         self._buf = [0.0] * n
         self.reset()
 
+    def resize(self, n: int) -> None:
+        """Make the window ``n`` samples long; a new length empties it (a window in seconds of a stream
+        whose measured sample period changed)."""
+        if n != self.n:
+            if n < 1:
+                raise ValueError(f"rolling-variance window must be >= 1 sample, got {n!r}")
+            self.n = n
+            self._buf = [0.0] * n
+            self.reset()
+
     def reset(self) -> None:
         self.count = 0  # samples in the window, <= n
         self.mean = 0.0  # mean of the window
@@ -111,22 +122,73 @@ class RollingVariance:
         self._since_sync = 0
 
 
+class SamplePeriod:
+    """The measured sample period of one input (s), from blocks of its frames.
+
+    The caller counts frames and hands over, every block, the block's time span and its number of intervals
+    (:meth:`push_block`): the block's mean interval needs no per-frame work, and frames stamped in pairs
+    (intervals 0 and 2T) still give ``T``. The first block sets :attr:`period_s` (``nominal_s`` until
+    then); later ones are averaged over about ``memory`` blocks, each moving it by at most
+    ``1/memory`` of half the period, so a block with a hole (lost frames) cannot throw it. A block whose
+    span is not positive (time went back) or whose mean interval exceeds ``max_interval_s`` is ignored.
+    """
+
+    __slots__ = ("_blocks", "max_interval_s", "memory", "nominal_s", "period_s")
+
+    def __init__(self, nominal_s: float, max_interval_s: float, memory: int = 25) -> None:
+        self.nominal_s = nominal_s
+        self.max_interval_s = max_interval_s
+        self.memory = memory
+        self._blocks = 0
+        self.period_s = nominal_s
+
+    def push_block(self, span_s: float, intervals: int) -> float:
+        """Add a block of ``intervals`` frame intervals spanning ``span_s``; return :attr:`period_s`."""
+        mean = span_s / intervals
+        if not 0.0 < mean <= self.max_interval_s:
+            return self.period_s
+        n = self._blocks + 1
+        self._blocks = n
+        if n == 1:
+            self.period_s = mean
+        else:
+            p = self.period_s
+            d = mean - p
+            lim = 0.5 * p
+            d = lim if d > lim else (-lim if d < -lim else d)  # one odd block moves it little
+            self.period_s = p + d / (n if n < self.memory else self.memory)
+        return self.period_s
+
+    def reset(self) -> None:
+        self._blocks = 0
+        self.period_s = self.nominal_s
+
+
+PITCH_MAX_DT_S = 0.05  # a longer step is cut to this: a gap cannot make the pitch integration unstable
+
+
 class PitchModel:
     """Body pitch from longitudinal acceleration: the calibrated suspension model, in radians nose-up.
 
     ``theta'' + 2*zeta*w*theta' + w^2*theta = w^2 * k * a`` with ``w = 2*pi*freq_hz``: a damped 1-2 Hz mode
     that settles at ``k * a`` (``k`` = ``pitch_gain_rad_per_mps2``). ``freq_hz = 0`` means a static pitch
-    ``theta = k * a``. Integrated with semi-implicit Euler per step (``w*dt`` ~ 0.1 at 100 Hz), ``dt``
-    clamped to 50 ms so that a gap cannot make it unstable.
+    ``theta = k * a``.
+
+    :meth:`step` is the ONE discretisation of the mode, used per sample by the estimator and on a grid by
+    the calibration and the smoother (:func:`._calsignal.pitch_mode`): semi-implicit (symplectic) Euler,
+    rate first, ``rate += dt (w^2 (k a - theta) - 2 zeta w rate)``, then ``theta += dt rate``, with ``dt``
+    clamped to ``[0, PITCH_MAX_DT_S]`` so that a gap cannot make it unstable (stable for ``w dt < 2``;
+    ``w dt`` ~ 0.1 for a 1.5 Hz mode at 100 Hz).
     """
 
-    __slots__ = ("_c", "_rate", "gain", "omega", "theta", "zeta")
+    __slots__ = ("_c", "_rate", "_w2", "gain", "omega", "theta", "zeta")
 
     def __init__(self, gain_rad_per_mps2: float, freq_hz: float, damping: float) -> None:
         self.gain = gain_rad_per_mps2
         self.omega = 2.0 * math.pi * freq_hz
         self.zeta = damping
         self._c = 2.0 * damping * self.omega
+        self._w2 = self.omega * self.omega
         self.theta = 0.0  # pitch, rad
         self._rate = 0.0  # pitch rate, rad/s
 
@@ -135,9 +197,8 @@ class PitchModel:
         if self.omega <= 0.0:
             self.theta = self.gain * accel_mps2
             return self.theta
-        dt = 0.05 if dt_s > 0.05 else (dt_s if dt_s > 0.0 else 0.0)
-        w2 = self.omega * self.omega
-        self._rate += dt * (w2 * (self.gain * accel_mps2 - self.theta) - self._c * self._rate)
+        dt = PITCH_MAX_DT_S if dt_s > PITCH_MAX_DT_S else (dt_s if dt_s > 0.0 else 0.0)
+        self._rate += dt * (self._w2 * (self.gain * accel_mps2 - self.theta) - self._c * self._rate)
         self.theta += dt * self._rate
         return self.theta
 

@@ -29,11 +29,11 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
+from ._paper_estimator import R1
 from .calibrate import Samples, decode_frames, gaussian, resample
 from .config import Config, FilterConfig
 from .dbc import VehicleDbc, load_vehicle
 from .errors import LogError
-from .estimator import R1
 from .logs import ReadStats, read_log, require_frames
 from .metrics import Metrics, evaluate, load_truth
 from .pipeline import build_pipeline

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance
+from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance, SamplePeriod
 
 
 def test_lowpass_is_eq5() -> None:
@@ -87,3 +87,46 @@ def test_pitch_model_rings_like_a_damped_oscillator() -> None:
     assert max(ys) - 1.0 == pytest.approx(expected, abs=0.01)
     pm.step(10.0, 1.0)  # a huge dt is clamped, stays finite
     assert math.isfinite(pm.theta)
+
+
+def test_pitch_model_step_is_semi_implicit_euler_with_a_clamped_step() -> None:
+    pm = PitchModel(0.004, 1.3, 0.45)
+    theta = rate = 0.0
+    w = 2.0 * math.pi * 1.3
+    for k in range(200):
+        a, dt = math.sin(0.1 * k), 0.01 + 0.002 * math.cos(k)
+        rate += dt * (w * w * (0.004 * a - theta) - 2.0 * 0.45 * w * rate)  # rate first ...
+        theta += dt * rate  # ... then the pitch with the new rate
+        assert pm.step(dt, a) == pytest.approx(theta, rel=1e-12, abs=1e-18)
+    long, clamped = PitchModel(1.0, 1.5, 0.3), PitchModel(1.0, 1.5, 0.3)
+    assert long.step(10.0, 1.0) == clamped.step(0.05, 1.0)  # a gap is one 50 ms step
+    assert long.step(-1.0, 5.0) == long.theta == clamped.theta  # time going back: no step
+
+
+def test_rolling_variance_resize_keeps_or_empties_the_window() -> None:
+    rv = RollingVariance(4)
+    for x in (1.0, 2.0, 3.0, 4.0):
+        rv.push(x)
+    rv.resize(4)  # same length: kept
+    assert rv.count == 4 and rv.var == pytest.approx(1.25)
+    rv.resize(2)  # new length: empty, then a 2-sample window
+    assert rv.count == 0 and rv.n == 2
+    for x in (10.0, 1.0, 3.0):
+        rv.push(x)
+    assert rv.var == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="window"):
+        rv.resize(0)
+
+
+def test_sample_period_is_the_blocks_mean_interval_and_odd_blocks_move_it_little() -> None:
+    sp = SamplePeriod(0.01, 1.0, memory=10)
+    assert sp.period_s == 0.01  # nominal until the first block
+    assert sp.push_block(2.0, 20) == pytest.approx(0.1)  # the first block sets it
+    assert sp.push_block(-0.5, 20) == pytest.approx(0.1)  # time went back: ignored
+    assert sp.push_block(40.0, 20) == pytest.approx(0.1)  # a mean interval beyond 1 s: a gap, ignored
+    assert sp.push_block(0.4, 20) == pytest.approx(0.1 - 0.05 / 2)  # 5x off: moves it by half/n at most
+    for _ in range(200):  # a real change of rate is followed
+        sp.push_block(0.4, 20)
+    assert sp.period_s == pytest.approx(0.02, rel=1e-6)
+    sp.reset()
+    assert sp.period_s == 0.01
