@@ -23,9 +23,7 @@ MAX_PERIOD_S = 1.0  # one interval counts at most this much when learning a peri
 # same time.
 ACCEL_STUCK_S = 0.5
 SPEED_STUCK_S = 0.2
-# The periods assumed when the caller gives none: the example vehicle's 100 Hz accelerometer and 50 Hz speed.
-NOMINAL_ACCEL_PERIOD_S = 0.01
-NOMINAL_SPEED_PERIOD_S = 0.02
+NOMINAL_SPEED_PERIOD_S = 0.02  # the speed's period until the first speed sample says (50 Hz)
 MAX_INTEGRATION_GAP_S = 0.5  # a longer gap between accelerometer samples is not integrated into dv
 
 
@@ -72,8 +70,8 @@ class StuckDetector:
     Acceleration is stuck when it repeats the same value for :data:`ACCEL_STUCK_S` while the speed changes
     by more than ``dv_mps``; speed is stuck when it repeats the same non-zero value for
     :data:`SPEED_STUCK_S` while the integrated motion acceleration (accelerometer minus the gravity of the
-    estimated slope) exceeds ``dv_mps``. Each call takes the input's period (default: the nominal
-    :data:`NOMINAL_ACCEL_PERIOD_S`, :data:`NOMINAL_SPEED_PERIOD_S`) to turn those durations into repeats.
+    estimated slope) exceeds ``dv_mps``. Each call takes the input's current period (configured, from the
+    DBC, or learned: :class:`InputMonitor`) to turn those durations into repeats.
     """
 
     def __init__(self, dv_mps: float = 1.5) -> None:
@@ -90,8 +88,7 @@ class StuckDetector:
         self.accel_stuck = False
         self.speed_stuck = False
 
-    def on_accel(self, t: float, accel_mps2: float, gravity_mps2: float,
-                 period_s: float = NOMINAL_ACCEL_PERIOD_S) -> None:
+    def on_accel(self, t: float, accel_mps2: float, gravity_mps2: float, period_s: float) -> None:
         if accel_mps2 == self._accel_value:
             self._accel_repeats += 1
         else:
@@ -107,7 +104,7 @@ class StuckDetector:
         self.speed_stuck = (self._speed_repeats >= self._speed_stuck_repeats
                             and abs(self._dv_integral) > self.dv_mps)
 
-    def on_speed(self, speed_mps: float, period_s: float = NOMINAL_SPEED_PERIOD_S) -> None:
+    def on_speed(self, speed_mps: float, period_s: float) -> None:
         self._speed_stuck_repeats = repeats_for(SPEED_STUCK_S, period_s)
         self._last_speed = speed_mps
         if speed_mps == self._speed_value and speed_mps != 0.0:

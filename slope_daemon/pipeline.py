@@ -125,7 +125,8 @@ class Pipeline:
             elif accel:
                 mon = self.accel
                 mon.on_sample(t, value)
-                self.stuck.on_accel(t, self.accel_sign * value - self.accel_offset_mps2, self._gravity_mps2)
+                self.stuck.on_accel(t, self.accel_sign * value - self.accel_offset_mps2, self._gravity_mps2,
+                                   mon.period_s)
                 stats.samples["accel"] += 1
                 if estimator.on_accel(t, value):
                     if stale:
@@ -133,8 +134,9 @@ class Pipeline:
                     else:
                         publish = self.schedule.on_update(t, mon.period_s) or publish
             else:
-                self.speed.on_sample(t, value)
-                self.stuck.on_speed(value)
+                speed = self.speed
+                speed.on_sample(t, value)
+                self.stuck.on_speed(value, speed.period_s)
                 stats.samples["speed"] += 1
                 estimator.on_speed(t, value)
         if stale_update:
