@@ -18,15 +18,23 @@ from typing import Any, cast
 import can
 import numpy as np
 
-from ._benchutil import Timing, clock_ns, gc_mode, summarize, time_batch_ns, time_each, timer_overhead_ns
-from ._busio import input_filters
-from ._frameclock import FrameClock
-from .config import Config, load_config
-from .dbc import load_vehicle
-from .encode import Encoder, crc8_j1850
-from .estimator import make_estimator
-from .pipeline import Pipeline, build_pipeline
-from .records import Estimate, Kind, Status
+from slope_daemon._benchutil import (
+    Timing,
+    clock_ns,
+    gc_mode,
+    summarize,
+    time_batch_ns,
+    time_each,
+    timer_overhead_ns,
+)
+from slope_daemon._frameclock import FrameClock
+from slope_daemon.canio.bus import input_filters
+from slope_daemon.canio.dbc import load_vehicle
+from slope_daemon.canio.encode import Encoder, crc8_j1850
+from slope_daemon.config import Config, load_config
+from slope_daemon.estimation.factory import make_estimator
+from slope_daemon.pipeline.core import Pipeline, build_pipeline
+from slope_daemon.records import Estimate, Kind, Status
 
 SCENARIO = "highway-hills"
 WARMUP_FRAMES = 300  # loop frames not counted (first frames: estimator start-up, caches)
@@ -47,7 +55,7 @@ class LoopResult:
 
 def input_frames(n: int, seed: int = 1) -> list[can.Message]:
     """``n`` simulated input frames in time order (the drive repeated, shifted in time, when needed)."""
-    from .sim import simulate
+    from slope_daemon.sim import simulate
 
     sim = simulate(SCENARIO, seed)
     frames = sim.frames

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import can
 
-from .config import load_config
-from .logs import ReadStats, read_log
-from .replay import run_replay
+from slope_daemon.canio.logs import ReadStats, read_log
+from slope_daemon.config import load_config
+from slope_daemon.replay import run_replay
 
 REPLAY_SCENARIO = "wltc-hills"  # 30 min of a real drive cycle on hills; looped to one hour
 
@@ -49,7 +49,7 @@ class ReplayFigures:
 def write_drive(path: Path, drive_s: float, seed: int = 1) -> tuple[int, float]:
     """A candump log of at least ``drive_s`` seconds: the scenario repeated end to end (it starts and ends
     at rest). Returns (frames, drive length s)."""
-    from .sim import simulate, write_candump
+    from slope_daemon.sim import simulate, write_candump
 
     scenario = REPLAY_SCENARIO if drive_s > 300.0 else "highway-hills"
     sim = simulate(scenario, seed)

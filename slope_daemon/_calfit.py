@@ -9,11 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._calinput import GRID_DT_S, MIN_FIT_S, FitData, Samples, prepare, with_road
-from ._calsignal import FloatArray, moving_mean, pitch_mode
-from .config import CalibrationConfig
-from .errors import CalibrationError
-from .units import G_MPS2
+from slope_daemon._calinput import GRID_DT_S, MIN_FIT_S, FitData, Samples, prepare, with_road
+from slope_daemon._calsignal import FloatArray, moving_mean, pitch_mode
+from slope_daemon.config import CalibrationConfig
+from slope_daemon.errors import CalibrationError
+from slope_daemon.units import G_MPS2
 
 MIN_EXCITATION_MPS2 = 1.0  # accelerations and brakings must reach this
 FLAT_WINDOW_S = 4.0  # the residual's slow part: a moving average over this

@@ -15,13 +15,13 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from ._calsignal import FloatArray, erode, gaussian, highpass, resample
-from .config import Config
-from .dbc import VehicleDbc, load_vehicle
-from .decode import build_decoder
-from .errors import CalibrationError
-from .logs import ReadStats, read_log, require_frames
-from .records import Kind
+from slope_daemon._calsignal import FloatArray, erode, gaussian, highpass, resample
+from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
+from slope_daemon.canio.decode import build_decoder
+from slope_daemon.canio.logs import ReadStats, read_log, require_frames
+from slope_daemon.config import Config
+from slope_daemon.errors import CalibrationError
+from slope_daemon.records import Kind
 
 GRID_DT_S = 0.01  # fit grid, s
 SMOOTH_SIGMA_S = 0.06  # Gaussian smoothing of both sides, s

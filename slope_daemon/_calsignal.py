@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from .prefilter import PitchModel
+from slope_daemon.estimation.prefilter import PitchModel
 
 FloatArray = NDArray[np.float64]
 

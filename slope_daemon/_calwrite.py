@@ -7,8 +7,8 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from . import _resources
-from .config import CalibrationConfig, Config, ValidRule
+from slope_daemon import _resources
+from slope_daemon.config import CalibrationConfig, Config, ValidRule
 
 
 def _toml_value(value: Any) -> str:

@@ -22,13 +22,13 @@ from typing import TextIO
 import can
 import numpy as np
 
-from . import metrics, sim
-from .calibrate import sim_calibrator
-from .config import load_config
-from .encode import FrameChecker, SlopeFrame
-from .errors import BusError
-from .records import Estimate, Status
-from .service import Service, build_runtime
+from slope_daemon import metrics, sim
+from slope_daemon.calibrate import sim_calibrator
+from slope_daemon.canio.encode import FrameChecker, SlopeFrame
+from slope_daemon.config import load_config
+from slope_daemon.errors import BusError
+from slope_daemon.records import Estimate, Status
+from slope_daemon.service import Service, build_runtime
 
 DEMO_SCENARIO = "demo"
 PRINT_EVERY_S = 1.0

@@ -14,7 +14,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
-from .errors import ConfigError
+from slope_daemon.errors import ConfigError
 
 T = TypeVar("T")
 

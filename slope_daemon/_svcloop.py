@@ -35,14 +35,22 @@ from typing import TextIO
 
 import can
 
-from ._busio import BusFactory, BusOptions, bus_event, input_filters, is_link_error, is_queue_full, open_bus
-from ._frameclock import FrameClock
-from ._svcstatus import StatusReporter
-from .encode import Encoder
-from .errors import SlopeError
-from .pipeline import Pipeline
-from .records import Estimate, Fault, csv_row
-from .sdnotify import SdNotifier
+from slope_daemon._frameclock import FrameClock
+from slope_daemon._svcstatus import StatusReporter
+from slope_daemon.canio.bus import (
+    BusFactory,
+    BusOptions,
+    bus_event,
+    input_filters,
+    is_link_error,
+    is_queue_full,
+    open_bus,
+)
+from slope_daemon.canio.encode import Encoder
+from slope_daemon.errors import SlopeError
+from slope_daemon.pipeline.core import Pipeline
+from slope_daemon.records import Estimate, Fault, csv_row
+from slope_daemon.sdnotify import SdNotifier
 
 log = logging.getLogger(__name__)
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from .pipeline import PipelineStats
+from slope_daemon.pipeline.core import PipelineStats
 
 STATUS_EVERY_S = 1.0  # systemd STATUS= refresh, s
 
 if TYPE_CHECKING:
-    from .service import Service
+    from slope_daemon.service import Service
 
 
 class StatusReporter:

@@ -19,11 +19,11 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
-from .accuracy import SUITE, Case, _fmt, _t90, case_config, drive_table, summarise
-from .calibrate import sim_calibrator
-from .config import CalibrationConfig
-from .metrics import Metrics, evaluate
-from .sim import simulate
+from slope_daemon.accuracy import SUITE, Case, _fmt, _t90, case_config, drive_table, summarise
+from slope_daemon.calibrate import sim_calibrator
+from slope_daemon.config import CalibrationConfig
+from slope_daemon.metrics import Metrics, evaluate
+from slope_daemon.sim import simulate
 
 FITTED, NO_OFFSET, UNCALIBRATED = "fitted", "no offset", "none"
 

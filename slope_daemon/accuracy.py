@@ -16,12 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import CalibrationConfig, Config, load_config
-from .metrics import Metrics, evaluate
-from .pipeline import build_pipeline
-from .records import Estimate
-from .replay import estimates
-from .sim import SimResult, messages, simulate
+from slope_daemon.config import CalibrationConfig, Config, load_config
+from slope_daemon.metrics import Metrics, evaluate
+from slope_daemon.pipeline.core import build_pipeline
+from slope_daemon.records import Estimate
+from slope_daemon.replay import estimates
+from slope_daemon.sim import SimResult, messages, simulate
 
 SUITE = ("uphill", "downhill", "garage-ramp", "highway-hills", "grade-step", "urban-bumps",
          "standstill-slope", "tsdc-trip")

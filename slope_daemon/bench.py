@@ -23,9 +23,9 @@ from importlib.metadata import PackageNotFoundError, version
 
 import can
 
-from . import _benchstages as st
-from . import _benchsys as sy
-from ._benchutil import Timing, cpu_ns
+from slope_daemon import _benchstages as st
+from slope_daemon import _benchsys as sy
+from slope_daemon._benchutil import Timing, cpu_ns
 
 RATES_HZ = {"accel": 100.0, "speed": 50.0, "output": 100.0}  # the example vehicle and the output period
 FLOOD_FPS = 2000.0  # frames/s of other IDs on a loaded bus
@@ -260,7 +260,7 @@ def run_bench(quick: bool = False) -> str:
 def _child_frames(msgs: list[can.Message]) -> list[tuple[int, bytes]]:
     """An accelerometer and a speed frame from the middle of the drive, for the subprocess feeder."""
     cfg = st.config()
-    from .dbc import load_vehicle
+    from slope_daemon.canio.dbc import load_vehicle
 
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     ids = [int(vehicle.find_message(ref, "bench").frame_id) for ref in (cfg.accel.message, cfg.speed.message)]
@@ -269,6 +269,6 @@ def _child_frames(msgs: list[can.Message]) -> list[tuple[int, bytes]]:
 
 
 def _output_id() -> int:
-    from .encode import Encoder
+    from slope_daemon.canio.encode import Encoder
 
     return Encoder().frame_id

@@ -23,13 +23,13 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import Config, InputConfig
-from .dbc import load_vehicle
-from .decode import Decoder, InputDecoder, build_decoder
-from .logs import ReadStats, read_log
-from .pipeline import build_pipeline
-from .records import Kind, Status
-from .replay import estimates
+from slope_daemon.canio.dbc import load_vehicle
+from slope_daemon.canio.decode import Decoder, InputDecoder, build_decoder
+from slope_daemon.canio.logs import ReadStats, read_log
+from slope_daemon.config import Config, InputConfig
+from slope_daemon.pipeline.core import build_pipeline
+from slope_daemon.records import Kind, Status
+from slope_daemon.replay import estimates
 
 GRID_S = 0.1  # the cross-check resamples both inputs on this grid, s
 SMOOTH_S = 1.0  # centred moving average applied to both before differentiating, s

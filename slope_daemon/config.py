@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import _resources
-from ._schema import build, merge
-from .errors import ConfigError
+from slope_daemon import _resources
+from slope_daemon._schema import build, merge
+from slope_daemon.errors import ConfigError
 
 if sys.version_info >= (3, 11):
     import tomllib

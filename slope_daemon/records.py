@@ -74,7 +74,7 @@ class Fault(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class BusEvent:
-    """An error frame, decoded by the bus adapter (:func:`slope_daemon._busio.bus_event`) into what the
+    """An error frame, decoded by the bus adapter (:func:`slope_daemon.canio.bus.bus_event`) into what the
     pipeline needs; no interface's encoding."""
 
     bus_off: bool = False  # the controller went bus-off
@@ -82,7 +82,7 @@ class BusEvent:
 
 
 class Step(NamedTuple):
-    """What one :class:`~slope_daemon.pipeline.Pipeline` call did: the estimate due for publishing (None:
+    """What one :class:`~slope_daemon.pipeline.core.Pipeline` call did: the estimate due for publishing (None:
     nothing due) and whether the frame's time stepped back (a clock step the caller's clock must follow).
     A named tuple, not a frozen dataclass: one is made per publish, and this costs a quarter less."""
 

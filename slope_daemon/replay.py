@@ -17,11 +17,11 @@ from typing import TextIO, TypeVar
 
 import can
 
-from ._busio import bus_event
-from .config import Config
-from .logs import ReadStats, read_log, require_frames
-from .pipeline import BACKWARD_JUMP_S, Pipeline, build_pipeline
-from .records import CSV_COLUMNS, Estimate, csv_row
+from slope_daemon.canio.bus import bus_event
+from slope_daemon.canio.logs import ReadStats, read_log, require_frames
+from slope_daemon.config import Config
+from slope_daemon.pipeline.core import BACKWARD_JUMP_S, Pipeline, build_pipeline
+from slope_daemon.records import CSV_COLUMNS, Estimate, csv_row
 
 T = TypeVar("T")
 MAX_SILENT_ROWS_S = 1.0

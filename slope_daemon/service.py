@@ -15,14 +15,14 @@ from contextlib import contextmanager
 from types import FrameType
 from typing import Any
 
-from ._busio import BusFactory, BusOptions, open_bus
-from ._svcloop import Runtime, Service, ServiceStats
-from .config import Config
-from .dbc import VehicleDbc, load_vehicle
-from .encode import Encoder
-from .errors import EXIT_BUG, EXIT_OK, IdCollisionError, SlopeError
-from .pipeline import Pipeline, build_pipeline
-from .sdnotify import SdNotifier
+from slope_daemon._svcloop import Runtime, Service, ServiceStats
+from slope_daemon.canio.bus import BusFactory, BusOptions, open_bus
+from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
+from slope_daemon.canio.encode import Encoder
+from slope_daemon.config import Config
+from slope_daemon.errors import EXIT_BUG, EXIT_OK, IdCollisionError, SlopeError
+from slope_daemon.pipeline.core import Pipeline, build_pipeline
+from slope_daemon.sdnotify import SdNotifier
 
 __all__ = ["BusOptions", "Runtime", "Service", "ServiceStats", "build_runtime",
            "check_output_id", "run_demo", "run_service", "serve", "signals_stop"]
@@ -114,6 +114,6 @@ def run_service(cfg: Config, *, listen_only: bool = False, allow_id_collision: b
 
 def run_demo(*args: Any, **kwargs: Any) -> int:
     """``slope-daemon demo``; see :func:`slope_daemon._demo.run_demo`."""
-    from ._demo import run_demo as demo
+    from slope_daemon._demo import run_demo as demo
 
     return demo(*args, **kwargs)

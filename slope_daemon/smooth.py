@@ -3,7 +3,7 @@
 For engineers who analyse logs rather than drive with them: every estimate uses the whole log, the past and
 the future, so a grade change is seen where it happens, not a filter delay later.
 
-Model: the ``default`` profile's, the same object (:class:`._default_model.DefaultModel`: the 4 states
+Model: the ``default`` profile's, the same object (:class:`.model.DefaultModel`: the 4 states
 ``x = [v, a, s, c]``, ``F``, ``Q``, the measurement rows and the constants), so the smoother and the causal
 filter cannot drift apart. Measurements, each sample on its own time stamp:
 
@@ -50,16 +50,16 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from ._default_model import DIM_X, A, C, DefaultModel, S, V
-from ._estimator_base import SIGMA_LIMIT_RAD, SLOPE_LIMIT_SIN
-from .calibrate import Samples, decode_frames, gaussian, moving_mean, pitch_mode
-from .config import CalibrationConfig, Config
-from .dbc import load_vehicle
-from .logs import ReadStats, read_log, require_frames
-from .pipeline import build_pipeline
-from .records import CSV_COLUMNS, Estimate, Status, csv_row
-from .replay import estimates
-from .units import G_MPS2
+from slope_daemon.calibrate import Samples, decode_frames, gaussian, moving_mean, pitch_mode
+from slope_daemon.canio.dbc import load_vehicle
+from slope_daemon.canio.logs import ReadStats, read_log, require_frames
+from slope_daemon.config import CalibrationConfig, Config
+from slope_daemon.estimation.base import SIGMA_LIMIT_RAD, SLOPE_LIMIT_SIN
+from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
+from slope_daemon.pipeline.core import build_pipeline
+from slope_daemon.records import CSV_COLUMNS, Estimate, Status, csv_row
+from slope_daemon.replay import estimates
+from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
 

@@ -29,16 +29,16 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from ._paper_estimator import R1
-from .calibrate import Samples, decode_frames, gaussian, resample
-from .config import Config, FilterConfig
-from .dbc import VehicleDbc, load_vehicle
-from .errors import LogError
-from .logs import ReadStats, read_log, require_frames
-from .metrics import Metrics, evaluate, load_truth
-from .pipeline import build_pipeline
-from .replay import estimates
-from .units import G_MPS2
+from slope_daemon.calibrate import Samples, decode_frames, gaussian, resample
+from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
+from slope_daemon.canio.logs import ReadStats, read_log, require_frames
+from slope_daemon.config import Config, FilterConfig
+from slope_daemon.errors import LogError
+from slope_daemon.estimation.paper import R1
+from slope_daemon.metrics import Metrics, evaluate, load_truth
+from slope_daemon.pipeline.core import build_pipeline
+from slope_daemon.replay import estimates
+from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
 

@@ -7,7 +7,7 @@ physical value into m/s or m/s^2. An unknown string raises :class:`~slope_daemon
 
 from __future__ import annotations
 
-from .errors import UnitError
+from slope_daemon.errors import UnitError
 
 G_MPS2 = 9.80665  # standard gravity, m/s^2
 

@@ -16,7 +16,7 @@ from slope_daemon.ablation import BASELINE, VARIANTS, Variant, run_ablation, var
 from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
 from slope_daemon.errors import ConfigError
 from slope_daemon.metrics import Metrics
-from slope_daemon.pipeline import build_pipeline
+from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.replay import estimates
 from slope_daemon.sim import messages, simulate
 

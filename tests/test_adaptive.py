@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.adaptive import ManeuverDetector, PaperAdaptiveR, VibrationNoise
+from slope_daemon.estimation.adaptive import ManeuverDetector, PaperAdaptiveR, VibrationNoise
 
 
 def test_paper_rule_is_windowed_variance_times_gain() -> None:

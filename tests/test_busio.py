@@ -5,7 +5,7 @@ from __future__ import annotations
 import can
 import pytest
 
-from slope_daemon._busio import bus_event, input_filters
+from slope_daemon.canio.bus import bus_event, input_filters
 from slope_daemon.records import BusEvent
 
 INPUTS = [(0x130, False), (0x1A4, False)]

@@ -27,7 +27,7 @@ from slope_daemon.calibrate import (
 )
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.errors import CalibrationError, LogError
-from slope_daemon.prefilter import PitchModel
+from slope_daemon.estimation.prefilter import PitchModel
 from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump
 from slope_daemon.sim import road as rd
 from slope_daemon.sim import vehicle as vh

@@ -12,9 +12,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from slope_daemon import _resources
+from slope_daemon.canio.dbc import load_vehicle
+from slope_daemon.canio.decode import build_decoder
 from slope_daemon.config import PROFILES, Config, InputConfig, ValidRule, load_config, load_preset
-from slope_daemon.dbc import load_vehicle
-from slope_daemon.decode import build_decoder
 from slope_daemon.errors import ConfigError, SlopeError
 
 WriteConfig = Callable[..., Path]  # the write_config fixture of conftest.py

@@ -16,10 +16,10 @@ from pathlib import Path
 import can
 import pytest
 
+from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.cli import main
 from slope_daemon.config import load_config
 from slope_daemon.errors import EXIT_CODES, LogError
-from slope_daemon.logs import ReadStats, read_log
 from slope_daemon.replay import run_replay
 from slope_daemon.sim import messages, simulate, write_candump
 

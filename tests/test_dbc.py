@@ -12,8 +12,8 @@ from pathlib import Path
 import cantools
 import pytest
 
-from slope_daemon import dbc
-from slope_daemon.encode import load_output_db
+from slope_daemon.canio import dbc
+from slope_daemon.canio.encode import load_output_db
 from slope_daemon.errors import DbcError, SignalError
 
 TextSignals = Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]
@@ -39,7 +39,7 @@ def test_every_real_dbc_is_covered(dbc_dir: Path) -> None:
 def test_every_real_dbc_loads(dbc_dir: Path, name: str, caplog: pytest.LogCaptureFixture,
                              text_signals: TextSignals) -> None:
     path = dbc_dir / name
-    with caplog.at_level(logging.WARNING, logger="slope_daemon.dbc"):
+    with caplog.at_level(logging.WARNING, logger="slope_daemon.canio.dbc"):
         db = dbc.load_file(path, NEEDED[name])
     fallback = [r for r in caplog.records if "rejected the whole file" in r.getMessage()]
     total = sum(1 for line in path.read_text(errors="replace").splitlines() if _BO_LINE.match(line))
@@ -65,7 +65,7 @@ def test_every_real_dbc_loads(dbc_dir: Path, name: str, caplog: pytest.LogCaptur
 
 def test_fallback_keeps_value_tables_comments_and_attributes(broken_dbc: Path,
                                                              caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.WARNING, logger="slope_daemon.dbc"):
+    with caplog.at_level(logging.WARNING, logger="slope_daemon.canio.dbc"):
         db = dbc.load_file(broken_dbc, ["Inertial", 0x100])
     assert sorted(m.name for m in db.messages) == ["Inertial", "Speedo"]
     inertial = db.get_message_by_name("Inertial")

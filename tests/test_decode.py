@@ -21,9 +21,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from slope_daemon.canio.dbc import load_vehicle
+from slope_daemon.canio.decode import BitField, Decoder, InputDecoder, build_decoder
 from slope_daemon.config import Config, load_config
-from slope_daemon.dbc import load_vehicle
-from slope_daemon.decode import BitField, Decoder, InputDecoder, build_decoder
 from slope_daemon.errors import ConfigError, SignalError, UnitError
 from slope_daemon.records import Kind
 from slope_daemon.units import G_MPS2
@@ -462,9 +462,9 @@ def test_averaged_signals_must_share_a_unit(small_dbc: Path) -> None:
 
 def test_invalid_values_as_bit_patterns_match_signed_fields(tmp_path: Path) -> None:
     """``invalid_values = [0x7FE]`` on a 12-bit signed field means raw -2 as well as the bit pattern."""
+    from slope_daemon.canio.dbc import load_vehicle
+    from slope_daemon.canio.decode import build_decoder
     from slope_daemon.config import load_config
-    from slope_daemon.dbc import load_vehicle
-    from slope_daemon.decode import build_decoder
 
     cfg_file = tmp_path / "c.toml"
     cfg_file.write_text("[accel]\ninvalid_values = [0xFFE]\n")

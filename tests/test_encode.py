@@ -8,7 +8,7 @@ import random
 import cantools
 import pytest
 
-from slope_daemon.encode import (
+from slope_daemon.canio.encode import (
     DEFAULT_FRAME_ID,
     OUTPUT_MESSAGE,
     Encoder,

@@ -9,12 +9,18 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from slope_daemon._default_model import S
-from slope_daemon._estimator_base import SLOPE_LIMIT_RAD, SLOPE_LIMIT_SIN
 from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
-from slope_daemon.estimator import DefaultEstimator, DefaultModel, Estimator, PaperEstimator, make_estimator
-from slope_daemon.kalman import G_MPS2, paper_F, paper_H
-from slope_daemon.prefilter import LowPass
+from slope_daemon.estimation.base import SLOPE_LIMIT_RAD, SLOPE_LIMIT_SIN
+from slope_daemon.estimation.factory import (
+    DefaultEstimator,
+    DefaultModel,
+    Estimator,
+    PaperEstimator,
+    make_estimator,
+)
+from slope_daemon.estimation.kalman import G_MPS2, paper_F, paper_H
+from slope_daemon.estimation.model import S
+from slope_daemon.estimation.prefilter import LowPass
 from slope_daemon.records import Estimate, Kind, Status
 
 Profile = str

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slope_daemon.health import (
+from slope_daemon.pipeline.health import (
     ACCEL_STUCK_S,
     NOMINAL_SPEED_PERIOD_S,
     SPEED_STUCK_S,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.kalman import G_MPS2, KalmanFilter, paper_F, paper_H
+from slope_daemon.estimation.kalman import G_MPS2, KalmanFilter, paper_F, paper_H
 
 
 def textbook_step(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, H: np.ndarray, R: np.ndarray,

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from slope_daemon.canio.logs import ReadStats, read_log, sniff
 from slope_daemon.errors import LogError
-from slope_daemon.logs import ReadStats, read_log, sniff
 
 KONA_CSV = "230112-7-2019-pcan-ccan-power-off-on-ready-off.csv"
 KONA_CANDUMP = "DERIVED_kona_ev_2019_parked.candump.log"

@@ -12,8 +12,8 @@ import pytest
 
 from slope_daemon import _resources
 from slope_daemon.config import load_config
-from slope_daemon.estimator import Estimator
-from slope_daemon.pipeline import Pipeline, build_pipeline
+from slope_daemon.estimation.factory import Estimator
+from slope_daemon.pipeline.core import Pipeline, build_pipeline
 from slope_daemon.records import BusEvent, Estimate, Fault, Kind, Status, Step
 
 P = 0.01

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.prefilter import LowPass, PitchModel, RollingVariance, SamplePeriod
+from slope_daemon.estimation.prefilter import LowPass, PitchModel, RollingVariance, SamplePeriod
 
 
 def test_lowpass_is_eq5() -> None:

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from slope_daemon import _resources
+from slope_daemon.canio.dbc import load_vehicle
+from slope_daemon.canio.decode import build_decoder
+from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import ValidRule, load_config, load_preset
-from slope_daemon.dbc import load_vehicle
-from slope_daemon.decode import build_decoder
-from slope_daemon.logs import ReadStats, read_log
 from slope_daemon.replay import run_replay
 
 # preset -> (real DBC, speed (id, signals), accel (id, signal), validity rule)

@@ -53,11 +53,11 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from slope_daemon import _resources
-from slope_daemon._busio import bus_event
 from slope_daemon._frameclock import FrameClock
+from slope_daemon.canio.bus import bus_event
+from slope_daemon.canio.encode import Encoder
 from slope_daemon.config import load_config
-from slope_daemon.encode import Encoder
-from slope_daemon.pipeline import Pipeline, build_pipeline
+from slope_daemon.pipeline.core import Pipeline, build_pipeline
 from slope_daemon.records import BusEvent, Estimate, Status, Step
 from slope_daemon.replay import estimates
 from slope_daemon.sim import simulate

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.schedule import BURST, MIN_SPACING_PERIODS, UPDATE_WAIT_PERIODS, PublishSchedule
+from slope_daemon.pipeline.schedule import BURST, MIN_SPACING_PERIODS, UPDATE_WAIT_PERIODS, PublishSchedule
 
 P = 0.01
 

@@ -33,10 +33,10 @@ import cantools
 import pytest
 
 from slope_daemon import _resources
-from slope_daemon._busio import BusOptions, Filters, open_bus
 from slope_daemon._frameclock import FrameClock
+from slope_daemon.canio.bus import BusOptions, Filters, open_bus
+from slope_daemon.canio.encode import FrameChecker, SlopeFrame, shipped_dbc_path
 from slope_daemon.config import Config, load_config
-from slope_daemon.encode import FrameChecker, SlopeFrame, shipped_dbc_path
 from slope_daemon.errors import ConfigError, IdCollisionError
 from slope_daemon.records import Status
 from slope_daemon.sdnotify import SdNotifier

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slope_daemon._default_model import DIM_X, DefaultModel, S
 from slope_daemon.accuracy import columns
 from slope_daemon.calibrate import Samples, decode_frames, fit
 from slope_daemon.config import CalibrationConfig, load_config
+from slope_daemon.estimation.model import DIM_X, DefaultModel, S
 from slope_daemon.metrics import evaluate, load_estimates
-from slope_daemon.pipeline import build_pipeline
+from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import CSV_COLUMNS
 from slope_daemon.replay import estimates
 from slope_daemon.sim import messages, simulate, write_candump

@@ -7,9 +7,10 @@ nose down while braking. The second input is the geometric pitch the wheels impo
 bump (``z`` is the bump height under each axle, ``L`` the wheelbase). It is integrated exactly for an input
 held over each step (zero-order hold on the 100 Hz grid, matrix exponential of the 2x2 system).
 
-This is the simulator's own physics on purpose, not :meth:`slope_daemon.prefilter.PitchModel.step` (the one
-discretisation the estimator and the calibration share): the truth must not share the estimator's code,
-or an error in that code would be in the truth too and no test could see it. The two differ in exactly two
+This is the simulator's own physics on purpose, not
+:meth:`slope_daemon.estimation.prefilter.PitchModel.step` (the one discretisation the estimator and the
+calibration share): the truth must not share the estimator's code, or an error in that code would be in
+the truth too and no test could see it. The two differ in exactly two
 ways: here the exact zero-order-hold discretisation (matrix exponential), there semi-implicit Euler with
 the step clamped to 50 ms; and here a second input, the wheels' geometric pitch over bumps, which the
 estimator does not model.

@@ -16,11 +16,11 @@ import sys
 
 import can
 
-from slope_daemon._busio import bus_event
+from slope_daemon.canio.bus import bus_event
+from slope_daemon.canio.logs import _parse_candump, _parse_gvret
 from slope_daemon.config import Config, load_config
-from slope_daemon.estimator import make_estimator
-from slope_daemon.logs import _parse_candump, _parse_gvret
-from slope_daemon.pipeline import Pipeline, build_pipeline
+from slope_daemon.estimation.factory import make_estimator
+from slope_daemon.pipeline.core import Pipeline, build_pipeline
 from slope_daemon.records import Estimate
 
 PROFILES = ("default", "paper", "paper-fixed")

@@ -2,7 +2,7 @@
 
 scenario.py (in the guest) records; these tests assert on the records: systemctl show properties, the unit's
 journal (systemd at debug level around the start and the stop, so accepted notifications are logged) and
-``candump -L vcan0,3F0:7FF`` captures, decoded here with slope_daemon.encode (CRC, counter, status).
+``candump -L vcan0,3F0:7FF`` captures, decoded here with slope_daemon.canio.encode (CRC, counter, status).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import systemd_harness as h
 
-from slope_daemon.encode import FrameChecker, SlopeFrame
+from slope_daemon.canio.encode import FrameChecker, SlopeFrame
 from slope_daemon.records import Status
 
 REQUIRE = os.environ.get("SLOPE_REQUIRE_VCAN") == "1"

@@ -29,8 +29,8 @@ from typing import Any
 
 import can
 
-from .errors import BusError
-from .records import BusEvent
+from slope_daemon.errors import BusError
+from slope_daemon.records import BusEvent
 
 CAN_EFF_FLAG = 0x80000000  # SocketCAN's flags in a filter's can_id/can_mask
 CAN_RTR_FLAG = 0x40000000

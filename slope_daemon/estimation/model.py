@@ -2,7 +2,7 @@
 
 :class:`DefaultModel` holds the state layout (named indices :data:`V`, :data:`A`, :data:`S`, :data:`C`),
 the transition ``F`` and process noise ``Q`` for a step ``dt`` at a speed ``v``, the measurement rows, and the
-constants both :class:`._default_estimator.DefaultEstimator` and :mod:`.smooth` use. Pure: no I/O.
+constants both :class:`.default.DefaultEstimator` and :mod:`.smooth` use. Pure: no I/O.
 
 State ``x = [v, a, s, c]``: speed (m/s), vehicle acceleration dv/dt (m/s^2), ``s = sin(slope)`` and its rate
 ``c = ds/dt`` (1/s). Between two samples ``dt`` apart::
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .units import G_MPS2
+from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
 

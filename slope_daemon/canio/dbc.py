@@ -17,7 +17,7 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message, Signal
 
-from .errors import DbcError, SignalError
+from slope_daemon.errors import DbcError, SignalError
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ import math
 from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
-    from .records import Estimate, Kind
+    from slope_daemon.records import Estimate, Kind
 
 SPEED_LIMIT_MPS = 150.0  # inputs beyond these are impossible: treated as missing samples
 ACCEL_LIMIT_MPS2 = 60.0

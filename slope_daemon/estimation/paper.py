@@ -23,7 +23,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._estimator_base import (
+from slope_daemon.estimation.adaptive import PaperAdaptiveR
+from slope_daemon.estimation.base import (
     ACCEL_LIMIT_MPS2,
     SIGMA_LIMIT_RAD,
     SLOPE_LIMIT_RAD,
@@ -31,14 +32,13 @@ from ._estimator_base import (
     Estimator,
     finite_or,
 )
-from .adaptive import PaperAdaptiveR
-from .kalman import G_MPS2, KalmanFilter, paper_F, paper_H
-from .prefilter import LowPass
-from .records import Estimate, Status
+from slope_daemon.estimation.kalman import G_MPS2, KalmanFilter, paper_F, paper_H
+from slope_daemon.estimation.prefilter import LowPass
+from slope_daemon.records import Estimate, Status
 
 if TYPE_CHECKING:
-    from .config import FilterConfig
-    from .records import Kind
+    from slope_daemon.config import FilterConfig
+    from slope_daemon.records import Kind
 
 R1 = (0.3129, 0.0831)  # the paper's measured variances of speed (m^2/s^2) and acceleration (m^2/s^4), eq. 7
 R3_GAIN = 1e4  # R3 = 1e4 * R1, the paper's best fixed choice

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 
-from slope_daemon.prefilter import RollingVariance
+from slope_daemon.estimation.prefilter import RollingVariance
 
 
 class PaperAdaptiveR:

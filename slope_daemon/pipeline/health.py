@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from .records import Kind
+from slope_daemon.records import Kind
 
 INITIAL_PERIOD_S = 0.1  # assumed period of an input without a configured one, until learned from traffic
 GAP_PERIODS = 3.0  # an interval longer than this many periods is a gap (lost frames): not a period sample

@@ -5,7 +5,7 @@ the 4-state :class:`.kalman.KalmanFilter` (predict to the sample's time, gated u
 :class:`.adaptive.VibrationNoise` and grade changes from :class:`.adaptive.ManeuverDetector` ->
 :class:`.records.Estimate` (sigma with the calibration's offset uncertainty, status and reason).
 
-``default`` (:class:`DefaultEstimator`): the model of :class:`._default_model.DefaultModel` (``F``, ``Q``,
+``default`` (:class:`DefaultEstimator`): the model of :class:`.model.DefaultModel` (``F``, ``Q``,
 ``H`` and its constants, shared with the RTS smoother :mod:`.smooth`), a 4-state filter
 ``x = [v, a, s, c]`` (speed m/s, vehicle
 acceleration dv/dt m/s^2, ``s = sin(slope)``, its rate ``c = ds/dt`` 1/s) on the samples' own timestamps.
@@ -55,8 +55,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._default_model import DIM_X, A, C, DefaultModel, S, V
-from ._estimator_base import (
+from slope_daemon.estimation.adaptive import ManeuverDetector, VibrationNoise
+from slope_daemon.estimation.base import (
     ACCEL_LIMIT_MPS2,
     SIGMA_LIMIT_RAD,
     SLOPE_LIMIT_SIN,
@@ -64,13 +64,13 @@ from ._estimator_base import (
     Estimator,
     finite_or,
 )
-from .adaptive import ManeuverDetector, VibrationNoise
-from .kalman import G_MPS2, KalmanFilter
-from .prefilter import PitchModel, RollingVariance, SamplePeriod
-from .records import Estimate, Kind, Status
+from slope_daemon.estimation.kalman import G_MPS2, KalmanFilter
+from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
+from slope_daemon.estimation.prefilter import PitchModel, RollingVariance, SamplePeriod
+from slope_daemon.records import Estimate, Kind, Status
 
 if TYPE_CHECKING:
-    from .config import CalibrationConfig, FilterConfig
+    from slope_daemon.config import CalibrationConfig, FilterConfig
 
 BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
 A_STILL_MPS2 = 0.05  # standstill needs the estimated acceleration below this (a car pulling away: not)
@@ -97,7 +97,7 @@ def _samples(window_s: float, period_s: float) -> int:
 
 class DefaultEstimator(Estimator):
     """Our estimator; see the module docstring. The model's constants are in :attr:`model`
-    (:class:`._default_model.DefaultModel`), the estimator's own tuning constants are class attributes."""
+    (:class:`.model.DefaultModel`), the estimator's own tuning constants are class attributes."""
 
     profile = "default"
     r_accel0 = 0.03**2  # initial white-equivalent accelerometer noise variance, m^2/s^4 (then measured)

@@ -15,14 +15,14 @@ from dataclasses import dataclass, field
 
 import can
 
-from .config import Config
-from .dbc import VehicleDbc, load_vehicle
-from .decode import Decoder, build_decoder
-from .estimator import Estimator, make_estimator
-from .health import InputMonitor, StuckDetector
-from .records import BusEvent, Estimate, Fault, Kind, Status, Step
-from .schedule import PublishSchedule
-from .units import G_MPS2
+from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
+from slope_daemon.canio.decode import Decoder, build_decoder
+from slope_daemon.config import Config
+from slope_daemon.estimation.factory import Estimator, make_estimator
+from slope_daemon.pipeline.health import InputMonitor, StuckDetector
+from slope_daemon.pipeline.schedule import PublishSchedule
+from slope_daemon.records import BusEvent, Estimate, Fault, Kind, Status, Step
+from slope_daemon.units import G_MPS2
 
 BACKWARD_JUMP_S = 0.2  # frame time going back more than this is a clock jump, not jitter
 _ACCEL = Kind.ACCEL

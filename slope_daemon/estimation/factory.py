@@ -7,12 +7,12 @@ Data flow (each profile in its own module, both built from the same parts)::
     samples -> prefilter (low-pass / pitch model) -> kalman (predict, update) + adaptive (R, manoeuvres)
             -> estimator (status, sigma, clamps) -> Estimate
 
-* :mod:`._estimator_base`: the :class:`Estimator` interface (the one API the pipeline uses, a Protocol),
+* :mod:`.base`: the :class:`Estimator` interface (the one API the pipeline uses, a Protocol),
   input limits, output clamps, :func:`finite_or`;
-* :mod:`._default_model`: :class:`DefaultModel`, the ``default`` model (``F``, ``Q``, ``H``, constants) shared
+* :mod:`.model`: :class:`DefaultModel`, the ``default`` model (``F``, ``Q``, ``H``, constants) shared
   by :class:`DefaultEstimator` and the RTS smoother :mod:`.smooth`;
-* :mod:`._paper_estimator`: :class:`PaperEstimator`, ``paper`` / ``paper-fixed`` (Guan et al. 2024);
-* :mod:`._default_estimator`: :class:`DefaultEstimator`, ``default``;
+* :mod:`.paper`: :class:`PaperEstimator`, ``paper`` / ``paper-fixed`` (Guan et al. 2024);
+* :mod:`.default`: :class:`DefaultEstimator`, ``default``;
 * here: :func:`make_estimator`, the profile by name, and the classes above (the constants stay in their
   defining modules).
 """
@@ -21,13 +21,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ._default_estimator import DefaultEstimator
-from ._default_model import DefaultModel
-from ._estimator_base import Estimator
-from ._paper_estimator import PaperEstimator
+from slope_daemon.estimation.base import Estimator
+from slope_daemon.estimation.default import DefaultEstimator
+from slope_daemon.estimation.model import DefaultModel
+from slope_daemon.estimation.paper import PaperEstimator
 
 if TYPE_CHECKING:
-    from .config import CalibrationConfig, FilterConfig
+    from slope_daemon.config import CalibrationConfig, FilterConfig
 
 __all__ = ["DefaultEstimator", "DefaultModel", "Estimator", "PaperEstimator", "make_estimator"]
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import can
 
-from .errors import LogError
+from slope_daemon.errors import LogError
 
 _CANDUMP = re.compile(r"^\s*\((\d+(?:\.\d+)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})(#{1,2})(\S*)\s*(?:[TR])?\s*$")
 _GVRET_HEADER = "time stamp,id,extended"

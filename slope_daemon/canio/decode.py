@@ -21,11 +21,11 @@ from math import isfinite
 import can
 from cantools.database.can import Message, Signal
 
-from .config import Config, InputConfig
-from .dbc import VehicleDbc, cycle_time_s, find_signal
-from .errors import ConfigError, SignalError
-from .records import Kind
-from .units import accel_factor, speed_factor
+from slope_daemon.canio.dbc import VehicleDbc, cycle_time_s, find_signal
+from slope_daemon.config import Config, InputConfig
+from slope_daemon.errors import ConfigError, SignalError
+from slope_daemon.records import Kind
+from slope_daemon.units import accel_factor, speed_factor
 
 
 @dataclass(frozen=True, slots=True)
