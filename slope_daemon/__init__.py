@@ -4,7 +4,7 @@ Data flow::
 
     CAN frame -> decode -> prefilter -> Kalman filter -> estimate -> encode -> CAN frame
 
-:mod:`.core` runs that path; :mod:`.service` (live) and :mod:`.replay` (offline) feed it frames.
+:mod:`.core` runs that path; :mod:`.daemon` (live) and :mod:`.replay` (offline) feed it frames.
 """
 
 __version__ = "0.1.0"

@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from slope_daemon import __version__
-from slope_daemon._logsetup import setup_logging
 from slope_daemon.config import PROFILES, Config, load_config
 from slope_daemon.errors import EXIT_BUG, OutputError, SlopeError, UsageError
+from slope_daemon.logsetup import setup_logging
 
 COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate", "tune", "bench",
             "benchmark")
@@ -51,7 +51,7 @@ def load(args: argparse.Namespace, **extra: dict[str, Any]) -> Config:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from slope_daemon.service import run_service
+    from slope_daemon.service.daemon import run_service
 
     bus: dict[str, Any] = {}
     if args.iface:
@@ -65,7 +65,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from slope_daemon.replay import run_replay
+    from slope_daemon.tools.replay import run_replay
 
     cfg = load(args)
     out_path: Path = args.out
@@ -74,7 +74,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     try:
         with out_path.open("w", encoding="utf-8") as out:
             if args.smooth:
-                from slope_daemon.smooth import run_smooth
+                from slope_daemon.tools.smooth import run_smooth
 
                 summary = run_smooth(cfg, args.log, out, channel=args.channel)
             else:
@@ -83,7 +83,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         raise OutputError(f"{out_path}: cannot write: {exc.strerror}") from exc
     print(summary, file=sys.stderr)
     if args.truth:
-        from slope_daemon.metrics import run_evaluate
+        from slope_daemon.tools.evaluate import run_evaluate
 
         print(run_evaluate(out_path, args.truth))
     return 0
@@ -105,69 +105,69 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from slope_daemon.metrics import run_evaluate
+    from slope_daemon.tools.evaluate import run_evaluate
 
     print(run_evaluate(args.estimates, args.truth))
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from slope_daemon.service import run_demo
+    from slope_daemon.tools.demo import run_demo
 
     code: int = run_demo(iface=args.iface, seed=args.seed, profile=args.profile or "default")
     return code
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from slope_daemon.check import run_check
+    from slope_daemon.tools.check import run_check
 
     print(run_check(load(args), args.log, channel=args.channel))
     return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from slope_daemon.calibrate import run_calibrate
+    from slope_daemon.tools.calibrate import run_calibrate
 
     print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
     return 0
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from slope_daemon.tune import run_tune
+    from slope_daemon.tools.tune import run_tune
 
     print(run_tune(load(args), args.log, args.truth, channel=args.channel))
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from slope_daemon.bench import run_bench
+    from slope_daemon.bench.run import run_bench
 
     print(run_bench(quick=args.quick))
     return 0
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from slope_daemon.accuracy import PROFILES as BENCH_PROFILES
-    from slope_daemon.accuracy import SUITE, run_benchmark
     from slope_daemon.sim import SCENARIOS
+    from slope_daemon.tools.benchmark import PROFILES as BENCH_PROFILES
+    from slope_daemon.tools.benchmark import SUITE, run_benchmark
 
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else SUITE
     profiles = tuple(args.profiles.split(",")) if args.profiles else BENCH_PROFILES
     _known("--scenarios", "scenario", scenarios, tuple(SCENARIOS))
     _known("--profiles", "profile", profiles, PROFILES)
     if args.ablation:
-        from slope_daemon.ablation import run_ablation
+        from slope_daemon.tools.ablation import run_ablation
 
         print(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
         return 0
     calibrator = None
     if not args.no_calibration:
-        from slope_daemon.calibrate import sim_calibrator
+        from slope_daemon.tools.calibrate import sim_calibrator
 
         calibrator = sim_calibrator
     print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator))
     if args.plot:
-        from slope_daemon.plot import plot_run
+        from slope_daemon.tools.plot import plot_run
 
         try:
             plot_run("garage-ramp", 1, args.plot, calibrator)

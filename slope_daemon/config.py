@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from slope_daemon import _resources
-from slope_daemon._schema import build, merge
+from slope_daemon import resources
 from slope_daemon.errors import ConfigError
+from slope_daemon.schema import build, merge
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -195,9 +195,9 @@ def _resolve_dbc_paths(doc: dict[str, Any], base: Path) -> None:
 
 
 def load_preset(name: str) -> dict[str, Any]:
-    path = _resources.preset_dir() / f"{name}.toml"
-    if name not in _resources.preset_names() or not path.is_file():  # a name, never a path
-        known = ", ".join(_resources.preset_names()) or "none"
+    path = resources.preset_dir() / f"{name}.toml"
+    if name not in resources.preset_names() or not path.is_file():  # a name, never a path
+        known = ", ".join(resources.preset_names()) or "none"
         raise ConfigError(f"--preset: unknown preset {name!r} (known: {known})")
     doc = _read_toml(path, f"preset {name}")
     _check_layer(doc, f"preset {name}")
@@ -253,6 +253,6 @@ def _finish(doc: Mapping[str, Any], source: str, preset: str | None) -> Config:
         where = "command line" if source == "<defaults>" else source
         raise ConfigError(f"{where}: [dbc] files: preset {preset!r} needs the vehicle's DBC file "
                           "(--dbc FILE, or files = [...] under [dbc])")
-    files = tuple(Path(f) for f in dbc.files) or (_resources.dbc_path(_resources.EXAMPLE_DBC),)
+    files = tuple(Path(f) for f in dbc.files) or (resources.dbc_path(resources.EXAMPLE_DBC),)
     return Config(bus=tables["bus"], speed=tables["speed"], accel=tables["accel"], output=tables["output"],
                   filter=tables["filter"], calibration=cal, dbc_files=files, source=source, preset=preset)

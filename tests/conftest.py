@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from slope_daemon.ablation import run_variant
-from slope_daemon.calibrate import sim_calibrator
 from slope_daemon.config import CalibrationConfig
-from slope_daemon.metrics import Metrics
+from slope_daemon.tools.ablation import run_variant
+from slope_daemon.tools.calibrate import sim_calibrator
+from slope_daemon.tools.evaluate import Metrics
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DATA_DIR = REPO_ROOT.parent / "shared" / "data"
@@ -177,7 +177,7 @@ def _variant_metrics(scenario: str, seed: int, switches: tuple[tuple[str, bool],
 
 @pytest.fixture(scope="session")
 def sim_calibration() -> SimCalibration:
-    """:func:`slope_daemon.calibrate.sim_calibrator`, once per seed and process (a calibrator for
+    """:func:`slope_daemon.tools.calibrate.sim_calibrator`, once per seed and process (a calibrator for
     ``run_suite``: its worker processes keep their own cache)."""
     return _sim_calibration
 
@@ -185,5 +185,5 @@ def sim_calibration() -> SimCalibration:
 @pytest.fixture(scope="session")
 def variant_metrics() -> VariantMetrics:
     """``variant_metrics(scenario, seed, switches=(("name", False), ...), calibration=None)``:
-    :func:`slope_daemon.ablation.run_variant` once per distinct call."""
+    :func:`slope_daemon.tools.ablation.run_variant` once per distinct call."""
     return _variant_metrics

@@ -12,13 +12,13 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from slope_daemon.ablation import BASELINE, VARIANTS, Variant, run_ablation, variant_calibration
 from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
 from slope_daemon.errors import ConfigError
-from slope_daemon.metrics import Metrics
 from slope_daemon.pipeline.core import build_pipeline
-from slope_daemon.replay import estimates
 from slope_daemon.sim import messages, simulate
+from slope_daemon.tools.ablation import BASELINE, VARIANTS, Variant, run_ablation, variant_calibration
+from slope_daemon.tools.evaluate import Metrics
+from slope_daemon.tools.replay import estimates
 
 SWITCHES = ("pitch_compensation", "dropout_handling", "bump_rejection", "standstill_mode",
             "grade_change_detector", "slope_rate_state", "vibration_noise")

@@ -13,9 +13,9 @@ from collections.abc import Callable
 
 import pytest
 
-from slope_daemon.accuracy import SUITE, Case, run_suite
 from slope_daemon.config import CalibrationConfig
-from slope_daemon.metrics import Metrics
+from slope_daemon.tools.benchmark import SUITE, Case, run_suite
+from slope_daemon.tools.evaluate import Metrics
 
 SimCalibration = Callable[[int], CalibrationConfig]  # the fixture of conftest.py
 SEEDS = (1, 2)

@@ -7,8 +7,8 @@ import re
 
 import pytest
 
-from slope_daemon import bench
-from slope_daemon._benchutil import percentile, summarize
+from slope_daemon.bench import run as bench
+from slope_daemon.bench.timing import percentile, summarize
 
 
 @pytest.fixture(scope="module")

@@ -15,16 +15,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from slope_daemon._calfit import OFFSET_SIGMA_FLOOR_MPS2, _autocorr_time
-from slope_daemon.calibrate import (
-    config_toml,
-    decode_frames,
-    fit,
-    gaussian,
-    pitch_mode,
-    run_calibrate,
-    sim_calibrator,
-)
+from slope_daemon.calibration.fit import OFFSET_SIGMA_FLOOR_MPS2, _autocorr_time, fit
+from slope_daemon.calibration.inputs import decode_frames
+from slope_daemon.calibration.signal import gaussian, pitch_mode
+from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.errors import CalibrationError, LogError
 from slope_daemon.estimation.prefilter import PitchModel
@@ -32,6 +26,7 @@ from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_cand
 from slope_daemon.sim import road as rd
 from slope_daemon.sim import vehicle as vh
 from slope_daemon.sim.scenarios import Plan
+from slope_daemon.tools.calibrate import run_calibrate, sim_calibrator
 from slope_daemon.units import G_MPS2
 
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from slope_daemon.canio.logs import ReadStats, read_log
-from slope_daemon.check import run_check
 from slope_daemon.config import load_config
 from slope_daemon.errors import DbcError, LogError
+from slope_daemon.tools.check import run_check
 
 sim = pytest.importorskip("slope_daemon.sim")
 

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from slope_daemon import _resources
+from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import build_decoder
 from slope_daemon.config import PROFILES, Config, InputConfig, ValidRule, load_config, load_preset
@@ -41,7 +41,7 @@ def test_defaults_are_the_example_vehicle() -> None:
     assert (cfg.speed.message, cfg.speed.signal_names) == ("WheelSpeeds", ("VehicleSpeed",))
     assert (cfg.accel.message, cfg.accel.signal_names) == ("Accelerometer", ("LongAccel",))
     assert cfg.accel.valid == ValidRule("LongAccelValid", 1)
-    assert cfg.dbc_files == (_resources.dbc_path(_resources.EXAMPLE_DBC),)
+    assert cfg.dbc_files == (resources.dbc_path(resources.EXAMPLE_DBC),)
     assert cfg.bus.channel == "can0" and cfg.bus.fd is False
     assert cfg.filter.profile in PROFILES
     assert cfg.output.message == "ROAD_SLOPE" and cfg.output.period_ms == 10.0

@@ -20,8 +20,8 @@ from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.cli import main
 from slope_daemon.config import load_config
 from slope_daemon.errors import EXIT_CODES, LogError
-from slope_daemon.replay import run_replay
 from slope_daemon.sim import messages, simulate, write_candump
+from slope_daemon.tools.replay import run_replay
 
 LOG_ERROR = EXIT_CODES["LogError"]
 FUZZ_LOGS = 40

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-SNIPPET = ("import logging; from slope_daemon._logsetup import setup_logging; setup_logging(); "
+SNIPPET = ("import logging; from slope_daemon.logsetup import setup_logging; setup_logging(); "
            "logging.getLogger('x').warning('hello')")
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from slope_daemon.errors import LogError
-from slope_daemon.metrics import evaluate, find_steps, load_estimates, load_truth, run_evaluate
+from slope_daemon.tools.evaluate import evaluate, find_steps, load_estimates, load_truth, run_evaluate
 
 DT = 0.01
 T0 = 1_765_000_000.0

@@ -10,7 +10,7 @@ import can
 import cantools
 import pytest
 
-from slope_daemon import _resources
+from slope_daemon import resources
 from slope_daemon.config import load_config
 from slope_daemon.estimation.factory import Estimator
 from slope_daemon.pipeline.core import Pipeline, build_pipeline
@@ -51,7 +51,7 @@ class FakeEstimator(Estimator):
 
 @pytest.fixture
 def db() -> cantools.database.can.Database:
-    return cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))
+    return cantools.database.load_file(str(resources.dbc_path(resources.EXAMPLE_DBC)))
 
 
 @pytest.fixture

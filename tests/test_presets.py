@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slope_daemon import _resources
+from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import ValidRule, load_config, load_preset
-from slope_daemon.replay import run_replay
+from slope_daemon.tools.replay import run_replay
 
 # preset -> (real DBC, speed (id, signals), accel (id, signal), validity rule)
 PRESETS = {
@@ -44,8 +44,8 @@ KONA_SLOPE_DEG = math.degrees(math.asin(0.69 / 9.81))
 
 
 def test_presets_are_package_data() -> None:
-    assert _resources.preset_dir().parent == Path(_resources.__file__).resolve().parent
-    assert set(_resources.preset_names()) == {*PRESETS, "example"}
+    assert resources.preset_dir().parent == Path(resources.__file__).resolve().parent
+    assert set(resources.preset_names()) == {*PRESETS, "example"}
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))
@@ -76,13 +76,13 @@ def test_example_preset_is_the_built_in_default() -> None:
 
 @pytest.mark.parametrize("preset", SIGN_UNCONFIRMED)
 def test_unconfirmed_signs_say_so_and_point_to_check(preset: str) -> None:
-    text = (_resources.preset_dir() / f"{preset}.toml").read_text(encoding="utf-8").lower()
+    text = (resources.preset_dir() / f"{preset}.toml").read_text(encoding="utf-8").lower()
     assert "slope-daemon check" in text
     assert "not confirmed" in text or "not certain" in text or "uncertain" in text
 
 
 def test_toyota_preset_warns_about_the_no_gravity_signal() -> None:
-    text = (_resources.preset_dir() / "toyota.toml").read_text(encoding="utf-8")
+    text = (resources.preset_dir() / "toyota.toml").read_text(encoding="utf-8")
     assert "DVS0PCS" in text and "gravity" in text
     assert "DVS0PCS" not in "".join(str(v) for v in load_preset("toyota").values())
 

@@ -12,8 +12,8 @@ import pytest
 from slope_daemon.config import load_config
 from slope_daemon.errors import LogError
 from slope_daemon.records import CSV_COLUMNS
-from slope_daemon.replay import MAX_SILENT_ROWS_S, run_replay
 from slope_daemon.sim import simulate, write_candump
+from slope_daemon.tools.replay import MAX_SILENT_ROWS_S, run_replay
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from pathlib import Path
 import can
 from test_robustness import CLEAN, _pipeline
 
-from slope_daemon._frameclock import FrameClock
+from slope_daemon.service.frameclock import FrameClock
 
 FLOOD_S = 4.0
 LOG_LINES = 50_000

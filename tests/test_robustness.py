@@ -16,7 +16,7 @@ clock and then sends one of:
 Timestamps (replay): +0-30 ms, duplicates, back by up to 0.2 s (jitter), back 0.5 s, forward 0.5 s (NTP
 steps), +-1 h, gaps of 1-10 minutes, NaN and +-inf. Live, the same moves are made by a wall clock that
 steps (SocketCAN stamps are wall-clock time) while the process clock runs on, with the service's
-:class:`~slope_daemon._frameclock.FrameClock` and its loop order (``on_timer`` at ``next_deadline``,
+:class:`~slope_daemon.service.frameclock.FrameClock` and its loop order (``on_timer`` at ``next_deadline``,
 ``on_message`` with ``now_s``); a silence of minutes is served for 0.5 s and then skipped, as after a
 suspended process. After the script: a controller restart (clears a bus-off) and 8 s of clean traffic on a
 steady 5 deg grade.
@@ -52,15 +52,15 @@ from cantools.database.can import Database
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from slope_daemon import _resources
-from slope_daemon._frameclock import FrameClock
+from slope_daemon import resources
 from slope_daemon.canio.bus import bus_event
 from slope_daemon.canio.encode import Encoder
 from slope_daemon.config import load_config
 from slope_daemon.pipeline.core import Pipeline, build_pipeline
 from slope_daemon.records import BusEvent, Estimate, Status, Step
-from slope_daemon.replay import estimates
+from slope_daemon.service.frameclock import FrameClock
 from slope_daemon.sim import simulate
+from slope_daemon.tools.replay import estimates
 
 ACCEL_ID, SPEED_ID = 0x130, 0x1A4
 W_ACCEL_S, W_SPEED_S = 0.1, 0.2  # timeout_periods (10) x DBC cycle time
@@ -72,7 +72,7 @@ SUFFIX_S, SETTLED_S, TOL_DEG = 8.0, 6.5, 0.5
 EXAMPLES = 200
 PHASES = [Phase.explicit, Phase.generate, Phase.shrink]  # no "explain": it imports a deprecated module
 
-DB: Database = cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))  # type: ignore[assignment]
+DB: Database = cantools.database.load_file(str(resources.dbc_path(resources.EXAMPLE_DBC)))  # type: ignore[assignment]
 CFG = load_config()
 
 _noisy = simulate("uphill", 2)

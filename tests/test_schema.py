@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from slope_daemon._schema import build, merge
 from slope_daemon.errors import ConfigError
+from slope_daemon.schema import build, merge
 
 
 @dataclass(frozen=True)

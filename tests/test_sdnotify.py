@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from slope_daemon.sdnotify import SdNotifier, watchdog_interval_s
+from slope_daemon.service.sdnotify import SdNotifier, watchdog_interval_s
 
 
 @pytest.fixture

@@ -32,15 +32,16 @@ import can
 import cantools
 import pytest
 
-from slope_daemon import _resources
-from slope_daemon._frameclock import FrameClock
+from slope_daemon import resources
 from slope_daemon.canio.bus import BusOptions, Filters, open_bus
 from slope_daemon.canio.encode import FrameChecker, SlopeFrame, shipped_dbc_path
 from slope_daemon.config import Config, load_config
 from slope_daemon.errors import ConfigError, IdCollisionError
 from slope_daemon.records import Status
-from slope_daemon.sdnotify import SdNotifier
-from slope_daemon.service import Runtime, Service, build_runtime, serve
+from slope_daemon.service.daemon import build_runtime, serve
+from slope_daemon.service.frameclock import FrameClock
+from slope_daemon.service.loop import Runtime, Service
+from slope_daemon.service.sdnotify import SdNotifier
 
 SLOPE_DEG = 3.0
 G = 9.80665
@@ -96,7 +97,7 @@ Traffic = list[tuple[float, can.Message]]  # (monotonic arrival, frame stamped w
 
 @cache
 def _payloads(n: int) -> tuple[bytes, bytes]:
-    db = cantools.database.load_file(str(_resources.dbc_path(_resources.EXAMPLE_DBC)))
+    db = cantools.database.load_file(str(resources.dbc_path(resources.EXAMPLE_DBC)))
     a = G * math.sin(math.radians(SLOPE_DEG))
     acc = db.get_message_by_name("Accelerometer").encode(
         {"LongAccel": a, "LatAccel": 0, "YawRate": 0, "LongAccelValid": 1, "LatAccelValid": 1,
@@ -617,7 +618,7 @@ def test_process_sighup_reloads_and_sigterm_exits_zero_quickly(channel: str, tmp
 
 
 def test_demo_runs_the_service_and_prints_lines_and_metrics() -> None:
-    from slope_daemon.service import run_demo
+    from slope_daemon.tools.demo import run_demo
 
     out = io.StringIO()
     assert run_demo(rate=4.0, out=out) == 0

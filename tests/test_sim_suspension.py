@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon._calsignal import pitch_mode
+from slope_daemon.calibration.signal import pitch_mode
 from slope_daemon.sim.suspension import discretise, pitch
 
 DT = 0.01

@@ -9,7 +9,7 @@ import cantools
 import numpy as np
 import pytest
 
-from slope_daemon._resources import EXAMPLE_DBC, dbc_path
+from slope_daemon.resources import EXAMPLE_DBC, dbc_path
 from slope_daemon.sim.sensors import Frames
 from slope_daemon.sim.writer import TRUTH_COLUMNS, example_db, pack, to_frames, write_candump, write_truth
 

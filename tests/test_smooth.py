@@ -11,16 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slope_daemon.accuracy import columns
-from slope_daemon.calibrate import Samples, decode_frames, fit
+from slope_daemon.calibration.fit import fit
+from slope_daemon.calibration.inputs import Samples, decode_frames
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.estimation.model import DIM_X, DefaultModel, S
-from slope_daemon.metrics import evaluate, load_estimates
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import CSV_COLUMNS
-from slope_daemon.replay import estimates
 from slope_daemon.sim import messages, simulate, write_candump
-from slope_daemon.smooth import run_smooth, smooth_samples, smoothed_estimates
+from slope_daemon.tools.benchmark import columns
+from slope_daemon.tools.evaluate import evaluate, load_estimates
+from slope_daemon.tools.replay import estimates
+from slope_daemon.tools.smooth import run_smooth, smooth_samples, smoothed_estimates
 from slope_daemon.units import G_MPS2
 
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slope_daemon.calibrate import Samples, decode_frames
+from slope_daemon.calibration.inputs import Samples, decode_frames
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.config import load_config
 from slope_daemon.sim import messages, simulate, write_candump, write_truth
-from slope_daemon.tune import raw_slope, replay_setting, run_tune, settings, variances
+from slope_daemon.tools.tune import raw_slope, replay_setting, run_tune, settings, variances
 
 
 def test_grid_is_the_papers_and_the_adaptive_rules() -> None:

@@ -26,7 +26,7 @@ import cantools
 from cantools.database.can import Database, Message
 from cantools.database.errors import Error as CantoolsError
 
-from slope_daemon import _resources
+from slope_daemon import resources
 from slope_daemon.errors import ConfigError, DbcError
 from slope_daemon.records import Estimate, Status
 
@@ -82,7 +82,7 @@ def crc8_j1850(data: bytes) -> int:
 def shipped_dbc_path() -> Path:
     """The output DBC shipped with the package (wheel: ``slope_daemon/dbc``; source tree: ``<repo>/dbc``)."""
     try:
-        return _resources.dbc_path(_resources.OUTPUT_DBC)
+        return resources.dbc_path(resources.OUTPUT_DBC)
     except FileNotFoundError as exc:
         raise DbcError(str(exc)) from exc
 

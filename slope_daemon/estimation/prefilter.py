@@ -175,7 +175,7 @@ class PitchModel:
     ``theta = k * a``.
 
     :meth:`step` is the ONE discretisation of the mode, used per sample by the estimator and on a grid by
-    the calibration and the smoother (:func:`._calsignal.pitch_mode`): semi-implicit (symplectic) Euler,
+    the calibration and the smoother (:func:`.signal.pitch_mode`): semi-implicit (symplectic) Euler,
     rate first, ``rate += dt (w^2 (k a - theta) - 2 zeta w rate)``, then ``theta += dt rate``, with ``dt``
     clamped to ``[0, PITCH_MAX_DT_S]`` so that a gap cannot make it unstable (stable for ``w dt < 2``;
     ``w dt`` ~ 0.1 for a 1.5 Hz mode at 100 Hz).

@@ -16,8 +16,8 @@ import cantools
 import numpy as np
 from numpy.typing import NDArray
 
-from slope_daemon._resources import EXAMPLE_DBC, dbc_path
 from slope_daemon.errors import OutputError
+from slope_daemon.resources import EXAMPLE_DBC, dbc_path
 from slope_daemon.sim.sensors import Frames
 
 Frame = tuple[float, int, bytes]  # (timestamp s, arbitration id, data)

@@ -1,8 +1,8 @@
-"""The live daemon's entry points: ``slope-daemon [run]`` and ``slope-daemon demo``.
+"""The live daemon's entry points: ``slope-daemon [run]``.
 
-The loop itself is :class:`Service` (in :mod:`slope_daemon._svcloop`); this module builds what it runs from
+The loop itself is :class:`Service` (in :mod:`.loop`); this module builds what it runs from
 the configuration, checks the output ID, installs the signal handlers and turns the outcome into an exit
-code. ``run_demo`` lives in :mod:`slope_daemon._demo`.
+code. (``slope-daemon demo`` is an offline tool, :mod:`slope_daemon.tools.demo`, built on this one.)
 """
 
 from __future__ import annotations
@@ -13,19 +13,15 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import FrameType
-from typing import Any
 
-from slope_daemon._svcloop import Runtime, Service, ServiceStats
 from slope_daemon.canio.bus import BusFactory, BusOptions, open_bus
 from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
 from slope_daemon.canio.encode import Encoder
 from slope_daemon.config import Config
 from slope_daemon.errors import EXIT_BUG, EXIT_OK, IdCollisionError, SlopeError
 from slope_daemon.pipeline.core import Pipeline, build_pipeline
-from slope_daemon.sdnotify import SdNotifier
-
-__all__ = ["BusOptions", "Runtime", "Service", "ServiceStats", "build_runtime",
-           "check_output_id", "run_demo", "run_service", "serve", "signals_stop"]
+from slope_daemon.service.loop import Runtime, Service
+from slope_daemon.service.sdnotify import SdNotifier
 
 log = logging.getLogger(__name__)
 
@@ -110,10 +106,3 @@ def run_service(cfg: Config, *, listen_only: bool = False, allow_id_collision: b
 
     svc = Service(build, notifier=notifier if notifier is not None else SdNotifier(), bus_factory=bus_factory)
     return serve(svc)
-
-
-def run_demo(*args: Any, **kwargs: Any) -> int:
-    """``slope-daemon demo``; see :func:`slope_daemon._demo.run_demo`."""
-    from slope_daemon._demo import run_demo as demo
-
-    return demo(*args, **kwargs)

@@ -1,4 +1,4 @@
-"""Whole-program measurements for :mod:`slope_daemon.bench`: replay throughput of a simulated drive, and the
+"""Whole-program measurements for :mod:`.run`: replay throughput of a simulated drive, and the
 daemon's start-up time and resident memory in a subprocess on python-can's ``virtual`` bus.
 """
 
@@ -17,7 +17,7 @@ import can
 
 from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import load_config
-from slope_daemon.replay import run_replay
+from slope_daemon.tools.replay import run_replay
 
 REPLAY_SCENARIO = "wltc-hills"  # 30 min of a real drive cycle on hills; looped to one hour
 

@@ -29,7 +29,7 @@ from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import Config, InputConfig
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Kind, Status
-from slope_daemon.replay import estimates
+from slope_daemon.tools.replay import estimates
 
 GRID_S = 0.1  # the cross-check resamples both inputs on this grid, s
 SMOOTH_S = 1.0  # centred moving average applied to both before differentiating, s

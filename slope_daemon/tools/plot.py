@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from slope_daemon.accuracy import Calibrator, Case, estimate_table
 from slope_daemon.errors import UsageError
 from slope_daemon.sim import simulate
+from slope_daemon.tools.benchmark import Calibrator, Case, estimate_table
 
 
 def plot_run(scenario: str, seed: int, out_png: Path, calibrator: Calibrator | None = None) -> None:

@@ -1,4 +1,4 @@
-"""In-process measurements for :mod:`slope_daemon.bench`: the stages, and the per-frame loop on python-can's
+"""In-process measurements for :mod:`.run`: the stages, and the per-frame loop on python-can's
 ``virtual`` bus (the real pipeline and encoder) beside a floor loop that does only the unavoidable.
 
 Input frames come from the simulator (``highway-hills``: 100 Hz accelerometer, 50 Hz wheel speeds), so the
@@ -18,7 +18,7 @@ from typing import Any, cast
 import can
 import numpy as np
 
-from slope_daemon._benchutil import (
+from slope_daemon.bench.timing import (
     Timing,
     clock_ns,
     gc_mode,
@@ -27,7 +27,6 @@ from slope_daemon._benchutil import (
     time_each,
     timer_overhead_ns,
 )
-from slope_daemon._frameclock import FrameClock
 from slope_daemon.canio.bus import input_filters
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.encode import Encoder, crc8_j1850
@@ -35,6 +34,7 @@ from slope_daemon.config import Config, load_config
 from slope_daemon.estimation.factory import make_estimator
 from slope_daemon.pipeline.core import Pipeline, build_pipeline
 from slope_daemon.records import Estimate, Kind, Status
+from slope_daemon.service.frameclock import FrameClock
 
 SCENARIO = "highway-hills"
 WARMUP_FRAMES = 300  # loop frames not counted (first frames: estimator start-up, caches)

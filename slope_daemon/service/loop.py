@@ -1,7 +1,7 @@
 """The live daemon: CAN frames in, ROAD_SLOPE frames out, on python-can (SocketCAN by default).
 
 One thread, one loop: ``recv`` waits at most until the pipeline's next publishing deadline (monotonic
-deadlines, frame timestamps for the data, see :mod:`slope_daemon._frameclock`); every received data frame goes
+deadlines, frame timestamps for the data, see :mod:`.frameclock`); every received data frame goes
 to :meth:`Pipeline.on_message`, which says when an update-driven publish is due and when the frames' clock
 stepped; the timer publishes otherwise. Error frames go through the bus adapter to ``on_bus_event``.
 The pipeline decides *what* is due; this module drives it and keeps the process alive:
@@ -13,7 +13,7 @@ The pipeline decides *what* is due; this module drives it and keeps the process 
 - SIGTERM/SIGINT: ``STOPPING=1``, exit 0, within 0.1 s (the longest wait for a frame), within 0.5 s during a
   bus outage (the longest wait without a bus); SIGHUP: rebuild config and DBC, keep the old ones when the new
   are invalid;
-- anything else raised in the loop is a bug: it propagates (:func:`slope_daemon.service.serve` logs it
+- anything else raised in the loop is a bug: it propagates (:func:`slope_daemon.service.daemon.serve` logs it
   and returns exit code 1).
 
 The present comes from one injected monotonic clock (``Service(clock=...)``), so tests drive time without
@@ -35,8 +35,6 @@ from typing import TextIO
 
 import can
 
-from slope_daemon._frameclock import FrameClock
-from slope_daemon._svcstatus import StatusReporter
 from slope_daemon.canio.bus import (
     BusFactory,
     BusOptions,
@@ -48,9 +46,11 @@ from slope_daemon.canio.bus import (
 )
 from slope_daemon.canio.encode import Encoder
 from slope_daemon.errors import SlopeError
-from slope_daemon.pipeline.core import Pipeline
+from slope_daemon.pipeline.core import Pipeline, PipelineStats
 from slope_daemon.records import Estimate, Fault, csv_row
-from slope_daemon.sdnotify import SdNotifier
+from slope_daemon.service.frameclock import FrameClock
+from slope_daemon.service.sdnotify import SdNotifier
+from slope_daemon.service.status import Snapshot, StatusReporter
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +115,17 @@ class Service:
         self._next_open = 0.0
         self._outage_since: float | None = None  # monotonic start of the current outage
         self._tx_error_logged: set[str] = set()
-        self._status = StatusReporter(self)
+        self._status = StatusReporter(self.notifier, self._snapshot, self.clock.monotonic())
+
+    def _snapshot(self) -> Snapshot:
+        """The loop's counters and state, for the systemd status."""
+        s = self.stats
+        rt = self.runtime
+        ps = rt.pipeline.stats if rt is not None else PipelineStats()
+        where = "" if rt is None else f"{rt.bus.channel}{' listen-only' if rt.bus.listen_only else ''}: "
+        return Snapshot(where, self.bus_problem, self.last, s.frames_in, s.frames_out, s.tx_dropped,
+                        s.tx_errors, ps.error_frames, ps.bus_off, ps.restarts, ps.samples["accel"],
+                        ps.samples["speed"])
 
     def stop(self) -> None:
         self._stop.set()

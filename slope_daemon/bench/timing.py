@@ -1,4 +1,4 @@
-"""Timing statistics for :mod:`slope_daemon.bench`: per-call samples in ns -> median, p99, p99.9, mean."""
+"""Timing statistics for :mod:`slope_daemon.bench.run`: per-call samples in ns -> median, p99, p99.9, mean."""
 
 from __future__ import annotations
 

@@ -23,9 +23,9 @@ from importlib.metadata import PackageNotFoundError, version
 
 import can
 
-from slope_daemon import _benchstages as st
-from slope_daemon import _benchsys as sy
-from slope_daemon._benchutil import Timing, cpu_ns
+from slope_daemon.bench import stages as st
+from slope_daemon.bench import system as sy
+from slope_daemon.bench.timing import Timing, cpu_ns
 
 RATES_HZ = {"accel": 100.0, "speed": 50.0, "output": 100.0}  # the example vehicle and the output period
 FLOOD_FPS = 2000.0  # frames/s of other IDs on a loaded bus

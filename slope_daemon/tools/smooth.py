@@ -50,7 +50,8 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from slope_daemon.calibrate import Samples, decode_frames, gaussian, moving_mean, pitch_mode
+from slope_daemon.calibration.inputs import Samples, decode_frames
+from slope_daemon.calibration.signal import gaussian, moving_mean, pitch_mode
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import CalibrationConfig, Config
@@ -58,7 +59,7 @@ from slope_daemon.estimation.base import SIGMA_LIMIT_RAD, SLOPE_LIMIT_SIN
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import CSV_COLUMNS, Estimate, Status, csv_row
-from slope_daemon.replay import estimates
+from slope_daemon.tools.replay import estimates
 from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]

@@ -1,4 +1,4 @@
-"""The calibration's least-squares fit (the model is in :mod:`slope_daemon.calibrate`'s docstring): the
+"""The calibration's least-squares fit (the model is in :mod:`slope_daemon.tools.calibrate`'s docstring): the
 pitch mode's frequency and damping and the speed lag found by a grid and pattern search around a linear
 least-squares solve, the result as a :class:`CalibrationFit` with its quality and refusals."""
 
@@ -9,8 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slope_daemon._calinput import GRID_DT_S, MIN_FIT_S, FitData, Samples, prepare, with_road
-from slope_daemon._calsignal import FloatArray, moving_mean, pitch_mode
+from slope_daemon.calibration.inputs import GRID_DT_S, MIN_FIT_S, FitData, Samples, prepare, with_road
+from slope_daemon.calibration.signal import FloatArray, moving_mean, pitch_mode
 from slope_daemon.config import CalibrationConfig
 from slope_daemon.errors import CalibrationError
 from slope_daemon.units import G_MPS2
@@ -213,7 +213,7 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     ``w' = w sqrt(1 + gK)``, ``zeta' = zeta / sqrt(1 + gK)``),
     ``c v(t+d) - s Y = -kappa s H'Y - b (1 - kappa) t + const``, linear in ``kappa`` and ``b`` (the speed
     scale ``c`` is the configured one; the sign ``s`` comes from the unconstrained fit first). Both sides
-    are high-passed alike (:func:`._calsignal.highpass`) so that the integrated accelerometer noise does not
+    are high-passed alike (:func:`.signal.highpass`) so that the integrated accelerometer noise does not
     dominate.
     ``there_and_back``: the road's slope profile is fitted too (:func:`with_road`); a slow slope passes the
     pitch mode unchanged, so its columns enter as ``-g (1 - kappa) slope_j``.

@@ -22,13 +22,15 @@ from typing import TextIO
 import can
 import numpy as np
 
-from slope_daemon import metrics, sim
-from slope_daemon.calibrate import sim_calibrator
+from slope_daemon import sim
 from slope_daemon.canio.encode import FrameChecker, SlopeFrame
 from slope_daemon.config import load_config
 from slope_daemon.errors import BusError
 from slope_daemon.records import Estimate, Status
-from slope_daemon.service import Service, build_runtime
+from slope_daemon.service.daemon import build_runtime
+from slope_daemon.service.loop import Service
+from slope_daemon.tools import evaluate as metrics
+from slope_daemon.tools.calibrate import sim_calibrator
 
 DEMO_SCENARIO = "demo"
 PRINT_EVERY_S = 1.0

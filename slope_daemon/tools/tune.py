@@ -10,7 +10,7 @@
    constant, so that the settings are the paper's) -- over the adaptive rule's window ``N`` and gain ``p``
    (``paper``), and ``default`` for reference.
 3. Per setting, with a truth: the paper's metrics (response delay, error range, error variance) and the RMSE
-   (:func:`.metrics.evaluate`); the suggestion is the lowest RMSE. Without a truth: the estimate's noise
+   (:func:`.evaluate.evaluate`); the suggestion is the lowest RMSE. Without a truth: the estimate's noise
    (std of its part above 1 Hz: 0.15 s Gaussian high-pass) and its lag behind the unfiltered slope
    ``(a - dv/dt)/g`` (the cross-correlation peak); the suggestion is the quietest setting whose lag is at
    most :data:`MAX_LAG_S`.
@@ -29,15 +29,16 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from slope_daemon.calibrate import Samples, decode_frames, gaussian, resample
+from slope_daemon.calibration.inputs import Samples, decode_frames
+from slope_daemon.calibration.signal import gaussian, resample
 from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import Config, FilterConfig
 from slope_daemon.errors import LogError
 from slope_daemon.estimation.paper import R1
-from slope_daemon.metrics import Metrics, evaluate, load_truth
 from slope_daemon.pipeline.core import build_pipeline
-from slope_daemon.replay import estimates
+from slope_daemon.tools.evaluate import Metrics, evaluate, load_truth
+from slope_daemon.tools.replay import estimates
 from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]

@@ -7,7 +7,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from slope_daemon import _resources
+from slope_daemon import resources
 from slope_daemon.config import CalibrationConfig, Config, ValidRule
 
 
@@ -43,10 +43,10 @@ def _table(obj: Any) -> dict[str, Any]:
 def uses_shipped_dbc(cfg: Config) -> bool:
     """Whether ``cfg`` decodes with the built-in default, the shipped example vehicle DBC alone (what
     :func:`load_config` gives when no file or command line names DBC files)."""
-    if len(cfg.dbc_files) != 1 or cfg.dbc_files[0].name != _resources.EXAMPLE_DBC:
+    if len(cfg.dbc_files) != 1 or cfg.dbc_files[0].name != resources.EXAMPLE_DBC:
         return False
     try:
-        shipped = _resources.dbc_path(_resources.EXAMPLE_DBC)
+        shipped = resources.dbc_path(resources.EXAMPLE_DBC)
     except FileNotFoundError:  # not installed: a file of that name is the user's own
         return False
     return cfg.dbc_files[0].resolve() == shipped.resolve()

@@ -1,11 +1,11 @@
 """Ablation of the ``default`` profile: each feature of issue 6 switched off one at a time.
 
-The accuracy suite (:data:`.accuracy.SUITE`) over several seeds, ``default`` with the calibration fitted on
+The accuracy suite (:data:`.benchmark.SUITE`) over several seeds, ``default`` with the calibration fitted on
 the same car's ``flat-calibration`` drive (:func:`.calibrate.sim_calibrator`), once with every feature on
 and once per variant in :data:`VARIANTS`: a :class:`.config.FilterConfig` switch off, or the calibration's
 mounting offset zeroed (everything else of the calibration kept), or no calibration at all (``default``
 uncalibrated: no offset, no pitch model). Every run goes through the daemon's own pipeline on the
-simulator's frames, like :mod:`.accuracy`, so the numbers are comparable with the benchmark's.
+simulator's frames, like :mod:`.benchmark`, so the numbers are comparable with the benchmark's.
 
 :func:`run_ablation` returns markdown: RMSE / max error per scenario and variant, then the metrics each
 feature targets, then per feature where switching it off makes things worse or better.
@@ -19,11 +19,11 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
-from slope_daemon.accuracy import SUITE, Case, _fmt, _t90, case_config, drive_table, summarise
-from slope_daemon.calibrate import sim_calibrator
 from slope_daemon.config import CalibrationConfig
-from slope_daemon.metrics import Metrics, evaluate
 from slope_daemon.sim import simulate
+from slope_daemon.tools.benchmark import SUITE, Case, _fmt, _t90, case_config, drive_table, summarise
+from slope_daemon.tools.calibrate import sim_calibrator
+from slope_daemon.tools.evaluate import Metrics, evaluate
 
 FITTED, NO_OFFSET, UNCALIBRATED = "fitted", "no offset", "none"
 

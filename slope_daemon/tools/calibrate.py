@@ -50,27 +50,11 @@ from __future__ import annotations
 from contextlib import suppress
 from pathlib import Path
 
-from slope_daemon._calfit import CalibrationFit, fit
-from slope_daemon._calinput import Samples, decode_frames, decode_log, looks_there_and_back, prepare
-from slope_daemon._calsignal import gaussian, moving_mean, pitch_mode, resample
-from slope_daemon._calwrite import config_toml
+from slope_daemon.calibration.fit import fit
+from slope_daemon.calibration.inputs import decode_frames, decode_log, looks_there_and_back, prepare
+from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, Config, load_config
 from slope_daemon.errors import CalibrationError, ConfigError, OutputError
-
-__all__ = [
-    "CalibrationFit",
-    "Samples",
-    "config_toml",
-    "decode_frames",
-    "decode_log",
-    "fit",
-    "gaussian",
-    "moving_mean",
-    "pitch_mode",
-    "resample",
-    "run_calibrate",
-    "sim_calibrator",
-]
 
 
 def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None) -> str:
@@ -109,7 +93,7 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
 
 def sim_calibrator(seed: int) -> CalibrationConfig:
     """The calibration of the simulated car ``seed`` fitted on its ``flat-calibration`` drive, through the
-    default config's decode path: an :data:`.accuracy.Calibrator` for the benchmark."""
+    default config's decode path: an :data:`.benchmark.Calibrator` for the benchmark."""
     from slope_daemon.sim import messages, simulate
 
     result = fit(decode_frames(load_config(), messages(simulate("flat-calibration", seed).frames)))

@@ -15,7 +15,7 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
-from slope_daemon._calsignal import FloatArray, erode, gaussian, highpass, resample
+from slope_daemon.calibration.signal import FloatArray, erode, gaussian, highpass, resample
 from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
 from slope_daemon.canio.decode import build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames

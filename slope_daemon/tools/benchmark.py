@@ -17,11 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from slope_daemon.config import CalibrationConfig, Config, load_config
-from slope_daemon.metrics import Metrics, evaluate
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Estimate
-from slope_daemon.replay import estimates
 from slope_daemon.sim import SimResult, messages, simulate
+from slope_daemon.tools.evaluate import Metrics, evaluate
+from slope_daemon.tools.replay import estimates
 
 SUITE = ("uphill", "downhill", "garage-ramp", "highway-hills", "grade-step", "urban-bumps",
          "standstill-slope", "tsdc-trip")

@@ -1,7 +1,7 @@
-"""Signal helpers of the calibration fit (also used by ``smooth`` and ``tune`` through
-:mod:`slope_daemon.calibrate`): Gaussian kernels, resampling with hole detection, mask erosion, a weighted
-moving mean, the unit-gain pitch mode (the estimator's discretisation) and a segment-restarted first-order
-high-pass. Arrays are float64 on a uniform grid of step ``dt_s`` (s)."""
+"""Signal helpers of the calibration fit (also used by ``smooth`` and ``tune``): Gaussian kernels,
+resampling with hole detection, mask erosion, a weighted moving mean, the unit-gain pitch mode (the
+estimator's discretisation) and a segment-restarted first-order high-pass. Arrays are float64 on a uniform
+grid of step ``dt_s`` (s)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,2 @@
+"""Fitting the accelerometer's offset, sign and body pitch (and the speed's scale) from a drive.
+"""
