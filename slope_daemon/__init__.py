@@ -1,10 +1,11 @@
 """slope-daemon: road-slope estimation from CAN vehicle speed and a longitudinal accelerometer.
 
-Data flow::
+Data flow, one subpackage per step (README "Code layout")::
 
-    CAN frame -> decode -> prefilter -> Kalman filter -> estimate -> encode -> CAN frame
+    CAN frame -> canio (decode) -> estimation (prefilter, Kalman filter) -> canio (encode) -> CAN frame
 
-:mod:`.core` runs that path; :mod:`.daemon` (live) and :mod:`.replay` (offline) feed it frames.
+:mod:`.pipeline` runs that path; :mod:`.service` (live) and :mod:`.tools` (offline: replay and the other
+commands) feed it frames.
 """
 
 __version__ = "0.1.0"

@@ -17,9 +17,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import can
-from test_robustness import CLEAN, _pipeline
 
 from slope_daemon.service.frameclock import FrameClock
+
+from .test_robustness import CLEAN, _pipeline
 
 FLOOD_S = 4.0
 LOG_LINES = 50_000

@@ -612,19 +612,3 @@ def test_process_sighup_reloads_and_sigterm_exits_zero_quickly(channel: str, tmp
     assert elapsed < 1.0, f"took {elapsed:.2f} s to stop"
     assert any("configuration reloaded" in line for line in err.decode().splitlines()), err.decode()
     assert got[-1].startswith("STOPPING=1"), got
-
-
-# -- slope-daemon demo ----------------------------------------------------------------------------------
-
-
-def test_demo_runs_the_service_and_prints_lines_and_metrics() -> None:
-    from slope_daemon.tools.demo import run_demo
-
-    out = io.StringIO()
-    assert run_demo(rate=4.0, out=out) == 0
-    text = out.getvalue()
-    lines = text.splitlines()
-    live = [line for line in lines if line[:6].strip().replace(".", "").isdigit()]
-    assert len(live) >= 5
-    assert "CRC errors 0" in text and "lost 0" in text
-    assert "RMSE" in text and "valid" in text

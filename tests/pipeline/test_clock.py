@@ -30,9 +30,10 @@ import math
 
 import can
 import pytest
-from test_robustness import CLEAN, Judge, LiveDriver, _pipeline, check_converged, run_replay_checked
 
 from slope_daemon.records import Status
+
+from .test_robustness import CLEAN, Judge, LiveDriver, _pipeline, check_converged, run_replay_checked
 
 STEPS = [3600.0, -3600.0, 0.5, -0.5, 0.0]
 PROFILES = ("default", "paper", "paper-fixed")
