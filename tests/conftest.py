@@ -165,11 +165,6 @@ VariantMetrics = Callable[..., Metrics]
 
 
 @functools.cache
-def _sim_calibration(seed: int) -> CalibrationConfig:
-    return sim_calibrator(seed)
-
-
-@functools.cache
 def _variant_metrics(scenario: str, seed: int, switches: tuple[tuple[str, bool], ...] = (),
                      calibration: CalibrationConfig | None = None) -> Metrics:
     return run_variant(scenario, seed, dict(switches), calibration)
@@ -177,9 +172,9 @@ def _variant_metrics(scenario: str, seed: int, switches: tuple[tuple[str, bool],
 
 @pytest.fixture(scope="session")
 def sim_calibration() -> SimCalibration:
-    """:func:`slope_daemon.tools.calibrate.sim_calibrator`, once per seed and process (a calibrator for
-    ``run_suite``: its worker processes keep their own cache)."""
-    return _sim_calibration
+    """:func:`slope_daemon.tools.calibrate.sim_calibrator` (cached there, once per seed and process, and
+    importable by name, so ``run_suite``'s worker processes can take it)."""
+    return sim_calibrator
 
 
 @pytest.fixture(scope="session")

@@ -47,6 +47,7 @@ determined (the residual changes by 0.1 % over 1.2-2 Hz); the speed lag is fitte
 
 from __future__ import annotations
 
+import functools
 from contextlib import suppress
 from pathlib import Path
 
@@ -91,9 +92,11 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     return f"{report}\nwrote {out_path}"
 
 
+@functools.cache
 def sim_calibrator(seed: int) -> CalibrationConfig:
     """The calibration of the simulated car ``seed`` fitted on its ``flat-calibration`` drive, through the
-    default config's decode path: an :data:`.benchmark.Calibrator` for the benchmark."""
+    default config's decode path: an :data:`.benchmark.Calibrator` for the benchmark. Deterministic, so it
+    is computed once per seed and process (the benchmark asks for it once per case)."""
     from slope_daemon.sim import messages, simulate
 
     result = fit(decode_frames(load_config(), messages(simulate("flat-calibration", seed).frames)))
