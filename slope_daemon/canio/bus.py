@@ -2,7 +2,7 @@
 
 The pipeline knows no bus encoding: data frames go to it as they come, an error frame is turned into a
 :class:`~slope_daemon.records.BusEvent` here (:func:`bus_event`), by the live service and by replay alike,
-and the filters are built here from the pipeline's input keys (:func:`input_filters`).
+and the filters are built here from the pipeline's input keys and our output key (:func:`input_filters`).
 
 On SocketCAN the input filters go to the kernel (``CAN_RAW_FILTER``), so frames we do not use are not even
 copied to us; error frames are enabled separately by python-can (``CAN_RAW_ERR_FILTER`` = all classes,
@@ -55,11 +55,14 @@ Filters = Sequence[dict[str, Any]]
 BusFactory = Callable[[BusOptions, Filters], can.BusABC]
 
 
-def input_filters(keys: Iterable[tuple[int, bool]]) -> list[dict[str, Any]]:
+def input_filters(keys: Iterable[tuple[int, bool]],
+                  output: tuple[int, bool] | None = None) -> list[dict[str, Any]]:
     """python-can ``can_filters`` for exactly the (arbitration id, is_extended) ``keys`` (the kernel's
-    single-ID fast path), data frames of that ID format only."""
+    single-ID fast path), data frames of that ID format only, and for our ``output`` key too: our own
+    transmissions are not looped back to us, so a frame with it is another node on our output ID, which the
+    service must see (counted and reported, never decoded as an input)."""
     out = []
-    for can_id, ext in keys:
+    for can_id, ext in dict.fromkeys([*keys, *([] if output is None else [output])]):
         mask = (0x1FFFFFFF if ext else 0x7FF) | CAN_EFF_FLAG | CAN_RTR_FLAG
         # the plain ID: python-can adds CAN_EFF_FLAG for SocketCAN itself ("extended"), and software
         # filters (virtual, pcan, ...) compare it with the arbitration id, which never has the flag

@@ -3,7 +3,9 @@
 One thread, one loop: ``recv`` waits at most until the pipeline's next publishing deadline (monotonic
 deadlines, frame timestamps for the data, see :mod:`.frameclock`); every received data frame goes
 to :meth:`Pipeline.on_message`, which says when an update-driven publish is due and when the frames' clock
-stepped; the timer publishes otherwise. Error frames go through the bus adapter to ``on_bus_event``.
+stepped; the timer publishes otherwise. Error frames go through the bus adapter to ``on_bus_event``. A data
+frame on our own output ID is another node's (ours are not looped back to us): counted, logged and shown in
+the status (:class:`~slope_daemon.service.status.ForeignSender`), never decoded.
 The pipeline decides *what* is due; this module drives it and keeps the process alive:
 
 - transmit queue full (ENOBUFS): the frame is dropped and counted, never retried or waited for;
@@ -31,7 +33,8 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TextIO
+from functools import cached_property
+from typing import Any, TextIO
 
 import can
 
@@ -50,7 +53,7 @@ from slope_daemon.pipeline.core import Pipeline, PipelineStats
 from slope_daemon.records import Estimate, Fault, csv_row
 from slope_daemon.service.frameclock import FrameClock
 from slope_daemon.service.sdnotify import SdNotifier
-from slope_daemon.service.status import Snapshot, StatusReporter
+from slope_daemon.service.status import ForeignSender, Snapshot, StatusReporter
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +69,18 @@ class Runtime:
     pipeline: Pipeline
     encoder: Encoder
     bus: BusOptions
+
+    @cached_property
+    def foreign_key(self) -> tuple[int, bool] | None:
+        """Our output (arbitration id, is_extended): a data frame with it is another node's (ours are not
+        looped back to us). None when it is also an input (a collision allowed with --allow-id-collision):
+        such frames are decoded as the input they are."""
+        key = (self.encoder.frame_id, self.encoder.is_extended_id)
+        return None if key in self.pipeline.input_keys else key
+
+    def filters(self) -> list[dict[str, Any]]:
+        """The bus filters: the input IDs and our output ID (to see another node on it)."""
+        return input_filters(self.pipeline.input_keys, (self.encoder.frame_id, self.encoder.is_extended_id))
 
 
 @dataclass
@@ -115,6 +130,7 @@ class Service:
         self._next_open = 0.0
         self._outage_since: float | None = None  # monotonic start of the current outage
         self._tx_error_logged: set[str] = set()
+        self.foreign = ForeignSender()  # another node's frames on our output ID
         self._status = StatusReporter(self.notifier, self._snapshot, self.clock.monotonic())
 
     def _snapshot(self) -> Snapshot:
@@ -125,7 +141,7 @@ class Service:
         where = "" if rt is None else f"{rt.bus.channel}{' listen-only' if rt.bus.listen_only else ''}: "
         return Snapshot(where, self.bus_problem, self.last, s.frames_in, s.frames_out, s.tx_dropped,
                         s.tx_errors, ps.error_frames, ps.bus_off, ps.restarts, ps.samples["accel"],
-                        ps.samples["speed"])
+                        ps.samples["speed"], self.foreign.count, self.foreign.recent(self.clock.monotonic()))
 
     def stop(self) -> None:
         self._stop.set()
@@ -159,6 +175,7 @@ class Service:
                     self._reload_signalled = False
                     self._do_reload()
                 self._status.tick(now)
+                self.foreign.flush(now)
                 if self.bus is None:
                     if now >= self._next_open:
                         self._open_bus(now)
@@ -169,6 +186,7 @@ class Service:
             clean = True
         finally:
             self._close_bus()
+            self.foreign.flush(self.clock.monotonic(), final=True)
             if clean:
                 self.notifier.stopping(f"stopped; {self._status.counts()}")
             self.notifier.close()
@@ -216,6 +234,11 @@ class Service:
         if msg.is_error_frame:
             pipeline.on_bus_event(bus_event(msg))
             return self.bus is bus
+        if (msg.arbitration_id, msg.is_extended_id) == rt.foreign_key and not msg.is_remote_frame:
+            # not ours, not an input: counted and reported, never decoded (nor a sample of the frame clock)
+            where = f"{rt.bus.channel}{' listen-only' if rt.bus.listen_only else ''}: "
+            self.foreign.on_frame(msg, received, where, f"0x{rt.encoder.frame_id:X}")
+            return True
         self.clock.on_frame(msg.timestamp, received)
         step = pipeline.on_message(msg, received + self.clock.offset_s)
         if step.clock_step:
@@ -267,7 +290,7 @@ class Service:
         assert self.runtime is not None
         opts = self.runtime.bus
         try:
-            self.bus = self._bus_factory(opts, input_filters(self.runtime.pipeline.input_keys))
+            self.bus = self._bus_factory(opts, self.runtime.filters())
         except (can.CanError, OSError) as exc:
             self._outage(now, f"{opts.channel} not available ({exc})")
             return
@@ -332,7 +355,7 @@ class Service:
         self.runtime = new
         self.stats.reloads += 1
         if self.bus is not None and new.bus == old.bus:
-            self.bus.set_filters(input_filters(new.pipeline.input_keys))  # type: ignore[arg-type]
+            self.bus.set_filters(new.filters())  # type: ignore[arg-type]
         log.info("configuration reloaded")
         _freeze_heap()
         self.notifier.ready(self._status.text())
@@ -343,7 +366,7 @@ class Service:
         bus: can.BusABC | None = None
         problem = ""
         try:
-            bus = self._bus_factory(new.bus, input_filters(new.pipeline.input_keys))
+            bus = self._bus_factory(new.bus, new.filters())
         except (can.CanError, OSError) as exc:
             problem = f"{new.bus.channel} not available ({exc})"
         self._close_bus()

@@ -1,11 +1,12 @@
-"""_busio.py: the bus adapter's filters (kernel and python-can software filters), error frames as events."""
+"""canio/bus.py: the bus adapter's filters (kernel and python-can software filters), own frames not looped
+back, error frames as events."""
 
 from __future__ import annotations
 
 import can
 import pytest
 
-from slope_daemon.canio.bus import bus_event, input_filters
+from slope_daemon.canio.bus import BusOptions, bus_event, input_filters, open_bus
 from slope_daemon.records import BusEvent
 
 INPUTS = [(0x130, False), (0x1A4, False)]
@@ -31,6 +32,48 @@ def test_filters_also_work_as_python_can_software_filters() -> None:
         assert not bus._matches_filters(can.Message(arbitration_id=0x131, is_extended_id=False))
     finally:
         bus.shutdown()
+
+
+OUTPUTS = [(0x3F0, False), (0x7FF, False), (0x18FEF100, True), (0x3F0, True), *INPUTS,
+           *((i, not e) for i, e in INPUTS)]
+
+
+@pytest.mark.parametrize("output", OUTPUTS)
+def test_filters_also_let_our_output_id_in_once(output: tuple[int, bool]) -> None:
+    """Our output key passes too (another node on it must be seen), once even when it is also an input
+    (an allowed collision), and only in its own ID format."""
+    filters = input_filters(INPUTS, output)
+    assert [(f["can_id"], f["extended"]) for f in filters] == list(dict.fromkeys([*INPUTS, output]))
+    assert filters[:len(INPUTS)] == input_filters(INPUTS)
+    bus = can.Bus(interface="virtual", channel="filters-out-test", receive_own_messages=True)
+    try:
+        bus.set_filters(filters)  # type: ignore[arg-type]
+        can_id, ext = output
+        assert bus._matches_filters(can.Message(arbitration_id=can_id, is_extended_id=ext))
+        assert bus._matches_filters(can.Message(arbitration_id=can_id, is_extended_id=not ext)) == (
+            (can_id, not ext) in INPUTS)
+    finally:
+        bus.shutdown()
+
+
+@pytest.mark.parametrize("output", OUTPUTS[:3])
+def test_our_own_frames_do_not_come_back_another_nodes_do(output: tuple[int, bool]) -> None:
+    """What the service relies on to tell another node on our output ID: the bus it opens does not deliver
+    its own transmissions (the virtual interface here, as SocketCAN in the vcan tier)."""
+    channel = f"own-{output[0]:x}-{output[1]}"
+    ours = open_bus(BusOptions(interface="virtual", channel=channel), input_filters(INPUTS, output))
+    other = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        frame = can.Message(arbitration_id=output[0], is_extended_id=output[1], data=bytes(8))
+        ours.send(frame)
+        assert ours.recv(0.0) is None
+        assert other.recv(0.0) is not None
+        other.send(frame)
+        got = ours.recv(0.0)
+        assert got is not None and (got.arbitration_id, got.is_extended_id) == output
+    finally:
+        ours.shutdown()
+        other.shutdown()
 
 
 @pytest.mark.parametrize(("err_class", "event"), [

@@ -40,8 +40,9 @@ from slope_daemon.errors import ConfigError, IdCollisionError
 from slope_daemon.records import Status
 from slope_daemon.service.daemon import build_runtime, serve
 from slope_daemon.service.frameclock import FrameClock
-from slope_daemon.service.loop import Runtime, Service
+from slope_daemon.service.loop import MAX_WAIT_S, Runtime, Service
 from slope_daemon.service.sdnotify import SdNotifier
+from slope_daemon.service.status import FOREIGN_REPORT_S
 
 SLOPE_DEG = 3.0
 G = 9.80665
@@ -348,7 +349,133 @@ def test_id_collision_refused_unless_allowed(channel: str) -> None:
         build_runtime(virtual_cfg(channel, frame_id=0x130))
     rt = build_runtime(virtual_cfg(channel, frame_id=0x130), allow_id_collision=True)
     assert rt.encoder.frame_id == 0x130
-    assert build_runtime(virtual_cfg(channel, frame_id=0x3F1)).encoder.frame_id == 0x3F1
+    assert rt.foreign_key is None  # an allowed collision with an input: its frames are that input
+    other = build_runtime(virtual_cfg(channel, frame_id=0x3F1))
+    assert other.encoder.frame_id == 0x3F1 and other.foreign_key == (0x3F1, False)
+
+
+# -- another node on our output ID ----------------------------------------------------------------------
+
+
+def foreign(wall_offset_s: float, start_s: float, stop_s: float, period_s: float, can_id: int = 0x3F0,
+            ext: bool = False, remote: bool = False) -> Traffic:
+    """Another node's frames with ``can_id`` every ``period_s`` from T0 + ``start_s`` to T0 + ``stop_s``."""
+    n = round((stop_s - start_s) / period_s)
+    return [(T0 + start_s + i * period_s,
+             can.Message(timestamp=T0 + start_s + i * period_s + wall_offset_s, arbitration_id=can_id,
+                         is_extended_id=ext, is_remote_frame=remote, dlc=8,
+                         data=None if remote else bytes([0xA5, i % 256, 0, 0, 0, 0, 0, 0])))
+            for i in range(n)]
+
+
+class _ClockedRecords(logging.Handler):
+    """The foreign-sender warnings with the fake clock's time when they were logged."""
+
+    def __init__(self, clock: FakeClock) -> None:
+        super().__init__(logging.WARNING)
+        self.clock = clock
+        self.got: list[tuple[float, str]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if "our output ID" in record.getMessage():
+            self.got.append((self.clock.t, record.getMessage()))
+
+
+Warnings = list[tuple[float, str]]  # (fake clock, message)
+
+
+def run_with_others(channel: str, run_s: float, others: Callable[[float], Traffic], *,
+                    listen_only: bool = False, **output: Any) -> tuple[Service, FakeBus, list[str], Warnings]:
+    """The example drive for ``run_s`` with ``others(wall_offset)`` mixed in: (service, bus, sd_notify
+    assignments, foreign-sender warnings at their fake time)."""
+    cfg = virtual_cfg(channel, **output)
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+    notes: list[str] = []
+    rt = build_runtime(cfg, listen_only=listen_only)
+    svc = make_service(clock, lambda: rt, out=io.StringIO(), notifier=_RecordingNotifier(notes),
+                       bus_factory=one_bus(clock, buses, lambda: feed))
+    feed[:] = sorted(traffic(svc.clock.offset_s, run_s) + others(svc.clock.offset_s), key=lambda x: x[0])
+    records = _ClockedRecords(clock)
+    logger = logging.getLogger("slope_daemon.service.status")
+    logger.addHandler(records)
+    try:
+        run_for(svc, clock, run_s)
+    finally:
+        logger.removeHandler(records)
+    return svc, buses[0], notes, records.got
+
+
+def reported(message: str) -> int:
+    """How many frames a foreign-sender warning reports: 1 for the first, N for "N more frames"."""
+    more = re.search(r"(\d+) more frames?", message)
+    return int(more.group(1)) if more else 1
+
+
+def test_another_node_on_our_output_id_is_counted_logged_twice_and_shown(channel: str) -> None:
+    """The issue's case: a frame every 10 ms for 8 s on 0x3F0. 800 counted; warned at the first (with its
+    data) and once more FOREIGN_REPORT_S later with the 799 since; STATUS names it while recent; nothing of
+    ours changes (cadence, statuses, the pipeline's samples)."""
+    svc, bus, notes, warnings = run_with_others(channel, 20.0, lambda off: foreign(off, 1.0, 9.0, 0.01))
+    base, base_bus, _n, none = run_with_others(channel, 20.0, lambda off: [])
+    assert svc.foreign.count == 800 and not none and base.foreign.count == 0
+    assert [reported(m) for _t, m in warnings] == [1, 799], warnings
+    assert "first frame 3F0#A500000000000000" in warnings[0][1]
+    assert warnings[1][0] - warnings[0][0] == pytest.approx(FOREIGN_REPORT_S, abs=MAX_WAIT_S)
+    status = [n for n in notes if n.startswith("STATUS=")]
+    named = [n for n in status if "another node sends on our output ID 0x3F0" in n]
+    assert named and all("foreign-out-id 0" not in n for n in named)
+    assert "foreign-out-id 0" in status[0] and "another node" not in status[-1]  # not recent any more at 20 s
+    assert notes[-2] == "STOPPING=1"
+    assert re.fullmatch(r"STATUS=stopped; in 3800 .* foreign-out-id 800", notes[-1])
+    assert svc.runtime is not None and base.runtime is not None
+    assert svc.runtime.pipeline.stats == base.runtime.pipeline.stats  # not one frame offered to the pipeline
+    frames, base_frames = checked(bus.sent), checked(base_bus.sent)
+    assert abs(len(frames) - len(base_frames)) <= 1 and statuses(frames) == statuses(base_frames)
+    assert max(b - a for a, b in itertools.pairwise(t for t, _d, _f in frames)) < 0.015
+
+
+SENDERS = [  # (start s, stop s, period s): a flood, a slow sender, one that stops and comes back, bursts
+    (0.5, 19.5, 0.01), (0.3, 30.0, 0.37), (2.0, 3.0, 0.001), (0.0, 30.0, 4.1), (12.0, 12.05, 0.01),
+]
+
+
+@pytest.mark.parametrize(("frame_id", "listen_only"), [(None, False), (0x18FEF100, True)])
+@pytest.mark.parametrize("senders", [SENDERS[:1], SENDERS[1:2], SENDERS[2:4], SENDERS[3:], SENDERS])
+def test_foreign_frames_are_all_reported_at_most_every_interval(
+        channel: str, senders: list[tuple[float, float, float]], frame_id: int | None,
+        listen_only: bool) -> None:
+    """For every mix of senders on our ID (standard or extended, transmitting or listen-only): each frame
+    counted once; each reported in one warning, within FOREIGN_REPORT_S (+ one loop turn) of arriving or at
+    the stop; warnings at least FOREIGN_REPORT_S apart but for the one at the stop. Frames that only look
+    like ours (the other ID format, remote frames) are not counted."""
+    out_id = 0x3F0 if frame_id is None else frame_id
+    ext = out_id > 0x7FF
+    run_s = 25.0
+
+    def others(off: float) -> Traffic:
+        ours = [f for a, b, p in senders for f in foreign(off, a, min(b, run_s - 0.5), p, out_id, ext)]
+        decoys = foreign(off, 0.2, 3.0, 0.1, out_id & 0x7FF, not ext) + foreign(off, 0.25, 3.0, 0.1, out_id,
+                                                                              ext, remote=True)
+        return ours + decoys
+
+    svc, _bus, notes, warnings = run_with_others(channel, run_s, others, listen_only=listen_only,
+                                                 **({} if frame_id is None else {"frame_id": frame_id}))
+    arrivals = sorted(t for t, m in others(0.0) if m.arbitration_id == out_id and m.is_extended_id == ext
+                      and not m.is_remote_frame)
+    assert svc.foreign.count == len(arrivals) > 0
+    assert sum(reported(m) for _t, m in warnings) == len(arrivals), warnings
+    assert f"0x{out_id:X}" in warnings[0][1] and ("listen-only" in warnings[0][1]) == listen_only
+    times = [t for t, _m in warnings]
+    stop = T0 + run_s
+    assert all(b - a >= FOREIGN_REPORT_S for a, b in itertools.pairwise(times) if b < stop)
+    done = 0
+    for t, m in warnings:  # the frames a warning reports arrived at most one interval (and a turn) before it
+        done += reported(m)
+        assert arrivals[done - 1] <= t and (t >= stop or t - arrivals[done - reported(m)] <= FOREIGN_REPORT_S
+                                            + MAX_WAIT_S + RECV_S * 20)
+    assert f"foreign-out-id {len(arrivals)}" in notes[-1]
 
 
 # -- a bus that misbehaves ----------------------------------------------------------------------------
