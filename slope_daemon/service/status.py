@@ -99,8 +99,8 @@ class Snapshot:
     restarts: int
     accel_samples: int
     speed_samples: int
-    foreign_out_id: int = 0  # frames of another node on our output ID
-    foreign_sender: str | None = None  # while recent: "another node sends on our output ID 0x3F0"
+    foreign_out_id: int  # frames of another node on our output ID
+    foreign_sender: str | None  # while recent: "another node sends on our output ID 0x3F0"
 
 
 class StatusReporter:

@@ -469,7 +469,7 @@ def test_foreign_frames_are_all_reported_at_most_every_interval(
     assert f"0x{out_id:X}" in warnings[0][1] and ("listen-only" in warnings[0][1]) == listen_only
     times = [t for t, _m in warnings]
     stop = T0 + run_s
-    assert all(b - a >= FOREIGN_REPORT_S for a, b in itertools.pairwise(times) if b < stop)
+    assert all(b - a >= FOREIGN_REPORT_S - 1e-9 for a, b in itertools.pairwise(times) if b < stop)
     done = 0
     for t, m in warnings:  # the frames a warning reports arrived at most one interval (and a turn) before it
         done += reported(m)
