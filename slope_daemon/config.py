@@ -20,6 +20,7 @@ the command line's). Every layer is validated on its own, so an error names the 
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from typing import Any
 
 from slope_daemon import resources
 from slope_daemon.errors import ConfigError
+from slope_daemon.files import read_regular
 from slope_daemon.schema import build, merge
 
 if sys.version_info >= (3, 11):
@@ -36,6 +38,8 @@ else:  # pragma: no cover - exercised on 3.10 only
     import tomli as tomllib
 
 PROFILES = ("paper", "paper-fixed", "default")
+MAX_TOML_DEPTH = 64  # tables and arrays nested deeper are refused (ours nest 3 deep)
+_BOM = b"\xef\xbb\xbf"
 
 
 @dataclass(frozen=True)
@@ -148,18 +152,34 @@ DEFAULTS: dict[str, Any] = {
 
 
 def _read_toml(path: Path, name: str) -> dict[str, Any]:
+    data = read_regular(path, "config file", ConfigError)
+    if data.startswith(_BOM):  # the commonest editor artefact: accepted, not "Invalid statement"
+        data = data[len(_BOM):]
     try:
-        with path.open("rb") as fh:
-            doc: dict[str, Any] = tomllib.load(fh)
-            return doc
-    except FileNotFoundError:
-        raise ConfigError(f"{name}: no such config file") from None
-    except OSError as exc:
-        raise ConfigError(f"{name}: cannot read config file: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{name}: invalid TOML: {exc}") from exc
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{name}: invalid TOML: not UTF-8 text (byte {exc.start})") from exc
+    try:
+        doc: dict[str, Any] = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{name}: invalid TOML: {exc}") from exc
+    except RecursionError as exc:  # tomllib parses nested arrays and inline tables recursively
+        raise ConfigError(f"{name}: invalid TOML: nested deeper than {MAX_TOML_DEPTH} levels") from exc
+    if _depth(doc) > MAX_TOML_DEPTH:
+        raise ConfigError(f"{name}: invalid TOML: nested deeper than {MAX_TOML_DEPTH} levels")
+    return doc
+
+
+def _depth(doc: dict[str, Any]) -> int:
+    """How deep tables and arrays nest in ``doc`` (1: a flat table), without recursion."""
+    deepest = 0
+    stack: list[tuple[object, int]] = [(doc, 1)]
+    while stack:
+        node, level = stack.pop()
+        deepest = max(deepest, level)
+        children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        stack.extend((child, level + 1) for child in children if isinstance(child, (dict, list)))
+    return deepest
 
 
 def _check_layer(doc: Mapping[str, Any], name: str) -> None:
@@ -190,8 +210,16 @@ def _resolve_dbc_paths(doc: dict[str, Any], base: Path) -> None:
     if isinstance(files, str):
         files = [files]
     if isinstance(files, list):
-        doc["dbc"] = dict(doc["dbc"], files=[str((base / f).resolve()) if isinstance(f, str) else f
+        doc["dbc"] = dict(doc["dbc"], files=[str(_absolute(base / f)) if isinstance(f, str) else f
                                              for f in files])
+
+
+def _absolute(path: Path) -> Path:
+    """``path`` resolved; a symlink loop is left for the DBC reader to report (``resolve`` raises on it)."""
+    try:
+        return path.resolve()
+    except RuntimeError:
+        return Path(os.path.abspath(path))
 
 
 def load_preset(name: str) -> dict[str, Any]:

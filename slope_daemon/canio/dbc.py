@@ -18,6 +18,7 @@ import cantools
 from cantools.database.can import Database, Message, Signal
 
 from slope_daemon.errors import DbcError, SignalError
+from slope_daemon.files import read_regular
 
 log = logging.getLogger(__name__)
 
@@ -86,12 +87,8 @@ def _extract(text: str, needed: Iterable[str | int]) -> tuple[str, list[str], in
 
 def load_file(path: Path, needed: Sequence[str | int]) -> Database:
     """Load one DBC file, falling back to the blocks of the ``needed`` messages if cantools rejects it."""
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except FileNotFoundError:
-        raise DbcError(f"{path}: no such DBC file") from None
-    except OSError as exc:
-        raise DbcError(f"{path}: cannot read DBC file: {exc.strerror}") from exc
+    raw = read_regular(path, "DBC file", DbcError).decode("utf-8", errors="replace")
+    text = raw.replace("\r\n", "\n").replace("\r", "\n")  # universal newlines, as text mode reads
     try:
         db = cantools.database.load_string(text, database_format="dbc", strict=False)
         assert isinstance(db, Database)

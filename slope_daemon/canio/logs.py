@@ -9,19 +9,28 @@ are yielded one at a time.
 
 from __future__ import annotations
 
+import io
+import logging
+import os
 import re
+import stat
+import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO, TextIO, cast
 
 import can
 
 from slope_daemon.errors import LogError
+from slope_daemon.files import BoundedText, Prefixed, open_stream, read_head, text_lines
+
+log = logging.getLogger(__name__)
 
 _CANDUMP = re.compile(r"^\s*\((\d+(?:\.\d+)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})(#{1,2})(\S*)\s*(?:[TR])?\s*$")
 _GVRET_HEADER = "time stamp,id,extended"
 SNIFF_LINES = 20  # candump if any of the first lines is a candump frame
+SNIFF_BYTES = 4096  # read for the sniff, kept, and read again from the buffer by the parser
 _HEX = frozenset("0123456789abcdefABCDEF")
 _FD_LENGTHS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64})
 
@@ -136,14 +145,19 @@ def _parse_gvret(line: str, col: _GvretColumns = _OLD_GVRET) -> can.Message | No
 
 
 def sniff(path: Path) -> str:
-    """'candump', 'gvret' or 'python-can' (left to ``can.LogReader`` by extension)."""
+    """'candump', 'gvret' or 'python-can' (left to python-can by extension), from the start of ``path``."""
+    with open_stream(path, "log file", LogError) as fh:
+        return _sniff_head(_head(fh, path))
+
+
+def _head(fh: BinaryIO, path: Path) -> bytes:
     try:
-        with path.open("rb") as fh:
-            head = fh.read(4096)
-    except FileNotFoundError:
-        raise LogError(f"{path}: no such log file") from None
+        return read_head(fh, SNIFF_BYTES)
     except OSError as exc:
         raise LogError(f"{path}: cannot read log file: {exc.strerror}") from exc
+
+
+def _sniff_head(head: bytes) -> str:
     text = head.decode("utf-8", errors="replace").lstrip("\ufeff")
     lines = [ln for ln in text.splitlines()[:-1] if ln.strip()][:SNIFF_LINES]  # the last may be cut off
     first = lines[0] if lines else text
@@ -155,36 +169,52 @@ def sniff(path: Path) -> str:
 
 
 def read_log(path: Path, stats: ReadStats, channel: str | None = None) -> Iterator[can.Message]:
-    """Frames of ``path`` in file order; ``channel`` keeps only that channel's frames."""
-    kind = sniff(path)
-    if kind == "python-can":
-        yield from _read_python_can(path, stats, channel)
-        return
+    """Frames of ``path`` in file order; ``channel`` keeps only that channel's frames. The log is opened
+    and read once, so a FIFO or ``/dev/stdin`` reads as a file does; lines are bounded in length."""
+    fh = open_stream(path, "log file", LogError)
+    regular = stat.S_ISREG(os.fstat(fh.fileno()).st_mode)
+    try:
+        head = _head(fh, path)
+    except LogError:
+        fh.close()
+        raise
+    raw = Prefixed(head, fh)
+    with io.BufferedReader(raw) as stream:
+        kind = _sniff_head(head)
+        if kind == "python-can":
+            yield from _read_python_can(_Source(path, head, stream, raw, regular), stats, channel)
+            return
+        yield from _read_text(stream, kind, stats, channel)
+
+
+def _read_text(stream: BinaryIO, kind: str, stats: ReadStats, channel: str | None) -> Iterator[can.Message]:
     columns = _OLD_GVRET
-    with path.open("r", encoding="utf-8", errors="replace") as fh:
-        for lineno, line in enumerate(fh, 1):
-            if kind == "gvret" and lineno == 1:
-                columns = _GvretColumns.from_header(line)
-                continue
-            if not line.strip():
-                continue
-            msg = _parse_candump(line) if kind == "candump" else _parse_gvret(line, columns)
-            if msg is None:
-                _bad(stats, lineno)
-                continue
-            stats.channels.add(str(msg.channel))
-            if channel is not None and msg.channel != channel:
-                continue
-            stats.frames += 1
-            yield msg
+    for lineno, line in enumerate(text_lines(stream), 1):
+        if line is None:  # longer than any frame line: skipped unread
+            _bad(stats, lineno)
+            continue
+        if kind == "gvret" and lineno == 1:
+            columns = _GvretColumns.from_header(line)
+            continue
+        if not line.strip():
+            continue
+        msg = _parse_candump(line) if kind == "candump" else _parse_gvret(line, columns)
+        if msg is None:
+            _bad(stats, lineno)
+            continue
+        stats.channels.add(str(msg.channel))
+        if channel is not None and msg.channel != channel:
+            continue
+        stats.frames += 1
+        yield msg
 
 
 class _TolerantAscReader(can.ASCReader):
     """python-can's ASC reader, but a damaged frame line is skipped and counted instead of ending the read
     (its ``__iter__`` already skips a ``None`` from the frame parsers)."""
 
-    def __init__(self, file: str, stats: ReadStats) -> None:
-        super().__init__(file)
+    def __init__(self, file: BoundedText, stats: ReadStats) -> None:
+        super().__init__(cast(TextIO, file))
         self._stats = stats
 
     def _skip(self, parse: Callable[..., can.Message | None], *args: Any) -> can.Message | None:
@@ -205,21 +235,68 @@ class _TolerantAscReader(can.ASCReader):
 
 _MAGIC = {".blf": b"LOGG", ".mf4": b"MDF "}  # binary formats: refuse a wrong file before python-can opens it
 _HEADER_BYTES = {".blf": 144, ".mf4": 64}  # python-can leaks the file handle when the header is cut short
+_BLF_FILE_SIZE_AT = 16  # the header's uint64 file size (after "LOGG", the header size and 8 version bytes)
 
 
-def _read_python_can(path: Path, stats: ReadStats, channel: str | None) -> Iterator[can.Message]:
-    suffix = path.suffix.lower()
+@dataclass(frozen=True)
+class _Source:
+    """An opened log: its path, the bytes sniffed, the stream from its first byte, and whether it is a regular
+    file (python-can's SQLite, MF4 and gzip readers need one: they are given the path)."""
+
+    path: Path
+    head: bytes
+    stream: BinaryIO
+    raw: Prefixed  # for the byte offset reached
+    regular: bool
+
+
+_STREAM_READERS: dict[str, Callable[[Any], can.io.generic.MessageReader]] = {
+    ".blf": can.BLFReader, ".csv": can.CSVReader, ".log": can.CanutilsLogReader, ".trc": can.TRCReader,
+}
+
+
+def _open_reader(src: _Source, stats: ReadStats) -> tuple[can.io.generic.MessageReader, BoundedText | None]:
+    suffix = src.path.suffix.lower()
+    if suffix == ".asc":
+        text = BoundedText(src.stream)
+        return _TolerantAscReader(text, stats), text
+    if suffix == ".blf":
+        return can.BLFReader(src.stream), None
+    if suffix in _STREAM_READERS:
+        text = BoundedText(src.stream)
+        return _STREAM_READERS[suffix](text), text
+    if not src.regular:
+        known = ", ".join([".asc", *_STREAM_READERS])
+        raise LogError(f"{src.path}: unknown log format (a stream is read as candump or GVRET text, or by "
+                       f"its extension: {known}; other formats need a regular file)")
+    return can.LogReader(str(src.path)), None
+
+
+def _blf_short(src: _Source, reader: can.io.generic.MessageReader) -> str | None:
+    """Why a BLF read that ended without an error ended early, or None: python-can stops silently at a
+    truncated object or file."""
+    declared = struct.unpack_from("<Q", src.head, _BLF_FILE_SIZE_AT)[0]
+    if declared and src.raw.offset < declared:
+        return f"truncated BLF: the file ends at byte {src.raw.offset} of {declared} (its header)"
+    if getattr(reader, "_tail", b""):
+        return f"truncated BLF: an incomplete object at the end (byte {src.raw.offset})"
+    return None
+
+
+def _read_python_can(src: _Source, stats: ReadStats, channel: str | None) -> Iterator[can.Message]:
+    path, suffix = src.path, src.path.suffix.lower()
     magic = _MAGIC.get(suffix)
     if magic is not None:
-        with path.open("rb") as fh:
-            head = fh.read(_HEADER_BYTES[suffix])
+        head = src.head[:_HEADER_BYTES[suffix]]
         if not head.startswith(magic):
             raise LogError(f"{path}: not a {suffix[1:].upper()} file (wrong header)")
         if len(head) < _HEADER_BYTES[suffix]:
             raise LogError(f"{path}: truncated {suffix[1:].upper()} file ({len(head)} bytes, "
                            f"the header alone is {_HEADER_BYTES[suffix]})")
     try:
-        reader = _TolerantAscReader(str(path), stats) if suffix == ".asc" else can.LogReader(str(path))
+        reader, text = _open_reader(src, stats)
+    except LogError:
+        raise
     except (ValueError, NotImplementedError) as exc:
         raise LogError(f"{path}: not a CAN log format this tool reads ({exc})") from exc
     except Exception as exc:
@@ -234,9 +311,16 @@ def _read_python_can(path: Path, stats: ReadStats, channel: str | None) -> Itera
                 continue
             stats.frames += 1
             yield msg
+        if suffix == ".blf":
+            stats.error = _blf_short(src, reader)
     except Exception as exc:  # third-party readers raise many types on damaged input
         if stats.frames == 0:
             raise LogError(f"{path}: cannot read log: {exc}") from exc
         stats.error = f"{type(exc).__name__}: {exc}"
     finally:
         reader.stop()
+        if text is not None:
+            stats.skipped_lines += text.long_lines
+    if stats.error:
+        stats.error += f" (after {stats.frames} frames, at byte {src.raw.offset})"
+        log.warning("%s: read stopped early: %s", path, stats.error)
