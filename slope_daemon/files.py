@@ -73,6 +73,14 @@ def _read_bounded(fd: int, size: int) -> bytes:
     return b"".join(parts)
 
 
+def is_regular(path: Path) -> bool:
+    """Whether ``path`` is a regular file (one that reads twice alike); False for a stream, a missing path."""
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except (OSError, ValueError):
+        return False
+
+
 def open_stream(path: Path, what: str, error: type[SlopeError]) -> BinaryIO:
     """``path`` opened for one sequential read (a regular file, a FIFO, ``/dev/stdin``); a directory, a
     missing or unreadable path is ``error``. Opening a FIFO waits for its writer, as ``cat`` does."""

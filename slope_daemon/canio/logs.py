@@ -277,9 +277,9 @@ def _blf_short(src: _Source, reader: can.io.generic.MessageReader) -> str | None
     truncated object or file."""
     declared = struct.unpack_from("<Q", src.head, _BLF_FILE_SIZE_AT)[0]
     if declared and src.raw.offset < declared:
-        return f"truncated BLF: the file ends at byte {src.raw.offset} of {declared} (its header)"
+        return f"truncated BLF: its header gives {declared} bytes"
     if getattr(reader, "_tail", b""):
-        return f"truncated BLF: an incomplete object at the end (byte {src.raw.offset})"
+        return "truncated BLF: an incomplete object at the end"
     return None
 
 

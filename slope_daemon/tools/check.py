@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +27,7 @@ from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import Decoder, InputDecoder, build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import Config, InputConfig
+from slope_daemon.files import is_regular
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Kind, Status
 from slope_daemon.tools.replay import estimates
@@ -239,12 +240,12 @@ def _near_samples(grid: NDArray[np.float64], t: NDArray[np.float64], max_gap_s: 
     return (t[idx] - t[idx - 1]) <= max_gap_s
 
 
-def _estimate(cfg: Config, log_path: Path, channel: str | None) -> tuple[list[str], float | None]:
+def _estimate(cfg: Config, frames: Iterable[can.Message]) -> tuple[list[str], float | None]:
     """Report lines of a replay through the daemon's own pipeline; the 95th percentile of |slope|, deg."""
     pipeline = build_pipeline(cfg)
     status: Counter[Status] = Counter()
     slopes: list[float] = []
-    for est in estimates(pipeline, read_log(log_path, ReadStats(), channel)):
+    for est in estimates(pipeline, frames):
         status[est.status] += 1
         if est.status is Status.VALID:
             slopes.append(est.slope_deg)
@@ -268,7 +269,9 @@ def run_check(cfg: Config, log_path: Path, channel: str | None = None) -> str:
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     decoder = build_decoder(cfg, vehicle)  # its inputs: speed, then accel
     read = ReadStats()
-    speed, accel = _collect(decoder, (cfg.speed, cfg.accel), read_log(log_path, read, channel))
+    kept = None if is_regular(log_path) else list(read_log(log_path, read, channel))  # a stream reads once
+    frames = iter(kept) if kept is not None else read_log(log_path, read, channel)
+    speed, accel = _collect(decoder, (cfg.speed, cfg.accel), frames)
     where = f" on channel {channel}" if channel else ""
     lines = [f"slope-daemon check: {log_path}{where}, config {cfg.source}"
              + (f" (preset {cfg.preset})" if cfg.preset else ""),
@@ -277,7 +280,8 @@ def run_check(cfg: Config, log_path: Path, channel: str | None = None) -> str:
     for inp in (speed, accel):
         lines += _describe(inp, warnings)
     _stuck(speed, accel, warnings)
-    est_lines, max_slope = _estimate(cfg, log_path, channel) if read.frames else ([], None)
+    again = kept if kept is not None else read_log(log_path, ReadStats(), channel)
+    est_lines, max_slope = _estimate(cfg, again) if read.frames else ([], None)
     lines += _cross_check(speed, accel, max_slope, warnings)
     lines += est_lines
     lines += [f"WARNING {w}" for w in warnings] or ["no problems found"]

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import os
 import random
+import subprocess
+import sys
+import threading
 import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -210,14 +216,20 @@ def test_truncated_blf_body_never_raises_anything_else(tmp_path: Path) -> None:
         for m in _sample_messages():
             writer.on_message_received(m)
     whole = path.read_bytes()
-    for cut in range(144, len(whole), 7):
+    for cut in [*range(144, len(whole), 7), len(whole) - 1]:
         path.write_bytes(whole[:cut])
         try:
-            msgs, _stats = _read(path)
+            msgs, stats = _read(path)
         except LogError as exc:
             assert "\n" not in str(exc)
         else:
-            assert len(msgs) <= 42
+            assert len(msgs) <= 42  # a cut file (even one cut in its last padding) says so, and where
+            assert stats.error is not None and "truncated BLF" in stats.error
+            assert f"after {len(msgs)} frames, at byte {cut}" in stats.error
+            assert "read stopped early" in stats.summary()
+    path.write_bytes(whole)
+    msgs, stats = _read(path)
+    assert len(msgs) == 42 and stats.error is None
 
 
 # --- wrong extension, unknown formats, missing files -------------------------------------------------------
@@ -373,3 +385,116 @@ def test_a_damaged_first_line_does_not_hide_a_candump_log(tmp_path: Path) -> Non
     stats = ReadStats()
     assert len(list(read_log(path, stats))) == 2
     assert stats.skipped_lines == 1
+
+
+# --- streams: a FIFO or a pipe is opened and read once, every format it can be ----------------------------
+
+
+def _write_python_can(path: Path, sent: list[can.Message]) -> None:
+    with can.Logger(str(path)) as writer:
+        for m in sent:
+            writer.on_message_received(m)
+
+
+def _write_gvret(path: Path, sent: list[can.Message]) -> None:
+    rows = ["Time Stamp,ID,Extended,Bus,LEN,D1,D2,D3,D4,D5,D6,D7,D8"]
+    rows += [f"{round(m.timestamp * 1e6)},{m.arbitration_id:08X},{str(m.is_extended_id).lower()},"
+             f"{m.channel},{len(m.data)}," + ",".join(f"{b:02X}" for b in m.data) for m in sent]
+    path.write_text("\n".join(rows) + "\n")
+
+
+WRITERS: dict[str, Callable[[Path, list[can.Message]], None]] = {
+    "log": _write_python_can, "asc": _write_python_can, "blf": _write_python_can, "csv": _write_python_can,
+    "trc": _write_python_can, "gvret.csv": _write_gvret,
+}
+
+
+def _classic(n: int) -> list[can.Message]:
+    """``n`` classic frames: enough of them that the head read for the sniff is only a part of the log."""
+    rng = random.Random(n)
+    return [can.Message(timestamp=100.0 + i * 0.01, arbitration_id=rng.choice((0x220, 0x3E9)),
+                        data=rng.randbytes(8), channel=0) for i in range(n)]
+
+
+def _through_fifo(path: Path, tmp_path: Path, name: str | None = None) -> tuple[list[can.Message], ReadStats]:
+    """``path`` read through a FIFO (named ``name``, else like ``path``) fed by a writer thread."""
+    fifo = tmp_path / (name or f"stream.{path.name.split('.', 1)[1]}")
+    os.mkfifo(fifo)
+    data = path.read_bytes()
+
+    def feed() -> None:
+        with contextlib.suppress(BrokenPipeError), fifo.open("wb") as fh:  # a refusing reader closes early
+            fh.write(data)
+
+    writer = threading.Thread(target=feed, daemon=True)
+    writer.start()
+    try:
+        return _read(fifo)
+    finally:
+        writer.join(timeout=30)
+        assert not writer.is_alive(), "the reader neither read the FIFO to its end nor closed it"
+
+
+@pytest.mark.parametrize("n", [3, 200, 2000])
+@pytest.mark.parametrize("fmt", WRITERS)
+def test_a_fifo_reads_as_the_file_does(tmp_path: Path, fmt: str, n: int) -> None:
+    path = tmp_path / f"drive.{fmt}"
+    WRITERS[fmt](path, _classic(n))
+    from_file, file_stats = _read(path)
+    from_fifo, fifo_stats = _through_fifo(path, tmp_path)
+    assert [_key(m) for m in from_fifo] == [_key(m) for m in from_file]
+    assert len(from_file) == n and fifo_stats.summary() == file_stats.summary()
+
+
+@pytest.mark.parametrize("ext", ["mf4", "db", "gz", "txt", ""])
+def test_a_stream_of_a_format_that_needs_a_file_is_a_log_error(tmp_path: Path, ext: str) -> None:
+    path = tmp_path / "drive.bin"
+    path.write_bytes(b"MDF " + bytes(200) if ext == "mf4" else bytes(range(256)))
+    with pytest.raises(LogError) as info:
+        _through_fifo(path, tmp_path, f"stream.{ext}" if ext else "stream")
+    assert "\n" not in str(info.value) and "stream" in str(info.value)
+
+
+@pytest.mark.parametrize("command", ["replay", "check"])
+@pytest.mark.parametrize("fmt", ["log", "gvret.csv"])
+def test_stdin_as_a_pipe_reads_the_whole_log(tmp_path: Path, command: str, fmt: str) -> None:
+    from slope_daemon.sim import simulate, write_candump
+    path = tmp_path / f"drive.{fmt}"
+    if fmt == "log":
+        write_candump(simulate("grade-step", 3).frames[:3000], path, "can0")
+    else:
+        frames, _ = _read_candump_of_sim(tmp_path)
+        _write_gvret(path, frames)
+    script = str(Path(sys.executable).parent / "slope-daemon")
+
+    def run(log_arg: str, stdin: bytes | None, out: str) -> subprocess.CompletedProcess[bytes]:
+        args = [script, command, log_arg] + (["--out", str(tmp_path / out)] if command == "replay" else [])
+        return subprocess.run(args, input=stdin, capture_output=True, timeout=120, check=False)
+
+    from_file = run(str(path), None, "file.csv")
+    piped = run("/dev/stdin", path.read_bytes(), "pipe.csv")
+    assert from_file.returncode == piped.returncode == 0, piped.stderr.decode()
+    assert b"Traceback" not in piped.stderr
+    if command == "replay":
+        assert (tmp_path / "pipe.csv").read_bytes() == (tmp_path / "file.csv").read_bytes()
+        assert piped.stdout == from_file.stdout
+    else:
+        assert piped.stdout.replace(b"/dev/stdin", str(path).encode()) == from_file.stdout
+
+
+def _read_candump_of_sim(tmp_path: Path) -> tuple[list[can.Message], ReadStats]:
+    from slope_daemon.sim import simulate, write_candump
+    path = tmp_path / "sim.log"
+    write_candump(simulate("grade-step", 3).frames[:3000], path, "can0")
+    return _read(path)
+
+
+@pytest.mark.parametrize("length", [300, 64 * 1024, 64 * 1024 + 1, 1 << 20])
+@pytest.mark.parametrize("fill", [b"\x00", b"a", b"(1.0) can0 "])
+def test_an_overlong_line_is_skipped_and_counted(tmp_path: Path, length: int, fill: bytes) -> None:
+    good = "(1.000000) can0 220#0102030405060708\n"
+    junk = (fill * (length // len(fill) + 1))[:length]
+    path = tmp_path / "drive.log"
+    path.write_bytes((good * 30).encode() + junk + b"\n" + (good * 5).encode())
+    msgs, stats = _read(path)
+    assert len(msgs) == 35 and stats.skipped_lines == 1 and stats.first_bad_line == 31
