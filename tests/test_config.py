@@ -370,3 +370,51 @@ def test_fuzz_cli_overrides(overrides: dict[str, dict[str, Any]]) -> None:
         load_config(None, overrides=overrides)
     except Exception as exc:
         _must_be_one_line_slope_error(exc)
+
+
+# --- how the file is read: nesting, byte order mark, encodings ------------------------------------------
+
+NESTINGS: dict[str, Callable[[int], str]] = {  # a value nested ``d`` levels deep, in each form TOML allows
+    "arrays": lambda d: "[dbc]\nfiles = " + "[" * d + "]" * d + "\n",
+    "inline tables": lambda d: "[dbc]\nfiles = " + "{a = " * d + "1" + "}" * d + "\n",
+    "mixed": lambda d: "[dbc]\nfiles = " + "[{a = " * (d // 2) + "1" + "}]" * (d // 2) + "\n",
+    "dotted keys": lambda d: "[filter]\n" + ".".join(["k"] * d) + " = 1\n",
+    "table headers": lambda d: "[" + ".".join(["filter", *["k"] * d]) + "]\nx = 1\n",
+}
+
+
+@pytest.mark.parametrize("depth", [2, 10, 40, 60, 70, 500, 5000, 20_000])
+@pytest.mark.parametrize("form", NESTINGS)
+def test_nesting_is_bounded_with_a_one_line_error(write_config: WriteConfig, form: str, depth: int) -> None:
+    path = write_config(NESTINGS[form](depth))
+    msg = _error(path)  # every one of these is wrong (a files entry is a string, filter has no key k)
+    assert msg.startswith(f"{path}: ")
+    assert ("nested deeper than 64 levels" in msg) == (depth > 64)  # (the file's table adds 1 or 2)
+
+
+VALID = '[filter]\nprofile = "paper"\n# a comment: déclivité\n'
+
+
+@pytest.mark.parametrize("prefix", [b"", b"\xef\xbb\xbf"])
+@pytest.mark.parametrize("newline", ["\n", "\r\n"])
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path: Path, prefix: bytes, newline: str) -> None:
+    path = tmp_path / "bom.toml"
+    path.write_bytes(prefix + VALID.replace("\n", newline).encode())
+    assert load_config(path).filter.profile == "paper"
+
+
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-16-le", "utf-32", "latin-1", "cp1252", "cp437"])
+@pytest.mark.parametrize("bom", [b"", b"\xef\xbb\xbf"])
+def test_other_encodings_are_a_config_error_naming_the_file(tmp_path: Path, encoding: str,
+                                                            bom: bytes) -> None:
+    path = tmp_path / f"{encoding}.toml"
+    path.write_bytes(bom + VALID.encode(encoding))
+    msg = _error(path)
+    assert msg.startswith(f"{path}: invalid TOML")
+
+
+@pytest.mark.parametrize("cut", [1, 2])
+def test_a_cut_multibyte_character_is_not_utf8(tmp_path: Path, cut: int) -> None:
+    path = tmp_path / "cut.toml"
+    path.write_bytes(b'[bus]\nchannel = "' + "€".encode()[:cut] + b'"\n')
+    assert _error(path) == f"{path}: invalid TOML: not UTF-8 text (byte 17)"

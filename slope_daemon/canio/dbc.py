@@ -88,7 +88,7 @@ def _extract(text: str, needed: Iterable[str | int]) -> tuple[str, list[str], in
 def load_file(path: Path, needed: Sequence[str | int]) -> Database:
     """Load one DBC file, falling back to the blocks of the ``needed`` messages if cantools rejects it."""
     raw = read_regular(path, "DBC file", DbcError).decode("utf-8", errors="replace")
-    text = raw.replace("\r\n", "\n").replace("\r", "\n")  # universal newlines, as text mode reads
+    text = raw.removeprefix("\ufeff").replace("\r\n", "\n").replace("\r", "\n")  # as text mode reads it
     try:
         db = cantools.database.load_string(text, database_format="dbc", strict=False)
         assert isinstance(db, Database)

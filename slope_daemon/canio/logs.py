@@ -272,11 +272,16 @@ def _open_reader(src: _Source, stats: ReadStats) -> tuple[can.io.generic.Message
     return can.LogReader(str(src.path)), None
 
 
+def _offset(src: _Source) -> int:
+    """How far the reader got into the log, bytes (what it consumed, not what was buffered ahead)."""
+    return src.stream.tell()
+
+
 def _blf_short(src: _Source, reader: can.io.generic.MessageReader) -> str | None:
     """Why a BLF read that ended without an error ended early, or None: python-can stops silently at a
     truncated object or file."""
     declared = struct.unpack_from("<Q", src.head, _BLF_FILE_SIZE_AT)[0]
-    if declared and src.raw.offset < declared:
+    if declared and _offset(src) < declared:
         return f"truncated BLF: its header gives {declared} bytes"
     if getattr(reader, "_tail", b""):
         return "truncated BLF: an incomplete object at the end"
@@ -318,9 +323,10 @@ def _read_python_can(src: _Source, stats: ReadStats, channel: str | None) -> Ite
             raise LogError(f"{path}: cannot read log: {exc}") from exc
         stats.error = f"{type(exc).__name__}: {exc}"
     finally:
+        stopped_at = _offset(src)  # before stop() closes the stream
         reader.stop()
         if text is not None:
             stats.skipped_lines += text.long_lines
     if stats.error:
-        stats.error += f" (after {stats.frames} frames, at byte {src.raw.offset})"
+        stats.error += f" (after {stats.frames} frames, at byte {stopped_at})"
         log.warning("%s: read stopped early: %s", path, stats.error)

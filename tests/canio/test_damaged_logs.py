@@ -203,3 +203,44 @@ def test_console_script_in_a_subprocess(drive: Path, tmp_path: Path, kind: str) 
         assert proc.returncode == LOG_ERROR and len(lines) == 1 and lines[0].startswith("slope-daemon: ")
     else:
         assert proc.returncode == 0 and len(lines) == 1 and "1 unreadable lines skipped" in lines[0]
+
+
+# --- a BLF cut or corrupted anywhere: the replay either fails in one line or says how far it got ---------
+
+@pytest.fixture(scope="module")
+def blf(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    path = tmp_path_factory.mktemp("blf") / "drive.blf"
+    writer = can.BLFWriter(str(path), max_container_size=2048)  # many containers: damage lands mid-file
+    for msg in _msgs():
+        writer.on_message_received(msg)
+    writer.stop()
+    return path.read_bytes()
+
+
+def _blf_cases(whole: bytes) -> dict[str, bytes]:
+    rng = random.Random(13)
+    cases = {f"cut-{n}": whole[:n] for n in sorted(rng.sample(range(145, len(whole)), 12))}
+    for i in range(12):
+        data = bytearray(whole)
+        at = rng.randrange(144, len(whole) - 4)
+        data[at:at + 4] = rng.randbytes(4)
+        cases[f"corrupt-{i}-at-{at}"] = bytes(data)
+    return cases
+
+
+def test_a_damaged_blf_replay_says_where_it_stopped(blf: bytes, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    total = len(_msgs())
+    for name, data in _blf_cases(blf).items():
+        path = tmp_path / f"{name}.blf"
+        path.write_bytes(data)
+        code, err = _cli(["replay", str(path), "--out", str(tmp_path / f"{name}.csv")], capsys)
+        if code != 0:
+            _one_line_failure(code, err, path)
+            continue
+        stats = ReadStats()
+        frames = sum(1 for _ in read_log(path, stats))
+        assert "Traceback" not in err
+        if name.startswith("cut") or frames < total:  # a reader that stops early says so, and how far it got
+            assert stats.error is not None and f"after {frames} frames, at byte " in stats.error, name
+            assert "read stopped early" in capsys.readouterr().out + err, name

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import random
 import re
 from collections import Counter
@@ -15,6 +16,7 @@ import pytest
 from slope_daemon.canio import dbc
 from slope_daemon.canio.encode import load_output_db
 from slope_daemon.errors import DbcError, SignalError
+from slope_daemon.files import MAX_FILE_BYTES
 
 TextSignals = Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]
 
@@ -194,3 +196,45 @@ def test_damaged_real_dbc_loads_or_gives_one_line_dbc_error(dbc_dir: Path, tmp_p
         else:
             outcomes["loaded"] += 1 if {m.name for m in db.messages} >= set(needed) else 0
     assert outcomes["loaded"] > 30  # most damage is elsewhere in the file: the configured blocks still load
+
+
+# --- how the file is read: only a regular file under the size limit; newlines and encodings as text mode ---
+
+def _node(tmp_path: Path, kind: str) -> Path:
+    path = tmp_path / f"node-{kind}.dbc"
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "directory":
+        path.mkdir()
+    elif kind == "symlink loop":
+        path.symlink_to(path)
+    elif kind == "oversized":
+        with path.open("wb") as fh:
+            fh.truncate(MAX_FILE_BYTES + 1)
+    else:
+        path = Path(kind)
+        if not path.exists():
+            pytest.skip(f"{kind} is absent")
+    return path
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "symlink loop", "oversized", "/dev/zero",
+                                  "/dev/urandom", "/dev/null"])
+def test_only_a_regular_file_under_the_limit_is_read(tmp_path: Path, kind: str) -> None:
+    path = _node(tmp_path, kind)
+    with pytest.raises(DbcError) as info:
+        dbc.load_vehicle([path], ["Speedo"])
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: cannot read DBC file: ") and "\n" not in msg
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "\r"])
+@pytest.mark.parametrize("bom", ["", "\ufeff"])
+def test_newlines_and_bom_load_the_same_database(tmp_path: Path, small_dbc: Path, newline: str,
+                                                  bom: str) -> None:
+    path = tmp_path / "variant.dbc"
+    path.write_bytes((bom + small_dbc.read_text().replace("\n", newline)).encode())
+    want = dbc.load_file(small_dbc, ["Speedo"])
+    got = dbc.load_file(path, ["Speedo"])
+    assert [(m.name, m.frame_id, [s.name for s in m.signals]) for m in got.messages] == [
+        (m.name, m.frame_id, [s.name for s in m.signals]) for m in want.messages]
