@@ -1,6 +1,6 @@
 """slope-daemon: road-slope estimation from CAN vehicle speed and a longitudinal accelerometer.
 
-Data flow, one subpackage per step (README "Code layout")::
+Data flow, each step in the subpackage named beside it (README "Code layout")::
 
     CAN frame -> canio (decode) -> estimation (prefilter, Kalman filter) -> canio (encode) -> CAN frame
 

@@ -1,4 +1,4 @@
-"""_schema.py: TOML tables -> frozen dataclasses, every key type- and range-checked with a one-line error."""
+"""schema.py: TOML tables -> frozen dataclasses, every key type- and range-checked with a one-line error."""
 
 from __future__ import annotations
 

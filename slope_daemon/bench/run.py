@@ -193,7 +193,7 @@ def run_bench(quick: bool = False) -> str:
         r.timing("cpu time floor accel", cpu_floor.accel, "")
         r.timing("cpu time floor speed", cpu_floor.speed, "")
         book = st.service_bookkeeping(stage, z.encode_calls)
-        r.timing("service bookkeeping", book, "FrameClock + deadline + clock reads per frame (_svcloop)")
+        r.timing("service bookkeeping", book, "FrameClock + deadline + clock reads per frame (service loop)")
         flood = st.flood_filter_cost(z.flood_frames)
         r.timing("flood reject", flood, "virtual bus: recv() rejecting one other-ID frame (software filter)")
         flood_cpu = st.flood_filter_cost(z.flood_frames, clock=cpu_ns)

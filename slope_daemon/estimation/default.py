@@ -64,10 +64,11 @@ from slope_daemon.estimation.base import (
     Estimator,
     finite_or,
 )
-from slope_daemon.estimation.kalman import G_MPS2, KalmanFilter
+from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
 from slope_daemon.estimation.prefilter import PitchModel, RollingVariance, SamplePeriod
 from slope_daemon.records import Estimate, Kind, Status
+from slope_daemon.units import G_MPS2
 
 if TYPE_CHECKING:
     from slope_daemon.config import CalibrationConfig, FilterConfig
@@ -76,7 +77,7 @@ BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
 A_STILL_MPS2 = 0.05  # standstill needs the estimated acceleration below this (a car pulling away: not)
 SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing"
 ACCEL_STALE_S = 0.05
-NOMINAL_PERIOD_S = 0.01  # the accelerometer's sample period until it is measured, s
+NOMINAL_PERIOD_S = 0.01  # the accelerometer's period until measured, when neither config nor DBC gives one, s
 PERIOD_BAND = 0.05  # the windows' sample counts are re-counted when the period moves more than this (5 %)
 PERIOD_BLOCK = 20  # the accelerometer period is measured over blocks of this many frame intervals ...
 PERIOD_MEMORY = 25  # ... averaged over about this many blocks (500 frames, 5 s at 100 Hz)
@@ -120,7 +121,8 @@ class DefaultEstimator(Estimator):
     rate_tau_s = 0.2  # time constant of the slope-rate average, s
     sigma_valid_rad = math.radians(1.0)  # INIT until the slope sigma is below this
 
-    def __init__(self, cfg: FilterConfig, cal: CalibrationConfig, model: DefaultModel | None = None) -> None:
+    def __init__(self, cfg: FilterConfig, cal: CalibrationConfig, model: DefaultModel | None = None, *,
+                 accel_period_s: float | None = None) -> None:
         model = DefaultModel() if model is None else model
         self.offset = float(cal.accel_offset_mps2)
         offset_sigma = float(cal.accel_offset_sigma_mps2) / G_MPS2  # as a slope sine
@@ -151,7 +153,10 @@ class DefaultEstimator(Estimator):
         self.quiet = RollingVariance(1)
         threshold = self.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
         self.cusum = ManeuverDetector(self.cusum_drift, threshold)
-        self.period = SamplePeriod(NOMINAL_PERIOD_S, model.gap_s, PERIOD_MEMORY)
+        # the expected period (configured or the DBC's) until measured; without one the example vehicle's
+        known = accel_period_s is not None and accel_period_s > 0.0
+        nominal_s = accel_period_s if accel_period_s is not None and known else NOMINAL_PERIOD_S
+        self.period = SamplePeriod(nominal_s, model.gap_s, PERIOD_MEMORY)
         self.reset()
 
     def _set_period(self, period_s: float) -> None:

@@ -13,8 +13,7 @@ Data flow (each profile in its own module, both built from the same parts)::
   by :class:`DefaultEstimator` and the RTS smoother :mod:`.smooth`;
 * :mod:`.paper`: :class:`PaperEstimator`, ``paper`` / ``paper-fixed`` (Guan et al. 2024);
 * :mod:`.default`: :class:`DefaultEstimator`, ``default``;
-* here: :func:`make_estimator`, the profile by name, and the classes above (the constants stay in their
-  defining modules).
+* here: :func:`make_estimator`, the profile by name.
 """
 
 from __future__ import annotations
@@ -23,21 +22,21 @@ from typing import TYPE_CHECKING
 
 from slope_daemon.estimation.base import Estimator
 from slope_daemon.estimation.default import DefaultEstimator
-from slope_daemon.estimation.model import DefaultModel
 from slope_daemon.estimation.paper import PaperEstimator
 
 if TYPE_CHECKING:
     from slope_daemon.config import CalibrationConfig, FilterConfig
 
-__all__ = ["DefaultEstimator", "DefaultModel", "Estimator", "PaperEstimator", "make_estimator"]
 
-
-def make_estimator(cfg: FilterConfig, cal: CalibrationConfig) -> Estimator:
-    """The estimator of ``cfg.profile`` (``paper``, ``paper-fixed`` or ``default``)."""
+def make_estimator(cfg: FilterConfig, cal: CalibrationConfig,
+                   accel_period_s: float | None = None) -> Estimator:
+    """The estimator of ``cfg.profile`` (``paper``, ``paper-fixed`` or ``default``). ``accel_period_s``: the
+    accelerometer's expected period (configured or from the DBC; None: not known), the ``default``
+    profile's starting point for its windows in seconds until it has measured the period itself."""
     if cfg.profile == "paper":
         return PaperEstimator(cfg, adaptive=True)
     if cfg.profile == "paper-fixed":
         return PaperEstimator(cfg, adaptive=False)
     if cfg.profile == "default":
-        return DefaultEstimator(cfg, cal)
+        return DefaultEstimator(cfg, cal, accel_period_s=accel_period_s)
     raise ValueError(f"unknown estimator profile {cfg.profile!r}")

@@ -35,9 +35,10 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-G_MPS2 = 9.80665  # standard gravity, m/s^2
+from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
+_ARRAYS = frozenset(("x", "P", "F", "Q", "H", "R"))  # the model's arrays: assigned by copying into them
 
 
 def paper_F(T_s: float, g_mps2: float = G_MPS2) -> FloatArray:
@@ -54,9 +55,11 @@ class KalmanFilter:
     """Linear KF ``x' = F x + w, w ~ N(0, Q)``; ``z = H x + v, v ~ N(0, diag(R))``.
 
     ``R`` is the vector of the measurement noise variances (shape ``(dim_z,)``): independent measurement
-    rows. Set ``x``, ``P``, ``F``, ``Q``, ``H``, ``R`` by writing into the arrays (``kf.F[0, 1] = dt``,
-    ``kf.R[0] = r``), not by rebinding them. :meth:`update_row` is the building block; it also serves
-    models whose measurement rows arrive at different times.
+    rows. ``x``, ``P``, ``F``, ``Q``, ``H``, ``R`` are preallocated: write into them (``kf.F[0, 1] = dt``,
+    ``kf.R[0] = r``) or assign a whole array (``kf.F = F``), which is copied in after a shape check, so
+    the views the steps use stay valid and a full ``R`` matrix is refused instead of read wrongly.
+    :meth:`update_row` is the building block; it also serves models whose measurement rows arrive at
+    different times.
     """
 
     def __init__(self, dim_x: int, dim_z: int) -> None:
@@ -88,6 +91,17 @@ class KalmanFilter:
         self._Hrows: list[FloatArray] = list(self.H)  # row views of H, for update()
         self._xPcol: list[FloatArray] = [self._xP[:, i] for i in range(n)]  # [x_i ; P e_i] per state i
         self._Prow: list[FloatArray] = [self._xP[i + 1 : i + 2] for i in range(n)]  # e_i^T P, shape (1, n)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        if name in _ARRAYS and name in self.__dict__:
+            target: FloatArray = self.__dict__[name]
+            arr = np.asarray(value, dtype=np.float64)
+            if arr.shape != target.shape:
+                what = " (the vector of the rows' variances)" if name == "R" else ""
+                raise ValueError(f"KalmanFilter.{name} has shape {target.shape}{what}, not {arr.shape}")
+            np.copyto(target, arr)
+            return
+        object.__setattr__(self, name, value)
 
     def predict(self) -> None:
         """Time update: ``x = F x``, ``P = F P F^T + Q``."""

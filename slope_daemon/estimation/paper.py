@@ -32,9 +32,10 @@ from slope_daemon.estimation.base import (
     Estimator,
     finite_or,
 )
-from slope_daemon.estimation.kalman import G_MPS2, KalmanFilter, paper_F, paper_H
+from slope_daemon.estimation.kalman import KalmanFilter, paper_F, paper_H
 from slope_daemon.estimation.prefilter import LowPass
 from slope_daemon.records import Estimate, Status
+from slope_daemon.units import G_MPS2
 
 if TYPE_CHECKING:
     from slope_daemon.config import FilterConfig

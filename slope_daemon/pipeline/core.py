@@ -18,7 +18,8 @@ import can
 from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
 from slope_daemon.canio.decode import Decoder, build_decoder
 from slope_daemon.config import Config
-from slope_daemon.estimation.factory import Estimator, make_estimator
+from slope_daemon.estimation.base import Estimator
+from slope_daemon.estimation.factory import make_estimator
 from slope_daemon.pipeline.health import InputMonitor, StuckDetector
 from slope_daemon.pipeline.schedule import PublishSchedule
 from slope_daemon.records import BusEvent, Estimate, Fault, Kind, Status, Step
@@ -217,7 +218,7 @@ def build_pipeline(cfg: Config, vehicle: VehicleDbc | None = None) -> Pipeline:
     if vehicle is None:
         vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     decoder = build_decoder(cfg, vehicle)
-    estimator = make_estimator(cfg.filter, cfg.calibration)
+    estimator = make_estimator(cfg.filter, cfg.calibration, decoder.period_s(Kind.ACCEL))
     return Pipeline(decoder, estimator, cfg.output.period_ms / 1000.0,
                     (cfg.speed.timeout_periods, cfg.accel.timeout_periods),
                     accel_offset_mps2=cfg.calibration.accel_offset_mps2,

@@ -33,7 +33,7 @@ from slope_daemon.sim.vehicle import Drive
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-G_MPS2 = 9.80665  # standard gravity, m/s^2
+G_MPS2 = 9.80665  # standard gravity, m/s^2: the simulator keeps its own constants (independent of our code)
 
 
 @dataclass(frozen=True)

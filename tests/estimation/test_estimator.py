@@ -10,18 +10,15 @@ import numpy as np
 import pytest
 
 from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
-from slope_daemon.estimation.base import SLOPE_LIMIT_RAD, SLOPE_LIMIT_SIN
-from slope_daemon.estimation.factory import (
-    DefaultEstimator,
-    DefaultModel,
-    Estimator,
-    PaperEstimator,
-    make_estimator,
-)
-from slope_daemon.estimation.kalman import G_MPS2, paper_F, paper_H
-from slope_daemon.estimation.model import S
+from slope_daemon.estimation.base import SLOPE_LIMIT_RAD, SLOPE_LIMIT_SIN, Estimator
+from slope_daemon.estimation.default import DefaultEstimator
+from slope_daemon.estimation.factory import make_estimator
+from slope_daemon.estimation.kalman import paper_F, paper_H
+from slope_daemon.estimation.model import DefaultModel, S
+from slope_daemon.estimation.paper import PaperEstimator
 from slope_daemon.estimation.prefilter import LowPass
 from slope_daemon.records import Estimate, Kind, Status
+from slope_daemon.units import G_MPS2
 
 Profile = str
 PROFILES = ("paper", "paper-fixed", "default")

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.estimation.kalman import G_MPS2, KalmanFilter, paper_F, paper_H
+from slope_daemon.estimation.kalman import KalmanFilter, paper_F, paper_H
+from slope_daemon.units import G_MPS2
 
 
 def textbook_step(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, H: np.ndarray, R: np.ndarray,
@@ -256,3 +257,33 @@ def test_r_holds_variances_and_a_full_covariance_cannot_be_written_into_it() -> 
     assert kf.R.shape == (2,)
     with pytest.raises(ValueError):
         kf.R[:] = np.array([[0.3, 0.1], [0.1, 2.0]])
+
+
+@pytest.mark.parametrize("name", ["x", "P", "F", "Q", "H", "R"])
+def test_assigning_an_array_copies_it_in_and_a_wrong_shape_is_refused(name: str) -> None:
+    """filterpy style ``kf.R = ...`` must neither rebind (the steps hold views of the arrays) nor accept a
+    shape the steps would read wrongly (a full R read as a vector)."""
+    rng = np.random.default_rng(11)
+    kf = KalmanFilter(3, 2)
+    before = getattr(kf, name)
+    value = rng.normal(size=before.shape)
+    setattr(kf, name, value)
+    assert getattr(kf, name) is before  # the same array, its content replaced
+    np.testing.assert_array_equal(before, value)
+    wrong = np.ones((*before.shape, 2))
+    with pytest.raises(ValueError, match=f"KalmanFilter.{name} has shape"):
+        setattr(kf, name, wrong)
+    np.testing.assert_array_equal(before, value)  # a refused assignment changes nothing
+
+
+def test_rebinding_h_keeps_the_joint_update_right() -> None:
+    rng = np.random.default_rng(12)
+    kf, ref = KalmanFilter(3, 2), KalmanFilter(3, 2)
+    H = rng.normal(size=(2, 3))
+    kf.H = H  # assigned whole: copied into the array the update's row views look at
+    ref.H[:] = H
+    z = rng.normal(size=2)
+    kf.update(z)
+    ref.update(z)
+    np.testing.assert_array_equal(kf.x, ref.x)
+    np.testing.assert_array_equal(kf.P, ref.P)

@@ -1,6 +1,7 @@
 """Clock handling, in replay and live: what a time jump resets, what it keeps, and a CPU stall.
 
-What the code does today (read from pipeline.py, estimator.py, _frameclock.py, _svcloop.py):
+What the code does today (read from pipeline/core.py, estimation/default.py, service/frameclock.py,
+service/loop.py):
 
 - Time base: the frames' timestamps (SocketCAN: wall clock, so NTP steps it). Only our input frames move the
   pipeline's time base; timer slots do not (before the first frame, the first timer slot's clock is the
@@ -11,9 +12,10 @@ What the code does today (read from pipeline.py, estimator.py, _frameclock.py, _
   caller's ``now_s``): a silence before the step still counts. Smaller steps back are jitter. A forward jump
   is just time passing: the inputs time out (100 ms accel, 200 ms speed).
 - Estimator (``default``): a sample more than 0.5 s (``BACK_RESET_S``) behind the state's time resets the
-  filter (INIT until it re-converges); a forward gap of more than 1 s (``GAP_S``) resets speed, acceleration
-  and slope; dt is the timestamp difference, 0 for a small step back (jitter). ``paper``/``paper-fixed`` use
-  the paper's fixed step ``T``: time does not enter the filter at all, so nothing is reset.
+  filter (INIT until it re-converges); a forward gap of more than 1 s (``DefaultModel.gap_s``) resets
+  speed, acceleration and slope; dt is the timestamp difference, 0 for a small step back (jitter).
+  ``paper``/``paper-fixed`` use the paper's fixed step ``T``: time does not enter the filter at all, so
+  nothing is reset.
 - Live (service): a :class:`FrameClock` maps the process's monotonic clock onto the frame base (the largest
   ``stamp - receipt`` of the last second), and follows a step back as soon as the pipeline reports one.
   Frames older than one output period on arrival (a backlog after a stall) are processed but not published;
@@ -75,7 +77,7 @@ def test_replay_through_clock_steps(step_s: float, profile: str) -> None:
     judge, outputs = run_replay_checked(p, frames, first_after)
     assert p.stats.time_jumps == (1 if step_s < -0.2 else 0)
     # converged again 2.5 s after the step (the drive restarts: truth is 5 deg)
-    check_converged(outputs, first_after.timestamp, False, SETTLED_S)
+    check_converged(outputs, first_after.timestamp, SETTLED_S)
     assert judge.outputs > 600
 
 
@@ -96,7 +98,7 @@ def test_live_through_clock_steps(step_s: float, profile: str) -> None:
         drv.at(tau0 + m.timestamp - t0 - (step_s if i >= i_after else 0.0), m)
     drv.timers_until(drv.tau + 0.05)
     assert p.stats.time_jumps == (1 if step_s < -0.2 else 0)
-    check_converged(drv.outputs[mark:], t_resume, False, SETTLED_S)
+    check_converged(drv.outputs[mark:], t_resume, SETTLED_S)
     taus = [t for t, _e in drv.outputs]  # the cadence held: one frame per 10 ms of process time, no burst
     span = taus[-1] - taus[0]
     assert 0.9 * span / 0.01 < len(taus) < 1.1 * span / 0.01 + 2

@@ -12,7 +12,7 @@ import pytest
 
 from slope_daemon import resources
 from slope_daemon.config import load_config
-from slope_daemon.estimation.factory import Estimator
+from slope_daemon.estimation.base import Estimator
 from slope_daemon.pipeline.core import Pipeline, build_pipeline
 from slope_daemon.records import BusEvent, Estimate, Fault, Kind, Status, Step
 

@@ -162,30 +162,16 @@ class Judge:
         assert age_s <= W_SPEED_S + self.slack_s, f"VALID, speed {age_s:.3f} s old: {e}"
 
 
-KNOWN_STALE_MISSING = ("speed missing", "accel missing")
-
-
-def steps_back(script: list[Any]) -> bool:
-    """The script steps the clock back: the estimator's known stale-"missing" issue may show (see below)."""
-    return any(move == "clock" and x < 0 for (move, x), _what in script)
-
-
-def check_converged(outputs: list[tuple[float, Estimate]], t_resume: float, tolerate_missing: bool,
+def check_converged(outputs: list[tuple[float, Estimate]], t_resume: float,
                     settled_s: float = SETTLED_S) -> None:
-    """The outputs (those after the clean traffic began) of its last 1.5 s: VALID, within 0.5 deg.
-
-    Known estimator issue, reported, not fixed here (estimator.py is not ours): ``DefaultEstimator`` keeps
-    the time of the last *missing* sample across a clock step back when it does not reset (it only resets
-    when a sample's time goes back against its own state time, and a state that never advanced has none),
-    so a flagged frame stamped before a step back keeps ``DEGRADED "speed missing"`` on until the clock
-    catches up (an hour for -1 h). Reproducer in /work/reliability_section.md. ``tolerate_missing``
-    accepts exactly that status after scripts that step the clock back; the slope must still be right."""
+    """The outputs (those after the clean traffic began) of its last 1.5 s: VALID, within 0.5 deg (also
+    after scripts that step the clock back: a missing-sample flag stamped before a step back no longer
+    holds DEGRADED, see README "Bugs these tests found")."""
     late = [(t, e) for t, e in outputs if t - t_resume >= settled_s]
     assert len(late) >= 100, f"only {len(late)} outputs {settled_s} s or more after clean traffic resumed"
     for t, e in late:
         truth = float(np.interp(t - t_resume, TRUTH_T, TRUTH_DEG))
-        known = tolerate_missing and e.status is Status.DEGRADED and e.reason in KNOWN_STALE_MISSING
-        assert e.status is Status.VALID or known, f"{t - t_resume:.2f} s after clean traffic resumed: {e}"
+        assert e.status is Status.VALID, f"{t - t_resume:.2f} s after clean traffic resumed: {e}"
         assert abs(e.slope_deg - truth) < TOL_DEG, f"{e.slope_deg:.2f} deg vs truth {truth:.2f} deg: {e}"
 
 
@@ -323,7 +309,7 @@ def test_replay_of_hostile_frames_and_timestamps(script: list[Any], profile: str
     frames = list(replay_frames(script))
     resume = frames[-len(CLEAN) - 1]
     _judge, outputs = run_replay_checked(_pipeline(profile), frames, resume)
-    check_converged(outputs, resume.timestamp, steps_back(script))
+    check_converged(outputs, resume.timestamp)
 
 
 # --- live -----------------------------------------------------------------------------------------------
@@ -415,7 +401,7 @@ def test_live_loop_with_hostile_frames_and_clock_steps(script: list[Any], profil
     for t_k, m in _tail(t_resume):
         drv.at(t_k, m)
     drv.timers_until(drv.tau + 0.05)
-    check_converged(drv.outputs[mark:], t_resume, steps_back(script))
+    check_converged(drv.outputs[mark:], t_resume)
 
 
 # --- the judge itself, on known cases -------------------------------------------------------------------
@@ -443,5 +429,5 @@ def test_clean_tail_alone_converges(profile: str) -> None:
     """The convergence property's own baseline: the clean 8 s from a cold start."""
     frames = [m for _t, m in _tail(1.765e9)]
     judge, outputs = run_replay_checked(_pipeline(profile), frames, frames[0])
-    check_converged(outputs, frames[0].timestamp, False)
+    check_converged(outputs, frames[0].timestamp)
     assert judge.valid > 100
