@@ -14,8 +14,9 @@ from typing import Any
 
 from slope_daemon import __version__
 from slope_daemon.config import PROFILES, Config, load_config
-from slope_daemon.errors import EXIT_BUG, OutputError, SlopeError, UsageError
+from slope_daemon.errors import EXIT_BUG, SlopeError, UsageError
 from slope_daemon.logsetup import setup_logging
+from slope_daemon.outputs import atomic_output, check_outputs, writes_through
 
 COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate", "tune", "bench",
             "benchmark")
@@ -64,28 +65,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return code
 
 
+def inputs_of(args: argparse.Namespace, cfg: Config | None = None) -> list[Path]:
+    """Every file a command reads (log, --config, the DBC files, --truth, the preset): what its outputs
+    must not be (:func:`~slope_daemon.outputs.check_outputs`)."""
+    from slope_daemon import resources
+
+    paths = [getattr(args, name, None) for name in ("log", "config", "truth")]
+    if cfg is not None:
+        paths += list(cfg.dbc_files)
+        if cfg.preset:
+            paths.append(resources.preset_dir() / f"{cfg.preset}.toml")
+    return [p for p in paths if isinstance(p, Path)]
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from slope_daemon.tools.replay import run_replay
 
     cfg = load(args)
-    out_path: Path = args.out
-    if out_path.resolve() == args.log.resolve():  # opening it for writing would empty the log first
-        raise OutputError(f"{out_path}: is the log being replayed; write the estimates elsewhere")
-    try:
-        with out_path.open("w", encoding="utf-8") as out:
-            if args.smooth:
-                from slope_daemon.tools.smooth import run_smooth
+    if args.truth and writes_through(args.out):
+        raise UsageError(f"--truth reads the estimates back from --out, which must be a file ({args.out} "
+                         "is a FIFO or device)")
+    metrics = None
+    with atomic_output(args.out, inputs_of(args, cfg)) as out:
+        if args.smooth:
+            from slope_daemon.tools.smooth import run_smooth
 
-                summary = run_smooth(cfg, args.log, out, channel=args.channel)
-            else:
-                summary = run_replay(cfg, args.log, out, channel=args.channel).summary()
-    except OSError as exc:  # the log's own read errors are LogErrors raised inside
-        raise OutputError(f"{out_path}: cannot write: {exc.strerror}") from exc
+            summary = run_smooth(cfg, args.log, out, channel=args.channel)
+        else:
+            summary = run_replay(cfg, args.log, out, channel=args.channel).summary()
+        if args.truth:
+            from slope_daemon.tools.evaluate import run_evaluate
+
+            out.flush()
+            metrics = run_evaluate(out.name, args.truth)  # before the estimates replace anything
     print(summary, file=sys.stderr)
-    if args.truth:
-        from slope_daemon.tools.evaluate import run_evaluate
-
-        print(run_evaluate(out_path, args.truth))
+    if metrics is not None:
+        print(metrics)
     return 0
 
 
@@ -128,7 +143,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.calibrate import run_calibrate
 
-    print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
+    cfg = load(args)
+    print(run_calibrate(cfg, args.log, args.out, channel=args.channel, inputs=inputs_of(args, cfg)))
     return 0
 
 
@@ -155,6 +171,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     profiles = tuple(args.profiles.split(",")) if args.profiles else BENCH_PROFILES
     _known("--scenarios", "scenario", scenarios, tuple(SCENARIOS))
     _known("--profiles", "profile", profiles, PROFILES)
+    if args.plot:
+        check_outputs([args.plot])  # before the suite runs, not after
     if args.ablation:
         from slope_daemon.tools.ablation import run_ablation
 
@@ -169,10 +187,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     if args.plot:
         from slope_daemon.tools.plot import plot_run
 
-        try:
-            plot_run("garage-ramp", 1, args.plot, calibrator)
-        except OSError as exc:
-            raise OutputError(f"{args.plot}: cannot write the plot: {exc.strerror}") from exc
+        plot_run("garage-ramp", 1, args.plot, calibrator)
         print(f"plot: {args.plot}")
     return 0
 

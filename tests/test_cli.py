@@ -95,7 +95,7 @@ def test_replay_refuses_to_write_over_its_own_log(tmp_path: Path, log: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
     before = log.read_bytes()
     assert main(["replay", str(log), "--out", str(log)]) == 11
-    assert "is the log being replayed" in _err(capsys)
+    assert "is the same file as the input" in _err(capsys)
     assert log.read_bytes() == before
 
 

@@ -21,7 +21,7 @@ TESTS = Path(__file__).resolve().parent
 # A row imports only rows above it (or its own row). Each name is a top-level module or a subpackage.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("", "errors", "records", "units"),  # "" is the package itself (__version__)
-    ("config", "schema", "resources", "logsetup"),
+    ("config", "outputs", "schema", "resources", "logsetup"),
     ("canio",),
     ("estimation",),
     ("pipeline",),

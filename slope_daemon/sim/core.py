@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from slope_daemon.outputs import atomic_output, check_outputs
 from slope_daemon.sim import scenarios, sensors
 from slope_daemon.sim.params import CLEAN_SENSORS, CarParams, SensorParams, clean_car, draw_car
 from slope_daemon.sim.road import bump_heights
 from slope_daemon.sim.suspension import pitch
 from slope_daemon.sim.vehicle import DT_S
-from slope_daemon.sim.writer import Frame, to_frames, write_candump, write_truth
+from slope_daemon.sim.writer import Frame, dump_candump, dump_truth, to_frames
 
 START_TIME_S = 1_765_000_000.0  # logs start at an epoch-like time, as a live candump does (2025-12-06)
 
@@ -106,7 +107,9 @@ def simulate(name: str, seed: int, *, channel: str = "can0", clean: bool = False
 def run_simulate(scenario: str, seed: int, log_path: str | Path, truth_path: str | Path,
                  channel: str = "can0") -> None:
     """``slope-daemon simulate``: write the scenario's candump log and truth CSV (OutputError if either
-    cannot be written)."""
+    cannot be written, or both are the same file; then neither is replaced)."""
+    check_outputs([log_path, truth_path])
     result = simulate(scenario, seed, channel=channel)
-    write_candump(result.frames, log_path, channel)
-    write_truth(result.truth, truth_path)
+    with atomic_output(log_path, encoding="ascii") as log, atomic_output(truth_path) as truth:
+        dump_candump(result.frames, log, channel)
+        dump_truth(result.truth, truth)

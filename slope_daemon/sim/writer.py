@@ -11,12 +11,13 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TextIO
 
 import cantools
 import numpy as np
 from numpy.typing import NDArray
 
-from slope_daemon.errors import OutputError
+from slope_daemon.outputs import atomic_output
 from slope_daemon.resources import EXAMPLE_DBC, dbc_path
 from slope_daemon.sim.sensors import Frames
 
@@ -89,23 +90,28 @@ def to_frames(blocks: Sequence[Frames], start_time_s: float) -> list[Frame]:
     return [(ti, fid, row.tobytes()) for ti, fid, row in zip(t_all, id_all, data_all, strict=True)]
 
 
-def write_candump(frames: Sequence[Frame], path: str | Path, channel: str = "can0") -> None:
-    """Write ``(t) channel ID#DATA`` lines, as ``candump -l`` does (readable by ``can.LogReader``)."""
-    lines = [f"({t:.6f}) {channel} {fid:03X}#{data.hex().upper()}\n" for t, fid, data in frames]
-    try:
-        with open(path, "w", encoding="ascii") as f:
-            f.writelines(lines)
-    except OSError as e:
-        raise OutputError(f"{path}: cannot write the log ({e.strerror})") from e
+def dump_candump(frames: Sequence[Frame], out: TextIO, channel: str = "can0") -> None:
+    """Write ``(t) channel ID#DATA`` lines to ``out``, as ``candump -l`` does (``can.LogReader`` reads
+    them)."""
+    out.writelines(f"({t:.6f}) {channel} {fid:03X}#{data.hex().upper()}\n" for t, fid, data in frames)
 
 
-def write_truth(truth: Mapping[str, NDArray[np.float64]], path: str | Path) -> None:
-    """Write the truth CSV: :data:`TRUTH_COLUMNS` first (those present), then any other columns."""
+def dump_truth(truth: Mapping[str, NDArray[np.float64]], out: TextIO) -> None:
+    """Write the truth CSV to ``out``: :data:`TRUTH_COLUMNS` first (those present), then any other columns."""
     cols = [c for c in TRUTH_COLUMNS if c in truth] + [c for c in truth if c not in TRUTH_COLUMNS]
     fmts = {"t": "%.6f", "moving": "%d", "bump": "%d"}
     table = np.column_stack([np.asarray(truth[c], dtype=np.float64) for c in cols])
-    try:
-        np.savetxt(path, table, fmt=[fmts.get(c, "%.6f") for c in cols], delimiter=",",
-                   header=",".join(cols), comments="")
-    except OSError as e:
-        raise OutputError(f"{path}: cannot write the truth ({e.strerror})") from e
+    np.savetxt(out, table, fmt=[fmts.get(c, "%.6f") for c in cols], delimiter=",", header=",".join(cols),
+               comments="")
+
+
+def write_candump(frames: Sequence[Frame], path: str | Path, channel: str = "can0") -> None:
+    """:func:`dump_candump` into the file ``path`` (:func:`~slope_daemon.outputs.atomic_output`)."""
+    with atomic_output(path, encoding="ascii") as out:
+        dump_candump(frames, out, channel)
+
+
+def write_truth(truth: Mapping[str, NDArray[np.float64]], path: str | Path) -> None:
+    """:func:`dump_truth` into the file ``path`` (:func:`~slope_daemon.outputs.atomic_output`)."""
+    with atomic_output(path) as out:
+        dump_truth(truth, out)

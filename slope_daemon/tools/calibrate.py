@@ -47,21 +47,28 @@ determined (the residual changes by 0.1 % over 1.2-2 Hz); the speed lag is fitte
 
 from __future__ import annotations
 
-from contextlib import suppress
+import os
+import stat
+from collections.abc import Iterable
 from pathlib import Path
 
 from slope_daemon.calibration.fit import fit
 from slope_daemon.calibration.inputs import decode_frames, decode_log, looks_there_and_back, prepare
 from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, Config, load_config
-from slope_daemon.errors import CalibrationError, ConfigError, OutputError
+from slope_daemon.errors import CalibrationError, ConfigError
+from slope_daemon.outputs import atomic_output, check_outputs
 
 
-def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None) -> str:
+def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None,
+                  inputs: Iterable[Path] = ()) -> str:
     """``slope-daemon calibrate LOG --out CALIBRATED.toml``: fit, check, write; the report text.
 
-    Raises LogError when the log has no readable frame, CalibrationError (nothing written) when the drive
-    cannot support a calibration, OutputError when ``out_path`` cannot be written."""
+    Raises OutputError (before reading anything) when ``out_path`` is the log or one of ``inputs`` or
+    cannot be written, LogError when the log has no readable frame, CalibrationError (nothing written)
+    when the drive cannot support a calibration."""
+    inputs = [log_path, *inputs]
+    check_outputs([out_path], inputs)
     samples = decode_log(cfg, log_path, channel)
     result = fit(samples, speed_scale=cfg.calibration.speed_scale)
     if any(p.startswith("not flat") for p in result.problems) and looks_there_and_back(prepare(samples)):
@@ -76,18 +83,14 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
               f"residual RMS {result.residual_rms_mps2:.4f} m/s^2, R^2 {result.r2:.5f}, "
               f"excitation {result.excitation_mps2[0]:+.2f} .. {result.excitation_mps2[1]:+.2f} m/s^2, "
               f"{result.samples} samples")
-    tmp = out_path.with_name(out_path.name + ".tmp")
-    try:
-        tmp.write_text(config_toml(cfg, cal, header), encoding="utf-8")
-        load_config(tmp)  # it must load back before it replaces anything
-        tmp.replace(out_path)
-    except OSError as exc:
-        raise OutputError(f"{out_path}: cannot write: {exc.strerror}") from exc
-    except ConfigError as exc:  # pragma: no cover - a bug in config_toml, not the user's: exit 1
-        raise RuntimeError(f"{out_path}: the written config does not load back: {exc}") from exc
-    finally:
-        with suppress(OSError):  # nothing to remove when its directory is not there either
-            tmp.unlink(missing_ok=True)
+    with atomic_output(out_path, inputs) as out:
+        out.write(config_toml(cfg, cal, header))
+        out.flush()
+        if stat.S_ISREG(os.fstat(out.fileno()).st_mode):  # it must load back before it replaces anything
+            try:
+                load_config(Path(out.name))
+            except ConfigError as exc:  # pragma: no cover - a bug in config_toml, not the user's: exit 1
+                raise RuntimeError(f"{out_path}: the written config does not load back: {exc}") from exc
     return f"{report}\nwrote {out_path}"
 
 

@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from slope_daemon.errors import UsageError
+from slope_daemon.outputs import atomic_output
 from slope_daemon.sim import simulate
 from slope_daemon.tools.benchmark import Calibrator, Case, estimate_table
 
 
 def plot_run(scenario: str, seed: int, out_png: Path, calibrator: Calibrator | None = None) -> None:
+    """Draw ``scenario``/``seed`` (truth, ``paper``, ``default``) into the PNG ``out_png``."""
     try:
         import matplotlib
 
@@ -48,6 +50,8 @@ def plot_run(scenario: str, seed: int, out_png: Path, calibrator: Calibrator | N
     ax_v.set_xlabel("time (s)")
     ax_v.grid(alpha=0.3)
     fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(out_png, binary=True) as out:
+            fig.savefig(out, format="png", dpi=110)
+    finally:
+        plt.close(fig)
