@@ -7,6 +7,7 @@ its directory before and after.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import pkgutil
@@ -15,6 +16,7 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,17 +126,36 @@ def test_a_fifo_is_written_through_never_replaced(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe"]
 
 
-def test_dev_null_is_written_through_and_dev_full_is_an_output_error() -> None:
-    for dev in ("/dev/null", "/dev/full"):
-        if not os.path.exists(dev):
-            pytest.skip(f"no {dev}")
-    with atomic_output("/dev/null") as out:
-        out.write("gone\n")
-    with pytest.raises(OutputError, match="/dev/full: cannot write: No space left on device"), \
-            atomic_output("/dev/full") as out:
-        out.write("x\n")
-    for dev in ("/dev/null", "/dev/full"):
-        assert stat.S_ISCHR(os.lstat(dev).st_mode)  # as root a rename would have replaced them
+DEVICES = {"null": 3, "full": 7}  # minor numbers of the memory devices (major 1)
+
+
+def device(folder: Path, name: str) -> Path:
+    """A character device like ``/dev/NAME``: made in ``folder`` when we are root (a bug that replaced a
+    device would otherwise replace the machine's own ``/dev/null``), else the machine's (which we cannot
+    replace: ``/dev`` is not ours)."""
+    if os.geteuid() != 0:
+        return Path("/dev") / name
+    path = folder / name
+    try:
+        os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, DEVICES[name]))
+        os.close(os.open(path, os.O_WRONLY))
+    except OSError as exc:  # no CAP_MKNOD, or a nodev file system
+        pytest.skip(f"cannot make a {name} device in {folder}: {exc.strerror}")
+    return path
+
+
+@pytest.mark.parametrize("name", sorted(DEVICES))
+def test_a_device_is_written_through_and_dev_full_is_an_output_error(tmp_path: Path, name: str) -> None:
+    dev = device(tmp_path, name)
+    before = snapshot(dev.parent) if dev.parent == tmp_path else {}
+    assert writes_through(dev)
+    with contextlib.ExitStack() as stack:
+        if name == "full":
+            stack.enter_context(pytest.raises(OutputError, match=f"^{dev}: cannot write: No space left"))
+        with atomic_output(dev) as out:
+            out.write("gone\n" * 1000)
+    assert stat.S_ISCHR(os.lstat(dev).st_mode)  # as root a rename would have replaced it
+    assert before == (snapshot(dev.parent) if dev.parent == tmp_path else {})
 
 
 def _refused_kinds(tmp_path: Path) -> Iterator[tuple[str, Path]]:
@@ -143,9 +164,9 @@ def _refused_kinds(tmp_path: Path) -> Iterator[tuple[str, Path]]:
     sock.bind(str(tmp_path / "sock"))
     sock.close()
     yield "a socket", tmp_path / "sock"
-    blocks = [p for p in Path("/dev").glob("loop*") if p.is_block_device()]
-    if blocks:
-        yield "a block device", blocks[0]
+    if os.geteuid() == 0:  # a node of our own: a bug must not replace the machine's
+        os.mknod(tmp_path / "block", stat.S_IFBLK | 0o600, os.makedev(7, 0))
+        yield "a block device", tmp_path / "block"
     yield "no such directory", tmp_path / "missing" / "out.csv"
     yield "not a directory", tmp_path / "sock" / "out.csv"
 
@@ -301,7 +322,7 @@ def _setup(kind: str, cmd: Command, work: Path, monkeypatch: pytest.MonkeyPatch
         monkeypatch.setattr(owner, cmd.middle[1], fail_later)
         return files, 130 if kind.startswith("interrupted") else 9
     if kind == "no space":
-        files[cmd.outputs[-1]] = "/dev/full"
+        files[cmd.outputs[-1]] = str(device(work, "full"))
         return files, 2 if "truth.csv" in cmd.inputs else 11  # --truth reads --out back: a file
     if kind == "no such directory":
         files[first] = str(work / "missing" / first)
@@ -375,3 +396,45 @@ def test_the_preset_is_an_input() -> None:
 
     args = build_parser().parse_args(["replay", "x.log", "--preset", "example", "--out", "o.csv"])
     assert resources.preset_dir() / "example.toml" in inputs_of(args, load(args))
+
+
+@contextlib.contextmanager
+def _drained(fifo: Path) -> Iterator[list[bytes]]:
+    """A reader on ``fifo`` collecting everything written to it until the block ends."""
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # a reader, so a writer's open cannot block
+    os.set_blocking(reader, True)
+    ours = os.open(fifo, os.O_WRONLY)  # our own writer: the end of the data comes only when we close it
+    received: list[bytes] = []
+    drain = threading.Thread(target=lambda: received.extend(iter(lambda: os.read(reader, 65536), b"")))
+    drain.start()
+    try:
+        yield received
+    finally:
+        os.close(ours)
+        drain.join(timeout=60)
+        os.close(reader)
+
+
+@pytest.mark.parametrize("target", ["fifo", "null"])
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_a_command_writes_through_a_fifo_or_a_device(command: str, target: str, tmp_path: Path, drive: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    cmd = COMMANDS[command]
+    if "--plot" in cmd.argv:
+        pytest.importorskip("matplotlib")
+    work = _work(tmp_path, drive)
+    monkeypatch.chdir(work)
+    files, _ = _setup("succeeds", cmd, work, monkeypatch)
+    with contextlib.ExitStack() as stack:
+        received = stack.enter_context(_drained(work / "pipe")) if target == "fifo" else []
+        files[cmd.outputs[0]] = str(work / "pipe" if target == "fifo" else device(work, "null"))
+        before = snapshot(work)
+        code = main(cmd.args(files))
+    assert code == (2 if "truth.csv" in cmd.inputs else 0)  # --truth reads --out back: a file
+    after = snapshot(work)
+    assert {n for n in before if before[n] != after[n]} == (set(cmd.outputs[1:]) if code == 0 else set())
+    assert set(after) == set(before)
+    assert writes_through(files[cmd.outputs[0]])  # still the FIFO or the device
+    if target == "fifo":
+        assert (len(b"".join(received)) > 100) == (code == 0)
