@@ -18,14 +18,17 @@ The rules, by what the target is (after following symlinks):
   (:func:`os.replace`) only when the block ends without an exception; on any exception (a log error, a
   refused calibration, a write error, Ctrl-C) the temporary file is removed and the target is untouched.
   Nothing else in the directory is touched. The new file gets the mode the old one had, or, when there
-  was none, the mode an ordinary ``open()`` would give it (0666 less the umask).
+  was none, the mode an ordinary ``open()`` would give it (0666 less the umask). Another hard link to the
+  old file keeps the old content. Only a process killed outright (SIGKILL, or a signal the command does
+  not handle) can leave its temporary file behind.
 * **a symlink**: followed, the file it points to is replaced as above (the link stays a link); a dangling
   link creates the file it names.
 * **a FIFO or a character device** (``/dev/null``, ``/dev/tty``, ``/dev/stdout`` on a pipe or terminal):
-  written through, opened and written directly, never replaced by a regular file. A failing command may
-  then have written part of its output there, as with a shell redirection. Writing to ``/dev/full`` is
-  an OutputError (no space left on device).
-* **a directory, a block device, a socket**: refused (OutputError). ``-`` is an ordinary file name.
+  written through, opened and written directly, never replaced by a regular file. As with a shell
+  redirection, opening a FIFO waits for its reader, and a failing command may have written part of its
+  output there. Writing to ``/dev/full`` is an OutputError (no space left on device).
+* **a directory, a block device, a socket, a symlink loop, a path through a non-directory**: refused
+  (OutputError). ``-`` is an ordinary file name.
 
 Every OSError from writing, flushing or renaming becomes an OutputError (exit 11) naming the target.
 """

@@ -168,6 +168,8 @@ def _refused_kinds(tmp_path: Path) -> Iterator[tuple[str, Path]]:
         os.mknod(tmp_path / "block", stat.S_IFBLK | 0o600, os.makedev(7, 0))
         yield "a block device", tmp_path / "block"
     yield "no such directory", tmp_path / "missing" / "out.csv"
+    (tmp_path / "loop").symlink_to("loop")
+    yield "a symlink loop", tmp_path / "loop"
     yield "not a directory", tmp_path / "sock" / "out.csv"
 
 
