@@ -288,7 +288,7 @@ def _work(tmp_path: Path, drive: Path) -> Path:
     for out in ("out.csv", "out.toml", "sim.log", "sim.csv", "plot.png"):
         (work / out).write_text(PRECIOUS)
         (work / out).chmod(0o640)
-    (work / "out.csv.tmp").write_text("someone else's\n")
+        (work / f"{out}.tmp").write_text("someone else's\n")  # a fixed-name temp of old is not ours
     return work
 
 
