@@ -36,6 +36,10 @@ else:  # pragma: no cover - exercised on 3.10 only
     import tomli as tomllib
 
 PROFILES = ("paper", "paper-fixed", "default")
+# the physical range of an input message's period: a configured period_ms, and the DBC cycle times that
+# canio.dbc accepts (outside it a cycle time is ignored and the period learned from the traffic)
+MIN_INPUT_PERIOD_MS = 1.0
+MAX_INPUT_PERIOD_MS = 10_000.0
 
 
 @dataclass(frozen=True)
@@ -66,7 +70,8 @@ class InputConfig:
     sna: bool = True  # raw all-bits-set (unsigned) / extreme raw values (signed) mean "not available"
     min: float | None = None  # physical plausibility limits in SI units (m/s or m/s^2)
     max: float | None = None
-    period_ms: float | None = field(default=None, metadata={"positive": True, "max": 10_000})  # expected
+    period_ms: float | None = field(default=None, metadata={"min": MIN_INPUT_PERIOD_MS,
+                                                            "max": MAX_INPUT_PERIOD_MS})  # expected
     timeout_periods: float = field(default=10.0, metadata={"min": 2, "max": 1000})
 
     @property

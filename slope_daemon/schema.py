@@ -1,8 +1,10 @@
 """Build frozen dataclasses from TOML tables, validating every key once.
 
 A field's type hint says what the key accepts; ``field(metadata={"min": a, "max": b, "choices": (...)})``
-bounds it. Every failure is a :class:`~slope_daemon.errors.ConfigError` whose one-line message names the
-source file and the dotted key, e.g. ``can0.toml: [speed] scale: expected a number, got 'fast'``.
+bounds it (``choices`` holds for every type: a string, a number, each item of a list; any other value,
+of any type, is "not one of" them). Every failure is a :class:`~slope_daemon.errors.ConfigError` whose
+one-line message names the source file and the dotted key, e.g. ``can0.toml: [speed] scale: expected a
+number, got 'fast'``.
 """
 
 from __future__ import annotations
@@ -69,6 +71,22 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{where}: expected a table, got {value!r}")
         return build(tp, value, where)
+    if tp in (bool, int, float, str):
+        choices = meta.get("choices")
+        try:
+            converted = _scalar(value, tp, where, meta)
+        except ConfigError as exc:  # a key with choices names them, whatever is wrong with the value
+            if choices is None:
+                raise
+            raise _not_one_of(value, where, choices) from exc
+        if choices is not None and not _is_one_of(converted, choices):
+            raise _not_one_of(converted, where, choices)
+        return converted
+    raise TypeError(f"unsupported config field type {tp!r}")  # a bug in a dataclass, not user input
+
+
+def _scalar(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
+    """``value`` as a bool, int, float or str field, type- and range-checked (not yet against choices)."""
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{where}: expected true/false, got {value!r}")
@@ -83,16 +101,21 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
         if not math.isfinite(value):
             raise ConfigError(f"{where}: must be a finite number, got {value!r}")
         return _bounded(float(value), where, meta)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
-        choices = meta.get("choices")
-        if choices is not None and value not in choices:
-            raise ConfigError(f"{where}: {value!r} is not one of {', '.join(choices)}")
-        if meta.get("nonempty") and not value.strip():
-            raise ConfigError(f"{where}: must not be empty")
-        return value
-    raise TypeError(f"unsupported config field type {tp!r}")  # a bug in a dataclass, not user input
+    if not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    if meta.get("nonempty") and not value.strip():
+        raise ConfigError(f"{where}: must not be empty")
+    return value
+
+
+def _is_one_of(value: Any, choices: tuple[Any, ...]) -> bool:
+    """1 and 1.0 are one number; true is not 1."""
+    return any(value == c and isinstance(value, bool) is isinstance(c, bool) for c in choices)
+
+
+def _not_one_of(value: Any, where: str, choices: tuple[Any, ...]) -> ConfigError:
+    shown = ", ".join(format(c, "g") if isinstance(c, float) else str(c) for c in choices)
+    return ConfigError(f"{where}: {value!r} is not one of {shown}")
 
 
 def _bounded(value: int | float, where: str, meta: Mapping[str, Any]) -> int | float:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import sys
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -11,11 +14,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from slope_daemon import config as config_module
 from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import build_decoder
 from slope_daemon.config import PROFILES, Config, InputConfig, ValidRule, load_config, load_preset
 from slope_daemon.errors import ConfigError, SlopeError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on 3.10 only
+    import tomli as tomllib
 
 WriteConfig = Callable[..., Path]  # the write_config fixture of conftest.py
 
@@ -182,8 +191,8 @@ def test_empty_cli_tables_are_ignored() -> None:
     ("[output]\nperiod_ms = 1979-05-27\n", "[output] period_ms: expected a number, got datetime.date"),
     ("[output]\nframe_id = -1\n", "[output] frame_id: -1 is below the minimum 0"),
     ("[output]\nframe_id = 0x20000000\n", "[output] frame_id: 536870912 is above the maximum"),
-    ("[speed]\nperiod_ms = -10\n", "[speed] period_ms: must be greater than 0, got -10.0"),
-    ("[speed]\nperiod_ms = 0\n", "[speed] period_ms: must be greater than 0"),
+    ("[speed]\nperiod_ms = -10\n", "[speed] period_ms: -10.0 is below the minimum 1.0"),
+    ("[speed]\nperiod_ms = 0\n", "[speed] period_ms: 0.0 is below the minimum 1.0"),
     ("[accel]\ntimeout_periods = 1\n", "[accel] timeout_periods: 1.0 is below the minimum 2"),
     ("[speed]\nmessage = -1\nsignal = 'x'\n", "[speed] message: -1 is below the minimum 0"),
     ("[speed]\nmessage = 1.5\nsignal = 'x'\n", "[speed] message: expected a string or an integer, got 1.5"),
@@ -370,3 +379,107 @@ def test_fuzz_cli_overrides(overrides: dict[str, dict[str, Any]]) -> None:
         load_config(None, overrides=overrides)
     except Exception as exc:
         _must_be_one_line_slope_error(exc)
+
+
+# --- choices: every key with choices refuses everything else, of every TOML type, with exit 3 -------------
+
+
+def _keys_with_choices() -> list[tuple[tuple[str, ...], tuple[Any, ...]]]:
+    """(table path, key) and choices of every config key with ``choices``, nested tables included."""
+    found: list[tuple[tuple[str, ...], tuple[Any, ...]]] = []
+
+    def walk(cls: type, path: tuple[str, ...]) -> None:
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            for sub in (tp, *typing.get_args(tp)):
+                if isinstance(sub, type) and dataclasses.is_dataclass(sub):
+                    walk(sub, (*path, f.name))
+            if "choices" in f.metadata:
+                found.append(((*path, f.name), tuple(f.metadata["choices"])))
+
+    for table, cls in config_module._TABLES.items():
+        walk(cls, (table,))
+    return found
+
+
+KEYS_WITH_CHOICES = _keys_with_choices()
+
+
+def test_the_keys_with_choices_are_found() -> None:
+    assert {path for path, _ in KEYS_WITH_CHOICES} == {("filter", "profile"), ("calibration", "accel_sign")}
+
+
+def _accepted(value: Any, choices: tuple[Any, ...]) -> bool:
+    """TOML's 1 is the number 1.0; true is not 1, and "1" is not 1."""
+    return any(value == c and isinstance(value, bool) is isinstance(c, bool)
+               and isinstance(value, str) is isinstance(c, str) for c in choices)
+
+
+def _outside(choices: tuple[Any, ...]) -> list[Any]:
+    """Values of every TOML scalar type that are not among ``choices``: near misses of each choice, the
+    choice spelled as another type, and the usual suspects (0, tiny, huge, non-finite, empty)."""
+    values: list[Any] = [0, 1, -1, 2, -2, 2**63 - 1, -(2**63), 0.0, -0.0, 0.5, -0.5, 1e-9, -1e-300, 1e308,
+                         math.nan, math.inf, -math.inf, True, False, "", " ", "0", "x", "default "]
+    for c in choices:
+        if isinstance(c, str):
+            values += [c.upper(), f" {c}", f"{c} ", c[:-1], c + c, len(c)]
+        else:
+            values += [math.nextafter(c, math.inf), math.nextafter(c, -math.inf), 2 * c, c / 2, int(c) + 1,
+                       -int(c) * 3, str(c), format(c, "g"), c > 0]
+    unique = {(type(v), repr(v)): v for v in values}  # 1, 1.0 and true are three cases
+    return [v for v in unique.values() if not _accepted(v, choices)]
+
+
+_CHOICE_CASES = [(path, choices, v) for path, choices in KEYS_WITH_CHOICES for v in _outside(choices)]
+
+
+@pytest.mark.parametrize(("path", "choices", "value"), _CHOICE_CASES,
+                         ids=[f"{'.'.join(p)}={v!r}" for p, _c, v in _CHOICE_CASES])
+def test_a_value_outside_the_choices_is_exit_3_naming_key_and_choices(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], path: tuple[str, ...], choices: tuple[Any, ...],
+        value: Any) -> None:
+    from slope_daemon.cli import main
+
+    table, *inner, key = path
+    line = f"{'.'.join([*inner, key])} = {_toml_value(value)}"
+    text = f"[{table}]\n{line}\n"
+    parsed: Any = tomllib.loads(text)[table]
+    for name in [*inner, key]:
+        parsed = parsed[name]
+    assert parsed == value or (value != value and parsed != parsed)  # the TOML says what we mean
+    cfg = tmp_path / "car.toml"
+    cfg.write_text(text, encoding="utf-8")
+    log = tmp_path / "one.log"
+    log.write_text("(0.000000) can0 123#00\n")
+    assert main(["check", str(log), "--config", str(cfg)]) == 3
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("slope-daemon:")]
+    shown = ", ".join(format(c, "g") if isinstance(c, float) else str(c) for c in choices)
+    assert len(err) == 1 and f"car.toml: [{table}] {' '.join([*inner, key])}: " in err[0], err
+    assert err[0].endswith(f"is not one of {shown}"), err
+
+
+def test_accel_sign_takes_either_sign_as_integer_or_float(write_config: WriteConfig) -> None:
+    for text, sign in (("1", 1.0), ("-1", -1.0), ("1.0", 1.0), ("-1.0", -1.0), ("-1e0", -1.0)):
+        cfg = load_config(write_config(f"[calibration]\naccel_sign = {text}\n"))
+        assert cfg.calibration.accel_sign == sign and isinstance(cfg.calibration.accel_sign, float)
+
+
+def _around(edge: float) -> list[float]:
+    return [math.nextafter(edge, -math.inf), edge, math.nextafter(edge, math.inf), edge * 0.5, edge * 2]
+
+
+_PERIODS = sorted({*_around(config_module.MIN_INPUT_PERIOD_MS), *_around(config_module.MAX_INPUT_PERIOD_MS),
+                   1e-300, 5e-324, 0.0, -5.0, 1e9, 1e308, 20.0})
+
+
+@pytest.mark.parametrize("kind", ["speed", "accel"])
+@pytest.mark.parametrize("period_ms", _PERIODS)
+def test_input_period_is_a_physical_range(write_config: WriteConfig, kind: str, period_ms: float) -> None:
+    path = write_config(f"[{kind}]\nperiod_ms = {period_ms!r}\n")
+    if config_module.MIN_INPUT_PERIOD_MS <= period_ms <= config_module.MAX_INPUT_PERIOD_MS:
+        assert getattr(load_config(path), kind).period_ms == period_ms
+    else:
+        msg = _error(path)
+        assert f"[{kind}] period_ms: {period_ms!r} is " in msg
+        assert ("below the minimum 1.0" if period_ms < 1 else "above the maximum 10000.0") in msg

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import pytest
 
@@ -23,6 +23,9 @@ class Sample:
     period: float = field(default=1.0, metadata={"positive": True})
     flag: bool = False
     mode: str = field(default="a", metadata={"choices": ("a", "b")})
+    sign: float = field(default=1.0, metadata={"choices": (1.0, -1.0)})
+    level: int = field(default=1, metadata={"choices": (1, 2, 4)})
+    modes: tuple[str, ...] = field(default=(), metadata={"choices": ("x", "y")})
     ref: str | int = field(default="", metadata={"min": 0, "max": 0x7FF})
     limit: float | None = None
     names: tuple[str, ...] = ()
@@ -71,7 +74,11 @@ def test_defaults_and_values() -> None:
     ({"flag": 1}, "[t] flag: expected true/false, got 1"),
     ({"flag": "true"}, "[t] flag: expected true/false, got 'true'"),
     ({"mode": "c"}, "[t] mode: 'c' is not one of a, b"),
-    ({"mode": 1}, "[t] mode: expected a string, got 1"),
+    ({"mode": 1}, "[t] mode: 1 is not one of a, b"),
+    ({"sign": 0}, "[t] sign: 0.0 is not one of 1, -1"),
+    ({"sign": True}, "[t] sign: True is not one of 1, -1"),
+    ({"level": 3}, "[t] level: 3 is not one of 1, 2, 4"),
+    ({"modes": ["x", "z"]}, "[t] modes[1]: 'z' is not one of x, y"),
     ({"ref": -1}, "[t] ref: -1 is below the minimum 0"),  # the int member's own error, not a generic one
     ({"ref": 0x800}, "[t] ref: 2048 is above the maximum 2047"),
     ({"ref": 1.5}, "[t] ref: expected a string or an integer, got 1.5"),
@@ -85,10 +92,38 @@ def test_defaults_and_values() -> None:
     ({"inner": {"nme": "x"}}, "[t] inner: unknown key 'nme' (known: code, name)"),
     ({"inner": {"name": "  "}}, "[t] inner name: must not be empty"),
     ({"inner": {"code": "7"}}, "[t] inner code: expected an integer, got '7'"),
-    ({"bogus": 1}, "[t]: unknown key 'bogus' (known: codes, count, flag, inner, limit, mode, names, "),
+    ({"bogus": 1}, "[t]: unknown key 'bogus' (known: codes, count, flag, inner, level, limit, mode, modes, "),
 ])
 def test_every_error_is_one_line_naming_the_key(table: dict[str, object], needle: str) -> None:
     assert needle in _err(table)
+
+
+# values of every TOML scalar type: the choices of each typed field are in here, and much that is not
+_VALUES: list[object] = [
+    *range(-5, 6), 2**63 - 1, -(2**63), 1e-9, -1e-9, 0.5, -0.5, 1.0, -1.0, 2.0, 4.0, 1.0 + 2**-52, -0.0,
+    1e308, float("nan"), float("inf"), True, False, "", " ", "1", "-1", "a", "b", "x", "y", "A", "a ", "1.0",
+]
+
+
+@pytest.mark.parametrize("key", ["mode", "sign", "level", "modes"])
+@pytest.mark.parametrize("value", _VALUES, ids=repr)
+def test_choices_hold_for_every_type(key: str, value: object) -> None:
+    """A value is accepted exactly when it equals one of the choices and has the field's type (a number for
+    a float field, an integer for an int field; true/false is never a number)."""
+    field_ = next(f for f in fields(Sample) if f.name == key)
+    choices = field_.metadata["choices"]
+    item_type = {"mode": str, "sign": float, "level": int, "modes": str}[key]
+    typed = (isinstance(value, str) if item_type is str else
+             not isinstance(value, (bool, str)) and (isinstance(value, int) or item_type is float))
+    accepted = typed and any(value == c for c in choices)
+    table = {key: [value] if key == "modes" else value}
+    if accepted:
+        got = getattr(build(Sample, table, "w"), key)
+        assert got == ((value,) if key == "modes" else value)
+    else:
+        shown = ", ".join(format(c, "g") if isinstance(c, float) else str(c) for c in choices)
+        msg = _err(table)
+        assert f"[t] {key}" in msg and msg.endswith(f"is not one of {shown}")
 
 
 def test_not_a_table_and_missing_required() -> None:
