@@ -17,6 +17,7 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message, Signal
 
+from slope_daemon.config import MAX_INPUT_PERIOD_MS, MIN_INPUT_PERIOD_MS
 from slope_daemon.errors import DbcError, SignalError
 
 log = logging.getLogger(__name__)
@@ -121,16 +122,43 @@ class VehicleDbc:
     databases: tuple[tuple[Path, Database], ...]
 
     def find_message(self, ref: str | int, where: str) -> Message:
-        for _path, db in self.databases:
-            for msg in db.messages:
-                if msg.name == ref if isinstance(ref, str) else msg.frame_id == ref:
-                    return msg
-        files = ", ".join(p.name for p, _ in self.databases)
+        """The message named ``ref`` (a name, or a frame id). Found in several places (files, or twice in
+        one) with different definitions, it is ambiguous: a :class:`DbcError` naming two of the places."""
+        found = [(path, msg) for path, db in self.databases for msg in db.messages
+                 if (msg.name == ref if isinstance(ref, str) else msg.frame_id == ref)]
         shown = ref if isinstance(ref, str) else f"0x{ref:X}"
-        raise SignalError(f"{where}: message {shown!r} is not defined in {files}")
+        if not found:
+            files = ", ".join(p.name for p, _ in self.databases)
+            raise SignalError(f"{where}: message {shown!r} is not defined in {files}")
+        (path, msg), *others = found
+        for other_path, other in others:
+            if _definition(other) != _definition(msg):
+                by_id = isinstance(ref, str) and other.frame_id != msg.frame_id
+                hint = "name it by frame id, or " if by_id else ""
+                raise DbcError(f"{where}: message {shown!r} is ambiguous: {_place(path, msg)} and "
+                               f"{_place(other_path, other)} define it differently ({hint}remove one)")
+        return msg
 
     def messages(self) -> list[Message]:
         return [m for _p, db in self.databases for m in db.messages]
+
+    def cycle_time_s(self, msg: Message) -> float | None:
+        """:func:`cycle_time_s` of ``msg``, one of these files' messages."""
+        path = next(p for p, db in self.databases if any(m is msg for m in db.messages))
+        return cycle_time_s(msg, path)
+
+
+def _place(path: Path, msg: Message) -> str:
+    return f"{msg.name} (frame 0x{msg.frame_id:X}) in {path}"
+
+
+def _definition(msg: Message) -> tuple[object, ...]:
+    """What decoding a message depends on: its frame, cycle time and signals (the message's name aside)."""
+    signals = sorted((s.name, s.start, s.length, s.byte_order, bool(s.is_signed), bool(s.is_float),
+                      float(s.scale), float(s.offset), s.unit or "", bool(s.is_multiplexer),
+                      s.multiplexer_signal or "", tuple(s.multiplexer_ids or ())) for s in msg.signals)
+    return (msg.frame_id, bool(msg.is_extended_frame), bool(msg.is_fd), msg.length, msg.cycle_time,
+            tuple(signals))
 
 
 def load_vehicle(paths: Sequence[Path], needed: Sequence[str | int]) -> VehicleDbc:
@@ -145,7 +173,30 @@ def find_signal(msg: Message, name: str, where: str) -> Signal:
     raise SignalError(f"{where}: signal {name!r} is not in message {msg.name} (has: {known})")
 
 
-def cycle_time_s(msg: Message) -> float | None:
-    """The message's ``GenMsgCycleTime`` in seconds, when the DBC declares a positive one."""
-    ms = msg.cycle_time
-    return ms / 1000.0 if ms else None
+def multiplexer_values(sig: Signal, msg: Message, where: str) -> dict[str, frozenset[int]]:
+    """The multiplexer values under which ``sig`` is in a frame of ``msg``: {multiplexer signal: values},
+    through every level of an extended (nested) multiplexer; empty for a signal in every frame."""
+    out: dict[str, frozenset[int]] = {}
+    while sig.multiplexer_ids is not None and sig.multiplexer_signal is not None:
+        if sig.multiplexer_signal in out:
+            raise SignalError(f"{where}: the multiplexers of {msg.name} form a loop (a broken DBC)")
+        out[sig.multiplexer_signal] = frozenset(sig.multiplexer_ids)
+        sig = find_signal(msg, sig.multiplexer_signal, where)
+    return out
+
+
+def cycle_time_s(msg: Message, path: Path) -> float | None:
+    """The ``GenMsgCycleTime`` of ``msg`` (from the DBC file ``path``) in seconds; None when the DBC declares
+    none (its default 0 means "not cyclic"), or declares one outside the physical range of an input
+    period (``MIN_INPUT_PERIOD_MS`` .. ``MAX_INPUT_PERIOD_MS``): then a warning names the message and file,
+    and the period is learned from the traffic."""
+    explicit = msg.dbc.attributes.get("GenMsgCycleTime") if msg.dbc is not None else None
+    ms = explicit.value if explicit is not None else msg.cycle_time  # cantools reads an explicit 0 as None
+    if ms is None or (ms == 0 and explicit is None):
+        return None
+    if isinstance(ms, (int, float)) and MIN_INPUT_PERIOD_MS <= ms <= MAX_INPUT_PERIOD_MS:  # NaN is not
+        return float(ms) / 1000.0
+    log.warning("%s: message %s (0x%X): GenMsgCycleTime %r ms is not a period (outside %g..%g ms); ignored, "
+                "the period is learned from the traffic", path, msg.name, msg.frame_id, ms,
+                MIN_INPUT_PERIOD_MS, MAX_INPUT_PERIOD_MS)
+    return None

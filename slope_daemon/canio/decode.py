@@ -3,7 +3,9 @@
 Messages and signals are resolved once at start-up; per frame we only extract bits. A frame that cannot
 give a trustworthy sample is *dropped and counted by reason*, never raised: wrong length, remote frame,
 CAN FD where classic is expected (or the reverse), validity flag set, signal-not-available raw value,
-implausible physical value. :meth:`Decoder.samples` is the one path from a frame to its samples: the
+implausible physical value. A multiplexed signal (DBC ``m<k>``) is in a frame only when the frame's
+multiplexer has value k (read once per frame); a frame of another value carries none of that input's
+samples. :meth:`Decoder.samples` is the one path from a frame to its samples: the
 pipeline, ``check``, the calibration's input and the benchmark all go through it. Bit extraction is written
 here (``int.from_bytes`` plus shift and mask, both byte orders, signed) because cantools' general decoder
 costs several microseconds a frame; tests check it against cantools and against an independent bit-by-bit
@@ -21,7 +23,7 @@ from math import isfinite
 import can
 from cantools.database.can import Message, Signal
 
-from slope_daemon.canio.dbc import VehicleDbc, cycle_time_s, find_signal
+from slope_daemon.canio.dbc import VehicleDbc, find_signal, multiplexer_values
 from slope_daemon.config import Config, InputConfig
 from slope_daemon.errors import ConfigError, SignalError
 from slope_daemon.records import Kind
@@ -88,7 +90,8 @@ def _field(sig: Signal, msg: Message, where: str) -> BitField:
 class InputDecoder:
     """Decodes one configured input (one or more averaged signals of one message) to SI units."""
 
-    def __init__(self, kind: Kind, cfg: InputConfig, msg: Message, where: str) -> None:
+    def __init__(self, kind: Kind, cfg: InputConfig, msg: Message, where: str,
+                 dbc_cycle_s: float | None) -> None:
         self.kind = kind
         self.message = msg
         sigs = [find_signal(msg, name, f"{where} signal") for name in cfg.signal_names]
@@ -108,6 +111,7 @@ class InputDecoder:
         self.valid_field = (_field(find_signal(msg, cfg.valid.signal, f"{where} valid.signal"), msg,
                                    f"{where} valid.signal") if cfg.valid else None)
         self.valid_equals = cfg.valid.equals if cfg.valid else 0
+        self.multiplexers = self._multiplexers(sigs, cfg, msg, where)
         # raw values may be written as bit patterns (0x800 for a 12-bit signed field) or signed (-2048)
         self.invalid_raw = frozenset(cfg.invalid_values) | frozenset(
             v - (f.mask + 1) for f in self.fields if f.signed
@@ -115,10 +119,33 @@ class InputDecoder:
         self.sna = cfg.sna
         self.lo = -math.inf if cfg.min is None else cfg.min
         self.hi = math.inf if cfg.max is None else cfg.max
-        self.dbc_period_s = cfg.period_ms / 1000.0 if cfg.period_ms else cycle_time_s(msg)
+        # a multiplexed input comes in some of its message's frames: the DBC cycle time is not its period
+        dbc_s = None if self.multiplexers else dbc_cycle_s
+        self.dbc_period_s = cfg.period_ms / 1000.0 if cfg.period_ms is not None else dbc_s
         self.unit = unit
         self.drops: Counter[str] = Counter()  # this input's own drops (its signals); a frame's: Route.drops
         self.value = math.nan  # SI value in the latest frame of the message (see Decoder.samples)
+
+    @staticmethod
+    def _multiplexers(sigs: Sequence[Signal], cfg: InputConfig, msg: Message,
+                      where: str) -> tuple[tuple[BitField, frozenset[int]], ...]:
+        """The multiplexer fields and values under which all of the input's signals (validity flag included)
+        are in a frame; a :class:`SignalError` when no frame has them all."""
+        named = [(s, f"{where} signal") for s in sigs]
+        if cfg.valid is not None:
+            flag_where = f"{where} valid.signal"
+            named.append((find_signal(msg, cfg.valid.signal, flag_where), flag_where))
+        values: dict[str, frozenset[int]] = {}
+        for sig, sig_where in named:
+            for mux, ids in multiplexer_values(sig, msg, sig_where).items():
+                before = values.get(mux, ids)
+                values[mux] = before & ids
+                if not values[mux]:
+                    names = ", ".join(s.name for s, _ in named)
+                    raise SignalError(f"{where} signal: {names} are never in one frame of {msg.name} "
+                                      f"(multiplexer {mux} values {sorted(before)} and {sorted(ids)})")
+        return tuple((_field(find_signal(msg, mux, where), msg, f"{where} multiplexer"), ids)
+                     for mux, ids in sorted(values.items()))
 
     def decode(self, data: bytes | bytearray) -> float:
         """SI value of the input in a frame that passed the frame checks, or NaN (with
@@ -148,7 +175,7 @@ class InputDecoder:
 class Route:
     """One input message: the inputs it carries, the frame checks they share and its frame-level drops."""
 
-    __slots__ = ("drops", "inputs", "is_fd", "length")
+    __slots__ = ("_selectors", "drops", "inputs", "is_fd", "length", "mux_fields")
 
     def __init__(self, inputs: Sequence[InputDecoder], fd: bool) -> None:
         msg = inputs[0].message
@@ -156,6 +183,15 @@ class Route:
         self.length: int = msg.length
         self.is_fd = bool(msg.is_fd) or fd
         self.drops: Counter[str] = Counter()  # drops of whole frames (each input of the message misses it)
+        # the multiplexer fields of the inputs' signals, each read once per frame (none: the usual case)
+        self.mux_fields = tuple(dict.fromkeys(f for dec in inputs for f, _ids in dec.multiplexers))
+        self._selectors = tuple((dec, tuple((self.mux_fields.index(f), ids) for f, ids in dec.multiplexers))
+                                for dec in inputs)
+
+    def present(self, data: bytes | bytearray) -> tuple[InputDecoder, ...]:
+        """The inputs whose signals are in this frame, by its multiplexer values."""
+        raws = [f.raw(data) for f in self.mux_fields]
+        return tuple(dec for dec, needs in self._selectors if all(raws[i] in ids for i, ids in needs))
 
 
 class Decoder:
@@ -178,7 +214,8 @@ class Decoder:
 
     def samples(self, msg: can.Message) -> tuple[InputDecoder, ...] | None:
         """The samples ``msg`` carries. None when it carries none of ours: an error frame, another message,
-        or a non-finite timestamp (counted ``bad timestamp``). Otherwise the inputs of its message, each
+        a frame of our message whose multiplexer values select none of our signals, or a non-finite
+        timestamp (counted ``bad timestamp``). Otherwise the inputs of its message, each
         with its ``value`` from this frame: SI, or NaN when the frame gives none (a failed frame check,
         counted once in its :class:`Route`'s drops: remote, CAN FD where classic is expected or the
         reverse, wrong length; or a signal's problem, counted in the input's drops)."""
@@ -199,6 +236,10 @@ class Decoder:
         elif len(data) != route.length:
             reason = "wrong dlc"
         else:
+            if route.mux_fields:
+                inputs = route.present(data)
+                if not inputs:
+                    return None
             for dec in inputs:
                 dec.value = dec.decode(data)
             return inputs
@@ -234,8 +275,11 @@ class Decoder:
 def build_decoder(cfg: Config, vehicle: VehicleDbc) -> Decoder:
     """Resolve the configured inputs in the vehicle DBC once; errors name the config key."""
     decoders = []
+    cycles: dict[int, float | None] = {}  # each message's DBC cycle time, read (and warned about) once
     for kind, inp, table in ((Kind.SPEED, cfg.speed, "speed"), (Kind.ACCEL, cfg.accel, "accel")):
         where = f"{cfg.source}: [{table}]"
         msg = vehicle.find_message(inp.message, f"{where} message")
-        decoders.append(InputDecoder(kind, inp, msg, where))
+        if inp.period_ms is None and id(msg) not in cycles:
+            cycles[id(msg)] = vehicle.cycle_time_s(msg)
+        decoders.append(InputDecoder(kind, inp, msg, where, cycles.get(id(msg))))
     return Decoder(decoders, cfg.bus.fd)

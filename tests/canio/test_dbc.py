@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import logging
+import math
 import random
 import re
 from collections import Counter
@@ -12,9 +14,16 @@ from pathlib import Path
 import cantools
 import pytest
 
+from slope_daemon import resources
 from slope_daemon.canio import dbc
-from slope_daemon.canio.encode import load_output_db
+from slope_daemon.canio.decode import build_decoder
+from slope_daemon.canio.encode import load_output_db, shipped_dbc_path
+from slope_daemon.cli import main
+from slope_daemon.config import MAX_INPUT_PERIOD_MS, MIN_INPUT_PERIOD_MS, load_config
 from slope_daemon.errors import DbcError, SignalError
+from slope_daemon.records import Kind
+from slope_daemon.sim import simulate, write_candump
+from slope_daemon.tools.replay import run_replay
 
 TextSignals = Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]
 
@@ -73,8 +82,8 @@ def test_fallback_keeps_value_tables_comments_and_attributes(broken_dbc: Path,
     assert {int(k): str(v) for k, v in (stat.choices or {}).items()} == {0: "Valid", 1: "Init", 2: "Fault",
                                                                           3: "SNA"}
     assert stat.comment == "0 = valid, 1 = init, 2 = fault, 3 = SNA"
-    assert dbc.cycle_time_s(inertial) == pytest.approx(0.010)
-    assert dbc.cycle_time_s(db.get_message_by_name("Speedo")) == pytest.approx(0.020)
+    assert dbc.cycle_time_s(inertial, broken_dbc) == pytest.approx(0.010)
+    assert dbc.cycle_time_s(db.get_message_by_name("Speedo"), broken_dbc) == pytest.approx(0.020)
     assert "skipped 3 other messages" in caplog.text
 
 
@@ -138,7 +147,7 @@ def test_output_dbc_is_shipped_and_strict() -> None:
     out = load_output_db()
     slope = out.get_message_by_name("ROAD_SLOPE")
     assert slope.frame_id == 0x3F0 and slope.length == 8
-    assert dbc.cycle_time_s(slope) == pytest.approx(0.010)
+    assert dbc.cycle_time_s(slope, shipped_dbc_path()) == pytest.approx(0.010)
 
 
 def test_broken_configured_block_names_both_failures(tmp_path: Path, small_dbc: Path) -> None:
@@ -194,3 +203,147 @@ def test_damaged_real_dbc_loads_or_gives_one_line_dbc_error(dbc_dir: Path, tmp_p
         else:
             outcomes["loaded"] += 1 if {m.name for m in db.messages} >= set(needed) else 0
     assert outcomes["loaded"] > 30  # most damage is elsewhere in the file: the configured blocks still load
+
+
+# --- cycle times: a DBC's GenMsgCycleTime outside the range of a period is ignored, with one warning -------
+
+_EDGE_MS = sorted({*(f(edge) for edge in (MIN_INPUT_PERIOD_MS, MAX_INPUT_PERIOD_MS)
+                     for f in (lambda e: math.nextafter(e, -math.inf), lambda e: e,
+                               lambda e: math.nextafter(e, math.inf), lambda e: e / 2, lambda e: e * 2)),
+                   -1e9, -5.0, -0.0, 0.0, 1e-300, 5e-324, 20.0, 1e9, 1e300})
+
+
+def _with_cycle_times(path: Path, example: Path, text: str, definition: str = "INT 0 10000") -> Path:
+    """The example vehicle's DBC with its GenMsgCycleTime lines replaced by ``text``."""
+    lines = [ln for ln in example.read_text().splitlines() if not ln.startswith('BA_ "GenMsgCycleTime"')]
+    out = "\n".join(lines).replace('BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;',
+                                   f'BA_DEF_ BO_ "GenMsgCycleTime" {definition};')
+    path.write_text(out + "\n" + text)
+    return path
+
+
+def _cycle_warnings(caplog: pytest.LogCaptureFixture) -> list[str]:
+    return [r.getMessage() for r in caplog.records if "GenMsgCycleTime" in r.getMessage()]
+
+
+@pytest.mark.parametrize(("kind", "ms"), [("FLOAT", ms) for ms in _EDGE_MS]
+                         + [("INT", ms) for ms in _EDGE_MS if ms.is_integer()])
+def test_a_cycle_time_is_a_period_or_ignored_with_a_warning(tmp_path: Path, caplog: pytest.LogCaptureFixture,
+                                                            kind: str, ms: float) -> None:
+    shown = str(int(ms)) if kind == "INT" else repr(ms)
+    path = _with_cycle_times(tmp_path / "cyc.dbc", resources.dbc_path(resources.EXAMPLE_DBC),
+                             f'BA_ "GenMsgCycleTime" BO_ 420 {shown};\n', f"{kind} -1e400 1e400")
+    msg = dbc.load_file(path, []).get_message_by_name("WheelSpeeds")
+    with caplog.at_level(logging.WARNING, logger="slope_daemon.canio.dbc"):
+        got = dbc.cycle_time_s(msg, path)
+    if MIN_INPUT_PERIOD_MS <= ms <= MAX_INPUT_PERIOD_MS:
+        assert got == pytest.approx(ms / 1000.0, rel=1e-12) and not _cycle_warnings(caplog)
+    else:  # 0 included: an explicit 0 on a periodic input is nonsense too (cantools reads it as "none")
+        assert got is None
+        (warning,) = _cycle_warnings(caplog)
+        assert str(path) in warning and "WheelSpeeds (0x1A4)" in warning and "learned" in warning
+
+
+def test_no_cycle_time_or_a_default_of_0_is_learned_silently(tmp_path: Path,
+                                                             caplog: pytest.LogCaptureFixture) -> None:
+    example = resources.dbc_path(resources.EXAMPLE_DBC)
+    for text, expect in (("", None), ('BA_DEF_DEF_ "GenMsgCycleTime" 0;\n', None)):
+        path = _with_cycle_times(tmp_path / "none.dbc", example, text)
+        msg = dbc.load_file(path, []).get_message_by_name("WheelSpeeds")
+        with caplog.at_level(logging.WARNING, logger="slope_daemon.canio.dbc"):
+            assert dbc.cycle_time_s(msg, path) is expect
+        assert not _cycle_warnings(caplog)
+    path = _with_cycle_times(tmp_path / "default.dbc", example,  # a nonsense default is nonsense
+                             'BA_DEF_DEF_ "GenMsgCycleTime" -5;\n', "INT -10 10")
+    with caplog.at_level(logging.WARNING, logger="slope_daemon.canio.dbc"):
+        assert dbc.cycle_time_s(dbc.load_file(path, []).get_message_by_name("Accelerometer"), path) is None
+    assert len(_cycle_warnings(caplog)) == 1
+
+
+@pytest.mark.parametrize("ms", [-5, 0, 1_000_000_000])
+def test_a_nonsense_cycle_time_is_warned_once_and_the_period_learned(
+        tmp_path: Path, ms: int, caplog: pytest.LogCaptureFixture) -> None:
+    """Both inputs in one message: one warning at start-up; the replay is the one of a DBC without cycle
+    times (the periods are learned), not 100 % input_timeout."""
+    example = resources.dbc_path(resources.EXAMPLE_DBC)
+    lines = "".join(f'BA_ "GenMsgCycleTime" BO_ {fid} {ms};\n' for fid in (420, 304))
+    nonsense = _with_cycle_times(tmp_path / "nonsense.dbc", example, lines, "INT -2000000000 2000000000")
+    learned = _with_cycle_times(tmp_path / "learned.dbc", example, "")
+    shared = {"speed": {"message": "Accelerometer", "signal": "LongAccel", "unit": "m/s", "min": -50.0},
+              "accel": {"message": "Accelerometer", "signal": "LongAccel"}}
+    cfg = load_config(None, overrides={"dbc": {"files": [str(nonsense)]}, **shared})
+    with caplog.at_level(logging.WARNING, logger="slope_daemon.canio.dbc"):
+        decoder = build_decoder(cfg, dbc.load_vehicle(cfg.dbc_files, ["Accelerometer"]))
+    assert len(_cycle_warnings(caplog)) == 1 and decoder.period_s(Kind.SPEED) is None
+    log = tmp_path / "drive.log"
+    write_candump(simulate("uphill", 3).frames[:4000], log, "can0")
+    csv: dict[Path, str] = {}
+    for path in (nonsense, learned):
+        out = io.StringIO()
+        run_replay(load_config(None, overrides={"dbc": {"files": [str(path)]}}), log, out)
+        csv[path] = out.getvalue()
+    assert csv[nonsense] == csv[learned]
+    statuses = Counter(row.split(",")[4] for row in csv[nonsense].splitlines()[1:])
+    assert statuses["valid"] > 0.5 * statuses.total(), statuses
+
+
+# --- ambiguity: a configured message defined differently in two places is an error naming both ------------
+
+
+def _db_text(messages: list[cantools.database.can.Message]) -> str:
+    return cantools.database.can.Database(messages=messages).as_dbc_string()
+
+
+def _message(frame_id: int, name: str, extra_bits: int) -> cantools.database.can.Message:
+    sig = cantools.database.can.Signal
+    return cantools.database.can.Message(frame_id, name, 8, [
+        sig("Speed", 0, 16, unit="km/h"), sig("Accel", 16, 16, is_signed=True, unit="m/s^2"),
+        sig("Extra", 32, extra_bits)])
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_a_configured_message_defined_twice_differently_is_a_dbc_error(tmp_path: Path, seed: int) -> None:
+    rng = random.Random(seed)
+    fid, extra = rng.randrange(0x800), rng.randint(1, 16)
+    base = _message(fid, "Speedo", extra)
+    variants = {  # how the second definition differs (or does not)
+        "other id": _message((fid + rng.randrange(1, 0x800)) % 0x800, "Speedo", extra),
+        "other length": cantools.database.can.Message(fid, "Speedo", 6, base.signals[:2]),
+        "other signal": _message(fid, "Speedo", rng.choice([n for n in range(1, 17) if n != extra])),
+        "same": _message(fid, "Speedo", extra),
+    }
+    for how, second in variants.items():
+        for same_file in (False, True):
+            first = tmp_path / f"a{seed}.dbc"
+            if same_file:
+                first.write_text(_db_text([base, second]))
+                paths = [first]
+            else:
+                first.write_text(_db_text([base]))
+                (other := tmp_path / f"b{seed}.dbc").write_text(_db_text([second]))
+                paths = [first, other]
+            vehicle = dbc.load_vehicle(paths, ["Speedo", fid])
+            for ref in ("Speedo", fid):
+                if how == "same" or (how == "other id" and ref == fid):
+                    assert vehicle.find_message(ref, "w").frame_id == fid  # one definition: not ambiguous
+                    continue
+                with pytest.raises(DbcError) as info:
+                    vehicle.find_message(ref, "car.toml: [speed] message")
+                msg = str(info.value)
+                assert msg.startswith("car.toml: [speed] message: message ") and "is ambiguous" in msg
+                assert f"Speedo (frame 0x{fid:X}) in {first}" in msg and "\n" not in msg, msg
+                assert f"Speedo (frame 0x{second.frame_id:X}) in {paths[-1]}" in msg, msg
+                assert DbcError(msg).exit_code == 4
+
+
+def test_an_ambiguous_configured_message_ends_the_command_with_exit_4(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    example = resources.dbc_path(resources.EXAMPLE_DBC)
+    copy = tmp_path / "copy.dbc"
+    copy.write_text(example.read_text().replace("BO_ 420 WheelSpeeds: 8", "BO_ 421 WheelSpeeds: 8"))
+    log = tmp_path / "one.log"
+    log.write_text("(0.000000) can0 1A4#0000000000000000\n")
+    assert main(["check", str(log), "--dbc", str(example), "--dbc", str(copy)]) == 4
+    err = capsys.readouterr().err
+    assert "[speed] message: message 'WheelSpeeds' is ambiguous" in err and str(copy) in err
+    assert main(["check", str(log), "--dbc", str(example), "--dbc", str(example)]) == 0  # the same file twice

@@ -18,6 +18,8 @@ from typing import Any
 import can
 import cantools
 import pytest
+from cantools.database.can import Database, Message, Signal
+from cantools.database.conversion import BaseConversion
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -476,3 +478,120 @@ def test_invalid_values_as_bit_patterns_match_signed_fields(tmp_path: Path) -> N
     data[5] = 0x01  # ... so set LongAccelValid (bit 40) = 1
     assert math.isnan(dec.decode(bytes(data)))
     assert dec.drops == {"not available": 1}
+
+
+# --- multiplexed signals: a signal is in the frames of its multiplexer value only ---------------------------
+
+_KPH = 1 / 3.6
+_ANY_VALUE: dict[str, Any] = {"min": -1e6, "max": 1e6, "sna": False}  # every raw value is a sample
+
+
+def _mux_dbc(path: Path, big_endian: bool, values: list[int], cycle_ms: int) -> Path:
+    """A DBC built with cantools: message MuxData (0x310) whose 8-bit multiplexer ``Mux`` (byte 0) selects,
+    for each of ``values``, a speed (bytes 1-2), an accel (bytes 3-4, signed) and a flag (byte 5); a counter
+    (byte 7) is in every frame."""
+    order = "big_endian" if big_endian else "little_endian"
+
+    def at(byte: int, length: int) -> int:  # the DBC start bit of a field from ``byte`` on
+        return byte * 8 + 7 if big_endian else byte * 8
+
+    signals = [Signal("Mux", at(0, 8), 8, order, is_multiplexer=True), Signal("Counter", at(7, 8), 8, order)]
+    for i, k in enumerate(values):
+        signals += [
+            Signal(f"Speed{k}", at(1, 16), 16, order, conversion=BaseConversion.factory(scale=0.01 * (i + 1)),
+                   unit="km/h", multiplexer_ids=[k], multiplexer_signal="Mux"),
+            Signal(f"Accel{k}", at(3, 16), 16, order, is_signed=True,
+                   conversion=BaseConversion.factory(scale=0.001, offset=0.01 * i), unit="m/s^2",
+                   multiplexer_ids=[k], multiplexer_signal="Mux"),
+            Signal(f"Flag{k}", at(5, 8), 8, order, multiplexer_ids=[k], multiplexer_signal="Mux")]
+    db = Database(messages=[Message(0x310, "MuxData", 8, signals, cycle_time=cycle_ms)])
+    path.write_text(db.as_dbc_string())
+    return path
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_multiplexed_inputs_come_only_from_the_frames_of_their_value(tmp_path: Path, seed: int) -> None:
+    rng = random.Random(seed)
+    values = rng.sample(range(256), rng.randint(2, 5))
+    big_endian = rng.random() < 0.5
+    path = _mux_dbc(tmp_path / "mux.dbc", big_endian, values, 10)
+    msg = cantools.database.load_file(str(path), strict=False).get_message_by_name("MuxData")
+    a, b = rng.choice(values), rng.choice(values)  # speed and accel under one value, or two
+    speed: dict[str, Any] = {"message": "MuxData", "signal": f"Speed{a}", **_ANY_VALUE}
+    if rng.random() < 0.5:
+        speed["valid"] = {"signal": f"Flag{a}", "equals": 1}
+    dec = _decoder(_config(path, speed, {"message": "MuxData", "signal": f"Accel{b}", **_ANY_VALUE}))
+    assert dec.period_s(Kind.SPEED) is None and dec.period_s(Kind.ACCEL) is None  # 10 ms is the frames'
+    got: dict[Kind, list[tuple[int, float]]] = {Kind.SPEED: [], Kind.ACCEL: []}
+    want: dict[Kind, list[tuple[int, float]]] = {Kind.SPEED: [], Kind.ACCEL: []}
+    others = [v for v in range(256) if v not in values]
+    for n in range(400):
+        k = rng.choice(values)
+        data = bytearray(msg.encode({"Mux": k, "Counter": n % 256, f"Speed{k}": rng.randint(0, 65535) * 0.01
+                                     * (values.index(k) + 1), f"Accel{k}": rng.randint(-32768, 32767) * 0.001
+                                     + 0.01 * values.index(k), f"Flag{k}": rng.randint(0, 1)},
+                                    scaling=True, strict=False))
+        if rng.random() < 0.2:
+            data[0] = rng.choice(others)  # a multiplexer value the DBC does not define: none of ours
+        mux = data[0]
+        decoded = msg.decode(bytes(data), decode_choices=False) if mux in values else {}
+        if mux == a and (speed.get("valid") is None or decoded[f"Flag{a}"] == 1):
+            want[Kind.SPEED].append((n, decoded[f"Speed{a}"] * _KPH))
+        if mux == b:
+            want[Kind.ACCEL].append((n, decoded[f"Accel{b}"]))
+        routed = dec.samples(frame(0x310, bytes(data), t=n * 0.01))
+        assert (routed is None) == (mux not in (a, b))
+        for inp in routed or ():
+            if inp.value == inp.value:
+                got[inp.kind].append((n, inp.value))
+    for kind in (Kind.SPEED, Kind.ACCEL):
+        assert [n for n, _ in got[kind]] == [n for n, _ in want[kind]] and want[kind], kind
+        assert [v for _, v in got[kind]] == pytest.approx([v for _, v in want[kind]], rel=1e-9, abs=1e-9)
+
+
+def test_nested_multiplexers_select_through_every_level(tmp_path: Path) -> None:
+    """Extended multiplexing (SG_MUL_VAL_): Speed is in a frame when Sub is 2 or 3, and Sub is there only
+    when Mux is 1."""
+    signals = [Signal("Mux", 0, 4, is_multiplexer=True),
+               Signal("Sub", 4, 4, is_multiplexer=True, multiplexer_ids=[1], multiplexer_signal="Mux"),
+               Signal("Speed", 8, 16, conversion=BaseConversion.factory(scale=0.01), unit="km/h",
+                      multiplexer_ids=[2, 3], multiplexer_signal="Sub"),
+               Signal("Other", 8, 16, multiplexer_ids=[0], multiplexer_signal="Mux"),
+               Signal("Accel", 24, 16, is_signed=True, conversion=BaseConversion.factory(scale=0.001),
+                      unit="m/s^2")]
+    path = tmp_path / "nested.dbc"
+    path.write_text(Database(messages=[Message(0x311, "Nested", 8, signals)]).as_dbc_string())
+    msg = cantools.database.load_file(str(path), strict=False).get_message_by_name("Nested")
+    dec = _decoder(_config(path, {"message": "Nested", "signal": "Speed", **_ANY_VALUE},
+                           {"message": "Nested", "signal": "Accel", **_ANY_VALUE}))
+    rng = random.Random(7)
+    for mux in range(16):
+        for sub in range(16):
+            data = bytes([mux | sub << 4]) + rng.randbytes(7)
+            routed = dec.samples(frame(0x311, data))
+            assert routed is not None  # the accel is in every frame
+            by_kind = {inp.kind: inp.value for inp in routed}
+            defined = bytes([0x31]) + data[1:]  # cantools refuses undefined multiplexer values
+            assert by_kind[Kind.ACCEL] == pytest.approx(cantools_value(msg, defined, "Accel"))
+            if mux == 1 and sub in (2, 3):
+                assert by_kind[Kind.SPEED] == pytest.approx(cantools_value(msg, data, "Speed") * _KPH)
+            else:
+                assert Kind.SPEED not in by_kind
+
+
+def test_signals_of_one_input_under_different_multiplexer_values_are_refused(tmp_path: Path) -> None:
+    path = _mux_dbc(tmp_path / "mux.dbc", False, [0, 1], 10)
+    accel = {"message": "MuxData", "signal": "Accel0"}
+    for speed in ({"message": "MuxData", "signals": ["Speed0", "Speed1"]},
+                  {"message": "MuxData", "signal": "Speed0", "valid": {"signal": "Flag1", "equals": 1}}):
+        with pytest.raises(SignalError) as info:
+            _decoder(_config(path, speed, accel))
+        msg = str(info.value)
+        assert msg.startswith("<defaults>: [speed] signal: ") and "are never in one frame of MuxData" in msg
+        assert "multiplexer Mux values [0] and [1]" in msg and "\n" not in msg
+    # the multiplexer itself and a signal outside the multiplexing are in every frame
+    dec = _decoder(_config(path, {"message": "MuxData", "signals": ["Speed1", "Counter"], "unit": "km/h"},
+                           {"message": "MuxData", "signal": "Mux", "unit": "m/s^2"}))
+    assert dec.samples(frame(0x310, bytes(8))) is not None and dec.period_s(Kind.ACCEL) == pytest.approx(0.01)
+    assert [inp.kind for inp in dec.samples(frame(0x310, bytes([1]) + bytes(7))) or ()] == [Kind.SPEED,
+                                                                                             Kind.ACCEL]
