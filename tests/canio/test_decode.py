@@ -7,6 +7,7 @@ one lower in the same byte, or bit 7 of the next byte after bit 0). It shares no
 
 from __future__ import annotations
 
+import io
 import math
 import random
 import zlib
@@ -23,11 +24,14 @@ from cantools.database.conversion import BaseConversion
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import BitField, Decoder, InputDecoder, build_decoder
 from slope_daemon.config import Config, load_config
 from slope_daemon.errors import ConfigError, SignalError, UnitError
 from slope_daemon.records import Kind
+from slope_daemon.sim import simulate, write_candump
+from slope_daemon.tools.replay import run_replay
 from slope_daemon.units import G_MPS2
 
 TextSignals = Callable[[Path, str], dict[str, tuple[int, int, bool, bool, float, float]]]
@@ -595,3 +599,42 @@ def test_signals_of_one_input_under_different_multiplexer_values_are_refused(tmp
     assert dec.samples(frame(0x310, bytes(8))) is not None and dec.period_s(Kind.ACCEL) == pytest.approx(0.01)
     assert [inp.kind for inp in dec.samples(frame(0x310, bytes([1]) + bytes(7))) or ()] == [Kind.SPEED,
                                                                                              Kind.ACCEL]
+
+
+def test_a_multiplexed_speed_drives_like_a_plain_one(tmp_path: Path) -> None:
+    """The example car with a multiplexed WheelSpeeds: page 0 carries VehicleSpeed, page 1 (as many frames)
+    engine speed in the same bits. The replay is the plain car's (speed period learned, as the DBC cycle
+    time is the frames' and not the speed's), not a mix of both that is never valid."""
+    example = resources.dbc_path(resources.EXAMPLE_DBC).read_text()
+    counter = ' SG_ WheelSpeedCounter : 59|4@0+ (1,0) [0|15] "" GW'
+    plain_text = example.replace('BA_ "GenMsgCycleTime" BO_ 420 20;', "")
+    mux_text = plain_text.replace(counter, ' SG_ SpeedPage M : 59|4@0+ (1,0) [0|15] "" GW\n'
+                                           ' SG_ EngineSpeed m1 : 7|16@0+ (0.25,0) [0|16383] "rpm" GW')
+    mux_text = mux_text.replace(" SG_ VehicleSpeed : ", " SG_ VehicleSpeed m0 : ")
+    mux_text = "\n".join(ln for ln in mux_text.splitlines() if "WheelSpeedCounter" not in ln)
+    assert mux_text.count(" m0 : ") == 1 and "SpeedPage M" in mux_text
+    (plain_dbc := tmp_path / "plain.dbc").write_text(plain_text)
+    (mux_dbc := tmp_path / "mux.dbc").write_text(mux_text)
+    frames = simulate("uphill", 5).frames[:6000]
+    plain_log, mux_log = tmp_path / "plain.log", tmp_path / "mux.log"
+    write_candump(frames, plain_log, "can0")
+    muxed = []
+    for t, fid, data in frames:
+        if fid != 0x1A4:
+            muxed.append((t, fid, data))
+            continue
+        page0 = bytearray(data)
+        page0[7] &= 0xF0
+        page1 = bytearray(page0)
+        page1[7] |= 1
+        page1[0:2] = (12000 + int(t * 100) % 4000).to_bytes(2, "big")  # 3000 rpm and up
+        muxed += [(t, fid, bytes(page0)), (t + 0.005, fid, bytes(page1))]
+    write_candump(sorted(muxed, key=lambda f: f[0]), mux_log, "can0")
+    csv = {}
+    for log, path in ((plain_log, plain_dbc), (mux_log, mux_dbc)):
+        out = io.StringIO()
+        run_replay(load_config(None, overrides={"dbc": {"files": [str(path)]}}), log, out)
+        csv[log] = out.getvalue()
+    assert csv[mux_log] == csv[plain_log]
+    statuses = Counter(row.split(",")[4] for row in csv[mux_log].splitlines()[1:])
+    assert statuses["valid"] > 0.5 * statuses.total(), statuses
