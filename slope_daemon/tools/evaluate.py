@@ -5,6 +5,10 @@ sigma) is interpolated linearly between the estimate rows just before and just a
 counts only if both rows have status ``valid`` or ``degraded`` and both are within ``max_age_s`` of ``t``
 (so a gap or an invalid stretch is never bridged). ``error = estimate - truth`` (deg).
 
+Unknown truth. A truth row whose ``slope_deg`` is NaN (:mod:`.reference`) is unknown: every metric skips it,
+as it skips a truth time without a counted estimate; a metric without any known sample is NaN, printed
+``n/a``. The time spans of estimate and truth must overlap (else a :class:`.LogError`).
+
 Settling. ``settle_time_s`` is the first estimate row whose status is ``valid``; accuracy is measured on the
 counted truth samples from then on (the paper's "after the filter has stabilised").
 
@@ -12,8 +16,8 @@ Definitions (all on the counted, settled samples unless said otherwise):
 
 * ``delay_s`` (paper: response delay): the lag ``tau`` in ``[0, max_lag_s]`` that minimises the variance
   of ``estimate(t) - truth(t - tau)``, i.e. the shift that best aligns the estimate with the truth up to a
-  constant bias, refined between grid samples by a parabola. NaN when the truth slope varies by less
-  than 0.2 deg (std).
+  constant bias, refined between grid samples by a parabola, over the pairs whose truth is known. NaN when
+  the truth slope varies by less than 0.2 deg (std) or fewer than 10 samples count.
 * ``err_min_deg``/``err_max_deg`` (paper: error range), ``err_var_deg2`` (paper: error variance,
   ``np.var``), ``bias_deg`` (mean error), ``rmse_deg``, ``p95_deg`` (95th percentile of |error|),
   ``max_abs_deg``.
@@ -21,18 +25,20 @@ Definitions (all on the counted, settled samples unless said otherwise):
   with the slope level for 2 s after it. ``t90_s`` is the time from the truth crossing 50 % of the step
   (the instant of the equivalent ideal step) to the estimate first reaching 90 % of it; ``overshoot_pct`` the
   estimate's largest excursion beyond the new level, in % of the step, until the next step or 10 s.
-  Each is the worst over the steps (inf when the estimate never reaches 90 %); NaN without steps.
+  Each is the worst over the steps (inf when the estimate never reaches 90 %); NaN without steps. An unknown
+  truth sample just before a transition or in the 2 s after it leaves that step out.
 * ``standstill_err_deg``: for each standstill (truth speed 0) the mean error from ``standstill_delay_s``
   after stopping until moving again; the largest magnitude over standstills (signed). NaN without any.
+  Rows with an unknown speed neither start nor end a standstill.
 * ``sigma2_fraction``: the fraction of counted samples with ``|error| <= 2 sigma`` (sigma held like the
   estimate): 0.95 for an honest Gaussian sigma.
-* ``coverage``: the fraction of settled truth time that has a counted estimate at all.
+* ``coverage``: the fraction of settled, known truth time that has a counted estimate at all.
 """
 
 from __future__ import annotations
 
-import csv
 import itertools
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -41,10 +47,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from slope_daemon.errors import LogError
+from slope_daemon.tools.reference import Table, load_reference, read_table, require_overlap
 
 FloatArray = NDArray[np.float64]
-Table = dict[str, NDArray[np.generic]]
+
+log = logging.getLogger(__name__)
 
 _USABLE = {"valid", "degraded", "1", "2"}
 
@@ -78,24 +85,30 @@ class Metrics:
 
     def format(self) -> str:
         """A two-column table, one metric per line."""
+        err_range = (f"[{self.err_min_deg:.2f}, {self.err_max_deg:.2f}] deg" if self.n else "n/a")
         rows = [
             ("samples after settling", f"{self.n}"),
-            ("coverage", f"{100 * self.coverage:.1f} %"),
-            ("settling time", f"{self.settle_time_s:.2f} s"),
-            ("response delay", f"{self.delay_s:.2f} s"),
-            ("error range", f"[{self.err_min_deg:.2f}, {self.err_max_deg:.2f}] deg"),
-            ("error variance", f"{self.err_var_deg2:.4f} deg^2"),
-            ("bias", f"{self.bias_deg:.3f} deg"),
-            ("RMSE", f"{self.rmse_deg:.3f} deg"),
-            ("p95 |error|", f"{self.p95_deg:.3f} deg"),
-            ("max |error|", f"{self.max_abs_deg:.3f} deg"),
-            ("t90 (worst step)", f"{self.t90_s:.2f} s ({len(self.steps)} steps)"),
-            ("overshoot (worst step)", f"{self.overshoot_pct:.1f} %"),
-            ("standstill error", f"{self.standstill_err_deg:.3f} deg"),
-            ("|error| <= 2 sigma", f"{100 * self.sigma2_fraction:.1f} %"),
+            ("coverage", _fmt(100 * self.coverage, ".1f", " %")),
+            ("settling time", _fmt(self.settle_time_s, ".2f", " s")),
+            ("response delay", _fmt(self.delay_s, ".2f", " s")),
+            ("error range", err_range),
+            ("error variance", _fmt(self.err_var_deg2, ".4f", " deg^2")),
+            ("bias", _fmt(self.bias_deg, ".3f", " deg")),
+            ("RMSE", _fmt(self.rmse_deg, ".3f", " deg")),
+            ("p95 |error|", _fmt(self.p95_deg, ".3f", " deg")),
+            ("max |error|", _fmt(self.max_abs_deg, ".3f", " deg")),
+            ("t90 (worst step)", f"{_fmt(self.t90_s, '.2f', ' s')} ({len(self.steps)} steps)"),
+            ("overshoot (worst step)", _fmt(self.overshoot_pct, ".1f", " %")),
+            ("standstill error", _fmt(self.standstill_err_deg, ".3f", " deg")),
+            ("|error| <= 2 sigma", _fmt(100 * self.sigma2_fraction, ".1f", " %")),
         ]
         width = max(len(r[0]) for r in rows)
         return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def _fmt(value: float, spec: str, unit: str) -> str:
+    """A metric with its unit, or ``n/a`` for NaN (no known sample to compute it from)."""
+    return "n/a" if math.isnan(value) else f"{value:{spec}}{unit}"
 
 
 def _float(table: Mapping[str, NDArray[np.generic]], key: str) -> FloatArray:
@@ -157,14 +170,18 @@ def _step_response(t: FloatArray, est: FloatArray, ok: NDArray[np.bool_], truth:
 
 
 def _delay(est: FloatArray, truth: FloatArray, ok: NDArray[np.bool_], dt: float, max_lag_s: float) -> float:
+    """``ok`` counts only known truth samples; the lagged truth sample must be known too."""
     if ok.sum() < 10 or float(np.std(truth[ok])) < 0.2:
         return math.nan
+    known = np.isfinite(truth)
     lags = np.arange(0, min(round(max_lag_s / dt), len(est) - 10) + 1)
     mse = np.full(len(lags), np.inf)
     for j, k in enumerate(lags):
-        sel = ok[k:]
+        sel = ok[k:] & known[: len(known) - k]
         if sel.sum() >= 10:
             mse[j] = float(np.var(est[k:][sel] - truth[: len(truth) - k][sel]))
+    if not np.isfinite(mse).any():
+        return math.nan
     j = int(np.argmin(mse))
     frac = 0.0
     if 0 < j < len(lags) - 1 and np.all(np.isfinite(mse[j - 1: j + 2])):
@@ -175,12 +192,14 @@ def _delay(est: FloatArray, truth: FloatArray, ok: NDArray[np.bool_], dt: float,
 
 def _standstill(t: FloatArray, speed: FloatArray, err: FloatArray, ok: NDArray[np.bool_], delay_s: float
                 ) -> float:
-    stopped = speed < 1e-3
+    rows = np.flatnonzero(np.isfinite(speed))  # an unknown speed neither starts nor ends a standstill
+    stopped = speed[rows] < 1e-3
     edges = np.flatnonzero(np.diff(np.concatenate(([0], stopped.astype(np.int8), [0]))))
     worst = math.nan
     for a, b in zip(edges[::2], edges[1::2], strict=True):
-        sel = np.arange(a, b)
-        sel = sel[(t[sel] >= t[a] + delay_s) & ok[sel]]
+        first, last = int(rows[a]), int(rows[b - 1])
+        sel = np.arange(first, last + 1)
+        sel = sel[(t[sel] >= t[first] + delay_s) & ok[sel]]
         if sel.size >= 10:
             m = float(np.mean(err[sel]))
             if math.isnan(worst) or abs(m) > abs(worst):
@@ -188,16 +207,25 @@ def _standstill(t: FloatArray, speed: FloatArray, err: FloatArray, ok: NDArray[n
     return worst
 
 
+def _coverage(ok: NDArray[np.bool_], settled: NDArray[np.bool_], known: NDArray[np.bool_], settle_t: float
+              ) -> float:
+    if settled.any():
+        return float(ok.sum() / settled.sum())
+    return 0.0 if math.isinf(settle_t) and known.any() else math.nan  # never valid: nothing covered
+
+
 def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray[np.generic]], *,
              min_step_deg: float = 2.0, standstill_delay_s: float = 2.0, max_lag_s: float = 3.0,
              max_age_s: float = 0.1) -> Metrics:
     """Metrics of estimates (``t, slope_deg, status`` and optionally ``sigma_deg``) against a truth
-    (``t, slope_deg`` and optionally ``speed_mps``), dicts of arrays sorted by ``t`` in one time base (s).
-    See the module docstring."""
+    (``t, slope_deg`` and optionally ``speed_mps``; NaN = unknown), dicts of arrays in one time base (s),
+    the truth's ``t`` increasing (:func:`.reference.load_reference` makes it so). See the module docstring."""
     order = np.argsort(_float(est, "t"), kind="stable")  # replay writes them in order; be safe anyway
     te, ye = _float(est, "t")[order], _float(est, "slope_deg")[order]
     se = _float(est, "sigma_deg")[order] if "sigma_deg" in est else np.full(len(te), np.nan)
     tt, yt = _float(truth, "t"), _float(truth, "slope_deg")
+    require_overlap(te, tt, "the estimate", "the truth")
+    known = np.isfinite(yt)
     usable, valid = _usable(np.asarray(est["status"])[order])
     n_e = len(te)
     i_prev = np.searchsorted(te, tt, side="right") - 1
@@ -205,7 +233,7 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
     ok = (i_prev >= 0) & (i_next < n_e)
     p, q = np.clip(i_prev, 0, max(n_e - 1, 0)), np.clip(i_next, 0, max(n_e - 1, 0))
     settle_t = float(te[np.argmax(valid)]) if valid.any() else math.inf
-    ok &= tt >= settle_t
+    ok &= (tt >= settle_t) & known
     if n_e:
         ok &= usable[p] & usable[q] & (tt - te[p] <= max_age_s) & (te[q] - tt <= max_age_s)
         span = te[q] - te[p]
@@ -220,7 +248,7 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
     err = y - yt
     e = err[ok]
     dt = float(np.median(np.diff(tt))) if len(tt) > 1 else 0.01
-    settled = tt >= settle_t
+    settled = (tt >= settle_t) & known
     nan = math.nan
     steps = find_steps(tt, yt, min_step_deg)
     results = []
@@ -231,7 +259,7 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
     speed = _float(truth, "speed_mps") if "speed_mps" in truth else np.ones_like(tt)
     return Metrics(
         n=int(e.size),
-        coverage=float(ok.sum() / settled.sum()) if settled.any() else 0.0,
+        coverage=_coverage(ok, settled, known, settle_t),
         settle_time_s=settle_t - float(tt[0]) if len(tt) else nan,
         delay_s=_delay(np.nan_to_num(y), yt, ok, dt, max_lag_s),
         err_min_deg=float(e.min()) if e.size else nan,
@@ -249,50 +277,22 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
     )
 
 
-def _read_csv(path: str | Path) -> list[dict[str, str]]:
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as e:
-        raise LogError(f"{path}: cannot read ({e.strerror})") from e
-    if not rows:
-        raise LogError(f"{path}: no data rows")
-    return rows
-
-
-def _columns(path: str | Path, rows: list[dict[str, str]], text: set[str]) -> Table:
-    out: Table = {}
-    for key in rows[0]:
-        col = [r[key] for r in rows]
-        try:
-            out[key] = np.array(col) if key in text else np.array([float(x) for x in col], dtype=np.float64)
-        except ValueError as e:
-            raise LogError(f"{path}: column {key!r} is not numeric ({e})") from e
-    return out
-
-
-def _require(path: str | Path, table: Table, keys: tuple[str, ...]) -> Table:
-    missing = [k for k in keys if k not in table]
-    if missing:
-        raise LogError(f"{path}: missing column(s) {', '.join(missing)}")
-    return table
-
-
 def load_estimates(path: str | Path) -> Table:
     """An estimates CSV (replay's ``t,slope_deg,grade_pct,sigma_deg,status,...``); status stays text."""
-    table = _columns(path, _read_csv(path), {"status", "reason"})
-    return _require(path, table, ("t", "slope_deg", "status"))
+    return read_table(path, ("t", "slope_deg", "status"), text={"status", "reason"})
 
 
 def load_truth(path: str | Path) -> Table:
-    """A truth CSV (the simulator's ``t,slope_deg,grade_pct,speed_mps,...``); its times must increase."""
-    table = _require(path, _columns(path, _read_csv(path), set()), ("t", "slope_deg"))
-    back = np.flatnonzero(np.diff(table["t"]) <= 0.0)
-    if back.size:  # the metrics need a sample interval (a CSV whose times lost their digits has none)
-        raise LogError(f"{path}: column 't' does not increase at data row {int(back[0]) + 2}")
-    return table
+    """A truth CSV (the simulator's ``t,slope_deg,grade_pct,speed_mps,...``), sorted, one row per time; what
+    the reader repaired is logged as a warning."""
+    ref = load_reference(path)
+    if ref.repaired():
+        log.warning("%s", ref.summary())
+    return ref.columns
 
 
 def run_evaluate(est_path: str | Path, truth_path: str | Path) -> str:
-    """``slope-daemon evaluate EST.csv TRUTH.csv``: the metrics table."""
-    return evaluate(load_estimates(est_path), load_truth(truth_path)).format()
+    """``slope-daemon evaluate EST.csv TRUTH.csv``: what was read, then the metrics table."""
+    est, ref = load_estimates(est_path), load_reference(truth_path)
+    require_overlap(np.asarray(est["t"], dtype=np.float64), ref.t_s, str(est_path), str(truth_path))
+    return ref.summary() + "\n" + evaluate(est, ref.columns).format()

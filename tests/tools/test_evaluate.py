@@ -156,10 +156,7 @@ def test_csv_round_trip_and_errors(tmp_path: Path) -> None:
         load_estimates(truth)
     with pytest.raises(LogError, match="cannot read"):
         load_truth(tmp_path / "nope.csv")
-    stuck = tmp_path / "stuck.csv"
-    stuck.write_text("t,slope_deg\n1e+09,0.9\n1e+09,0.9\n")  # times printed with too few digits
-    with pytest.raises(LogError, match="'t' does not increase at data row 2"):
-        load_truth(stuck)
+    assert table.startswith(f"reference {truth}: 300 rows,")
 
 
 def test_without_sigma_coverage_is_nan() -> None:

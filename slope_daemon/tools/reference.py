@@ -1,0 +1,171 @@
+"""The one reader of reference CSVs (a simulator's truth, a real drive's reference) and of estimate CSVs.
+
+Format: UTF-8 text (a leading BOM is allowed), a header line of column names, one comma-separated row per
+sample. ``t`` is the time in s on the log's clock and must be a finite number in every row; a reference also
+needs ``slope_deg`` (deg) and may have the simulator's other truth columns (:data:`.sim.writer.TRUTH_COLUMNS`,
+``speed_mps`` is used for the standstill metric). Numeric fields are numbers; ``nan`` (any case) or an empty
+field is an unknown value. Blank lines are skipped.
+
+Refused with a one-line :class:`.LogError` naming the file and line: bytes that are not UTF-8, a NUL byte, a
+row with more or fewer fields than the header, a field that is not a number, a row without a time, a header
+without a required column or with a repeated one, no data rows, a file over :data:`MAX_BYTES`.
+
+Repaired, and counted in :meth:`Reference.summary`: rows out of time order are sorted (stably), and of rows
+with the same time only the first in the file is kept. Rows whose ``slope_deg`` is unknown are kept (the
+metrics need the regular time grid) and skipped by every metric (:func:`.evaluate.evaluate`).
+"""
+
+from __future__ import annotations
+
+import codecs
+import csv
+import io
+from collections.abc import Collection
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from slope_daemon.errors import LogError
+
+FloatArray = NDArray[np.float64]
+Table = dict[str, NDArray[np.generic]]
+
+MAX_BYTES = 512 * 2**20  # about 5 million rows of the simulator's truth: 14 h at 100 Hz
+_CHUNK = 2**20
+_UNKNOWN = {"", "nan", "+nan", "-nan"}
+
+
+def _read_text(path: str | Path) -> str:
+    """The file's text, read once in chunks (a FIFO works; ``/dev/zero`` stops at its first NUL byte)."""
+    decoder = codecs.getincrementaldecoder("utf-8")("strict")
+    parts: list[str] = []
+    lines, size = 0, 0
+    try:
+        with open(path, "rb") as f:
+            while True:
+                chunk = f.read(_CHUNK)
+                size += len(chunk)
+                if size > MAX_BYTES:
+                    raise LogError(f"{path}: larger than {MAX_BYTES // 2**20} MiB; not a reference CSV")
+                if b"\0" in chunk:
+                    line = lines + chunk.count(b"\n", 0, chunk.index(b"\0")) + 1
+                    raise LogError(f"{path}: line {line}: a NUL byte; not a text CSV")
+                try:
+                    parts.append(decoder.decode(chunk, final=not chunk))
+                except UnicodeDecodeError as e:
+                    line = lines + chunk.count(b"\n", 0, max(e.start, 0)) + 1
+                    raise LogError(f"{path}: line {line}: bytes that are not UTF-8 text") from e
+                if not chunk:
+                    break
+                lines += chunk.count(b"\n")
+    except OSError as e:
+        raise LogError(f"{path}: cannot read ({e.strerror})") from e
+    text = "".join(parts)
+    return text[1:] if text.startswith("\ufeff") else text
+
+
+def _number(path: str | Path, line: int, key: str, text: str) -> float:
+    word = text.strip()
+    if word.lower() in _UNKNOWN:
+        return float("nan")
+    try:
+        return float(word)
+    except ValueError:
+        raise LogError(f"{path}: line {line}: column {key!r}: {word[:40]!r} is not a number") from None
+
+
+def read_table(path: str | Path, required: tuple[str, ...], text: Collection[str] = ()) -> Table:
+    """The columns of a CSV in file order, numbers as float64 (unknown = NaN) except the ``text`` columns.
+    Rows are as in the file (not sorted); ``t`` is finite in every row."""
+    reader = csv.reader(io.StringIO(_read_text(path), newline=""))
+    try:
+        header = [name.strip() for name in next(reader, [])]
+        rows: list[list[str]] = []
+        lines: list[int] = []
+        for row in reader:
+            if not row or (len(row) == 1 and not row[0].strip()):
+                continue
+            if len(row) != len(header):
+                raise LogError(f"{path}: line {reader.line_num}: {len(row)} fields, "
+                               f"the header has {len(header)}")
+            rows.append(row)
+            lines.append(reader.line_num)
+    except csv.Error as e:
+        raise LogError(f"{path}: line {reader.line_num}: not CSV ({e})") from e
+    missing = [k for k in required if k not in header]
+    if missing:
+        raise LogError(f"{path}: missing column(s) {', '.join(missing)}")
+    repeated = sorted({k for k in header if header.count(k) > 1})
+    if repeated:
+        raise LogError(f"{path}: column(s) {', '.join(repeated)} appear more than once in the header")
+    if not rows:
+        raise LogError(f"{path}: no data rows")
+    out: Table = {}
+    for j, key in enumerate(header):
+        if key in text:
+            out[key] = np.array([r[j].strip() for r in rows])
+        else:
+            out[key] = np.array([_number(path, n, key, r[j]) for n, r in zip(lines, rows, strict=True)])
+    if "t" in out:
+        bad = np.flatnonzero(~np.isfinite(np.asarray(out["t"], dtype=np.float64)))
+        if bad.size:
+            raise LogError(f"{path}: line {lines[int(bad[0])]}: column 't' has no time")
+    return out
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference read by :func:`load_reference`: sorted by ``t``, one row per time."""
+
+    path: str
+    columns: Table
+    rows: int  # data rows in the file
+    out_of_order: int  # rows earlier than a row above them in the file (sorted)
+    duplicates: int  # rows dropped because an earlier row of the file has the same time
+    unknown: int  # kept rows whose slope_deg is unknown (NaN)
+
+    @property
+    def t_s(self) -> FloatArray:
+        return np.asarray(self.columns["t"], dtype=np.float64)
+
+    def summary(self) -> str:
+        """One line: what was read and what was repaired."""
+        t = self.t_s
+        notes = [f"{self.rows} rows, t {t[0]:.3f} .. {t[-1]:.3f} s"]
+        if self.out_of_order:
+            notes.append(f"{self.out_of_order} out of time order (sorted)")
+        if self.duplicates:
+            notes.append(f"{self.duplicates} with a repeated time (dropped, the first kept)")
+        if self.unknown:
+            notes.append(f"{self.unknown} with an unknown slope (skipped in every metric)")
+        return f"reference {self.path}: " + "; ".join(notes)
+
+    def repaired(self) -> bool:
+        return bool(self.out_of_order or self.duplicates or self.unknown)
+
+
+def load_reference(path: str | Path) -> Reference:
+    """Read, sort and de-duplicate a reference CSV (see the module docstring)."""
+    table = read_table(path, ("t", "slope_deg"))
+    t = np.asarray(table["t"], dtype=np.float64)
+    n = len(t)
+    out_of_order = int(np.sum(t[1:] < np.maximum.accumulate(t)[:-1]))
+    order = np.argsort(t, kind="stable")
+    first = np.concatenate(([True], np.diff(t[order]) > 0.0))
+    keep = order[first]
+    columns = {k: v[keep] for k, v in table.items()}
+    unknown = int(np.sum(~np.isfinite(np.asarray(columns["slope_deg"], dtype=np.float64))))
+    return Reference(str(path), columns, n, out_of_order, n - len(keep), unknown)
+
+
+def require_overlap(est_t_s: FloatArray, ref_t_s: FloatArray, est_name: str, ref_name: str) -> None:
+    """A LogError unless the two time spans overlap (a reference from another drive, or another clock)."""
+    if not len(est_t_s) or not len(ref_t_s):
+        raise LogError(f"{est_name if not len(est_t_s) else ref_name}: no rows to compare")
+    e0, e1 = float(np.min(est_t_s)), float(np.max(est_t_s))
+    r0, r1 = float(np.min(ref_t_s)), float(np.max(ref_t_s))
+    if min(e1, r1) < max(e0, r0):
+        raise LogError(f"{est_name} (t {e0:.3f} .. {e1:.3f} s) and {ref_name} (t {r0:.3f} .. {r1:.3f} s) "
+                       "do not overlap in time: a reference of another drive or another clock?")
