@@ -142,8 +142,8 @@ def find_steps(t_s: FloatArray, slope_deg: FloatArray, min_step_deg: float = 2.0
     hold = round(2.0 / dt)
     out = []
     for i0, i1 in groups:
-        if (i1 - i0) * dt > 4.0 or i1 + hold >= len(t_s):
-            continue
+        if (i1 - i0) * dt > 4.0 or i1 + hold >= len(t_s) or (i0 > 0 and np.isnan(rate[i0 - 1])):
+            continue  # too slow, too late, or the level before it is unknown
         before = float(slope_deg[max(0, i0 - 1)])
         after = slope_deg[i1 + 1: i1 + 1 + hold]
         size = float(after[0]) - before

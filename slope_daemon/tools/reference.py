@@ -52,10 +52,11 @@ def _read_text(path: str | Path) -> str:
                 if b"\0" in chunk:
                     line = lines + chunk.count(b"\n", 0, chunk.index(b"\0")) + 1
                     raise LogError(f"{path}: line {line}: a NUL byte; not a text CSV")
+                pending = len(decoder.getstate()[0])  # an incomplete character from the chunk before
                 try:
                     parts.append(decoder.decode(chunk, final=not chunk))
                 except UnicodeDecodeError as e:
-                    line = lines + chunk.count(b"\n", 0, max(e.start, 0)) + 1
+                    line = lines + chunk.count(b"\n", 0, max(e.start - pending, 0)) + 1
                     raise LogError(f"{path}: line {line}: bytes that are not UTF-8 text") from e
                 if not chunk:
                     break
