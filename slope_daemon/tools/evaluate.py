@@ -224,7 +224,8 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
     te, ye = _float(est, "t")[order], _float(est, "slope_deg")[order]
     se = _float(est, "sigma_deg")[order] if "sigma_deg" in est else np.full(len(te), np.nan)
     tt, yt = _float(truth, "t"), _float(truth, "slope_deg")
-    require_overlap(te, tt, "the estimate", "the truth")
+    if len(te) and len(tt):  # without estimates every metric is NaN (coverage 0)
+        require_overlap(te, tt, "the estimate", "the truth")
     known = np.isfinite(yt)
     usable, valid = _usable(np.asarray(est["status"])[order])
     n_e = len(te)

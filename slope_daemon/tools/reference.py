@@ -162,9 +162,8 @@ def load_reference(path: str | Path) -> Reference:
 
 
 def require_overlap(est_t_s: FloatArray, ref_t_s: FloatArray, est_name: str, ref_name: str) -> None:
-    """A LogError unless the two time spans overlap (a reference from another drive, or another clock)."""
-    if not len(est_t_s) or not len(ref_t_s):
-        raise LogError(f"{est_name if not len(est_t_s) else ref_name}: no rows to compare")
+    """A LogError unless the two time spans (each of at least one row) overlap: a reference from another
+    drive, or on another clock."""
     e0, e1 = float(np.min(est_t_s)), float(np.max(est_t_s))
     r0, r1 = float(np.min(ref_t_s)), float(np.max(ref_t_s))
     if min(e1, r1) < max(e0, r0):

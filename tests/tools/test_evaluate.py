@@ -173,3 +173,29 @@ def test_row_order_does_not_matter() -> None:
     perm = np.random.default_rng(0).permutation(800)
     shuffled = {k: v[perm] for k, v in est.items()}
     assert evaluate(shuffled, truth) == evaluate(est, truth)
+
+
+@pytest.mark.parametrize("shift_s", [-30.0, -10.0001, 10.0001, 1e6])
+def test_spans_that_do_not_overlap_are_refused(shift_s: float) -> None:
+    truth = _truth(_hills(1000))  # 10 s
+    est = _est(truth, truth["slope_deg"])
+    est["t"] = est["t"] + shift_s
+    with pytest.raises(LogError, match=r"^the estimate \(t .* s\) and the truth \(t .* s\) do not overlap"):
+        evaluate(est, truth)
+    est["t"] = truth["t"] + math.copysign(9.9, shift_s)  # a tenth of a second in common
+    assert evaluate(est, truth).n == 10  # evaluated on the ten truth samples in common
+
+
+def test_without_estimates_nothing_is_covered() -> None:
+    truth = _truth(_hills(500))
+    m = evaluate({"t": np.array([]), "slope_deg": np.array([]), "status": np.array([], dtype=str)}, truth)
+    assert (m.n, m.coverage) == (0, 0.0) and math.isnan(m.rmse_deg) and "n/a" in m.format()
+
+
+def test_load_truth_logs_what_it_repaired(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "truth.csv"
+    path.write_text("t,slope_deg\n2,1\n1,nan\n2,3\n")
+    table = load_truth(path)
+    assert table["t"].tolist() == [1.0, 2.0] and table["slope_deg"][1] == 1.0
+    assert (f"reference {path}: 3 rows, t 1.000 .. 2.000 s; 1 out of time order (sorted); "
+            "1 with a repeated time (dropped, the first kept); 1 with an unknown slope") in caplog.text
