@@ -1,10 +1,12 @@
 """The one reader of reference CSVs (a simulator's truth, a real drive's reference) and of estimate CSVs.
 
 Format: UTF-8 text (a leading BOM is allowed), a header line of column names, one comma-separated row per
-sample. ``t`` is the time in s on the log's clock and must be a finite number in every row; a reference also
-needs ``slope_deg`` (deg) and may have the simulator's other truth columns (:data:`.sim.writer.TRUTH_COLUMNS`,
-``speed_mps`` is used for the standstill metric). Numeric fields are numbers; ``nan`` (any case) or an empty
-field is an unknown value. Blank lines are skipped.
+sample. A unit in parentheses after a name is ignored (``t_s(boot)`` is ``t_s``). ``t`` (or ``t_s``) is the
+time in s on the log's clock and must be a finite number in every row; a reference also needs ``slope_deg``
+(deg), or else one grade column (``grade_pct`` or ``*_grade_pct``, %, as a real drive's reference has it),
+and may have the simulator's other truth columns (:data:`.sim.writer.TRUTH_COLUMNS`; ``speed_mps`` is used
+for the standstill metric): those are numbers, ``nan`` (any case) or an empty field being an unknown value.
+A reference's other columns are kept as text, unchecked. Blank lines are skipped.
 
 Refused with a one-line :class:`.LogError` naming the file and line: bytes that are not UTF-8, a NUL byte, a
 row with more or fewer fields than the header, a field that is not a number, a row without a time, a header
@@ -20,7 +22,8 @@ from __future__ import annotations
 import codecs
 import csv
 import io
-from collections.abc import Collection
+import re
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slope_daemon.errors import LogError
+from slope_daemon.sim.writer import TRUTH_COLUMNS
 
 FloatArray = NDArray[np.float64]
 Table = dict[str, NDArray[np.generic]]
@@ -77,12 +81,24 @@ def _number(path: str | Path, line: int, key: str, text: str) -> float:
         raise LogError(f"{path}: line {line}: column {key!r}: {word[:40]!r} is not a number") from None
 
 
-def read_table(path: str | Path, required: tuple[str, ...], text: Collection[str] = ()) -> Table:
-    """The columns of a CSV in file order, numbers as float64 (unknown = NaN) except the ``text`` columns.
-    Rows are as in the file (not sorted); ``t`` is finite in every row."""
+def _name(field: str) -> str:
+    """A header field without spaces and without a unit in parentheses at its end."""
+    return re.sub(r"\s*\([^()]*\)$", "", field.strip())
+
+
+def _reference_number(key: str) -> bool:
+    return key in TRUTH_COLUMNS or key.endswith("_grade_pct")
+
+
+def read_table(path: str | Path, required: tuple[str, ...], text: Collection[str] = (),
+               numeric: Callable[[str], bool] | None = None) -> Table:
+    """The columns of a CSV in file order: the ``numeric`` ones (default: all but ``text``) as float64
+    (unknown = NaN), the others as text. Rows as in the file (not sorted); ``t`` finite in every row."""
     reader = csv.reader(io.StringIO(_read_text(path), newline=""))
     try:
-        header = [name.strip() for name in next(reader, [])]
+        header = [_name(field) for field in next(reader, [])]
+        if "t" not in header and "t_s" in header:
+            header[header.index("t_s")] = "t"
         rows: list[list[str]] = []
         lines: list[int] = []
         for row in reader:
@@ -105,7 +121,7 @@ def read_table(path: str | Path, required: tuple[str, ...], text: Collection[str
         raise LogError(f"{path}: no data rows")
     out: Table = {}
     for j, key in enumerate(header):
-        if key in text:
+        if key in text or (numeric is not None and not numeric(key)):
             out[key] = np.array([r[j].strip() for r in rows])
         else:
             out[key] = np.array([_number(path, n, key, r[j]) for n, r in zip(lines, rows, strict=True)])
@@ -126,6 +142,7 @@ class Reference:
     out_of_order: int  # rows earlier than a row above them in the file (sorted)
     duplicates: int  # rows dropped because an earlier row of the file has the same time
     unknown: int  # kept rows whose slope_deg is unknown (NaN)
+    slope_from: str = "slope_deg"  # the column the slope was read from (a grade in % is converted)
 
     @property
     def t_s(self) -> FloatArray:
@@ -135,6 +152,8 @@ class Reference:
         """One line: what was read and what was repaired."""
         t = self.t_s
         notes = [f"{self.rows} rows, t {t[0]:.3f} .. {t[-1]:.3f} s"]
+        if self.slope_from != "slope_deg":
+            notes.append(f"slope = atan({self.slope_from} / 100)")
         if self.out_of_order:
             notes.append(f"{self.out_of_order} out of time order (sorted)")
         if self.duplicates:
@@ -149,7 +168,15 @@ class Reference:
 
 def load_reference(path: str | Path) -> Reference:
     """Read, sort and de-duplicate a reference CSV (see the module docstring)."""
-    table = read_table(path, ("t", "slope_deg"))
+    table = read_table(path, ("t",), numeric=_reference_number)
+    slope_from = "slope_deg"
+    if slope_from not in table:
+        grades = ["grade_pct"] if "grade_pct" in table else [k for k in table if k.endswith("_grade_pct")]
+        if len(grades) != 1:
+            raise LogError(f"{path}: missing column slope_deg (or a single grade_pct column; found "
+                           f"{', '.join(grades) or 'none'})")
+        slope_from = grades[0]
+        table["slope_deg"] = np.degrees(np.arctan(np.asarray(table[slope_from], dtype=np.float64) / 100.0))
     t = np.asarray(table["t"], dtype=np.float64)
     n = len(t)
     out_of_order = int(np.sum(t[1:] < np.maximum.accumulate(t)[:-1]))
@@ -158,7 +185,7 @@ def load_reference(path: str | Path) -> Reference:
     keep = order[first]
     columns = {k: v[keep] for k, v in table.items()}
     unknown = int(np.sum(~np.isfinite(np.asarray(columns["slope_deg"], dtype=np.float64))))
-    return Reference(str(path), columns, n, out_of_order, n - len(keep), unknown)
+    return Reference(str(path), columns, n, out_of_order, n - len(keep), unknown, slope_from)
 
 
 def require_overlap(est_t_s: FloatArray, ref_t_s: FloatArray, est_name: str, ref_name: str) -> None:

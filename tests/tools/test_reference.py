@@ -354,3 +354,42 @@ def test_blank_lines_bom_and_spaces_are_accepted(tmp_path: Path) -> None:
     table = read_table(path, ("t", "slope_deg"))
     assert table["t"].tolist() == [1.0, 2.0] and table["slope_deg"][0] == 2.5
     assert math.isnan(table["slope_deg"][1])
+
+
+HEADER_STYLES = {  # name: (time header, slope header, slope column written, extra text column)
+    "units": ("t (s)", "slope_deg (deg)", "slope_deg", None),
+    "boot-clock": ("t_s(boot)", "slope_deg", "slope_deg", None),
+    "grade": ("t", "grade_pct", "grade_pct", None),
+    "real-drive": ("t_s(boot)", "pose_grade_pct(vu/vh)", "grade_pct", "timestamp"),
+}
+
+
+@pytest.mark.parametrize("style", sorted(HEADER_STYLES))
+def test_a_real_drives_reference_style_gives_the_same_metrics(
+        drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str], style: str) -> None:
+    time_name, slope_name, column, text = HEADER_STYLES[style]
+    truth = _parse(drive.header, list(drive.body))
+    header = [time_name, slope_name, "speed_mps"] + ([text] if text else [])
+    raw = [line.split(",") for line in drive.body]
+    cols = [drive.header.split(",").index(k) for k in ("t", column, "speed_mps")]
+    lines = [",".join([*(r[j] for j in cols), *([f"2026-12-18 00:{i % 60:02d}"] if text else [])])
+             for i, r in enumerate(raw)]
+    path = _write(tmp_path / f"{style}.csv", ",".join(header), lines)
+    code, out, _ = _run(capsys, "evaluate", drive.est, path)
+    assert code == 0
+    ref = load_reference(path)
+    assert ref.slope_from == column.replace("grade_pct", slope_name.split("(")[0])
+    assert ("slope = atan(" in out.split("\n")[0]) == (column != "slope_deg")
+    m = evaluate(drive.estimates, ref.columns)
+    for k, v in _expected(drive.estimates, truth).items():  # a grade with 6 decimals: 1e-6 deg from the slope
+        got = float(getattr(m, k))
+        assert (math.isnan(got) and math.isnan(v)) or got == pytest.approx(v, rel=1e-4, abs=1e-5), k
+    assert len(m.steps) == len(drive.clean.steps)
+
+
+@pytest.mark.parametrize("header", ["t,a_grade_pct,b_grade_pct", "t,speed_mps", "t,slope (deg)"])
+def test_a_reference_without_one_slope_column_is_refused(tmp_path: Path, header: str) -> None:
+    path = tmp_path / "ref.csv"
+    path.write_text(header + "\n" + "1," * header.count(",") + "1\n")
+    with pytest.raises(LogError, match=f"^{path}: missing column slope_deg .*found"):
+        load_reference(path)
