@@ -68,6 +68,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from slope_daemon.tools.replay import run_replay
 
     cfg = load(args)
+    from slope_daemon.tools.reference import load_reference
+
+    reference = load_reference(args.truth) if args.truth else None  # refused before anything is written
     out_path: Path = args.out
     if out_path.resolve() == args.log.resolve():  # opening it for writing would empty the log first
         raise OutputError(f"{out_path}: is the log being replayed; write the estimates elsewhere")
@@ -82,10 +85,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except OSError as exc:  # the log's own read errors are LogErrors raised inside
         raise OutputError(f"{out_path}: cannot write: {exc.strerror}") from exc
     print(summary, file=sys.stderr)
-    if args.truth:
+    if reference is not None:
         from slope_daemon.tools.evaluate import run_evaluate
 
-        print(run_evaluate(out_path, args.truth))
+        print(run_evaluate(out_path, reference))
     return 0
 
 

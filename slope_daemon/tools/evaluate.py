@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from slope_daemon.tools.reference import Table, load_reference, read_table, require_overlap
+from slope_daemon.tools.reference import Reference, Table, load_reference, read_table, require_overlap
 
 FloatArray = NDArray[np.float64]
 
@@ -292,8 +292,10 @@ def load_truth(path: str | Path) -> Table:
     return ref.columns
 
 
-def run_evaluate(est_path: str | Path, truth_path: str | Path) -> str:
-    """``slope-daemon evaluate EST.csv TRUTH.csv``: what was read, then the metrics table."""
-    est, ref = load_estimates(est_path), load_reference(truth_path)
-    require_overlap(np.asarray(est["t"], dtype=np.float64), ref.t_s, str(est_path), str(truth_path))
+def run_evaluate(est_path: str | Path, truth: str | Path | Reference) -> str:
+    """``slope-daemon evaluate EST.csv TRUTH.csv``: what was read, then the metrics table. ``truth`` is a
+    path or a reference already read (``replay --truth`` reads it before replaying)."""
+    est = load_estimates(est_path)
+    ref = truth if isinstance(truth, Reference) else load_reference(truth)
+    require_overlap(np.asarray(est["t"], dtype=np.float64), ref.t_s, str(est_path), ref.path)
     return ref.summary() + "\n" + evaluate(est, ref.columns).format()

@@ -337,6 +337,7 @@ def test_replay_truth_goes_through_the_same_reader(drive: Drive, tmp_path: Path,
     ragged = _write(tmp_path / "ragged.csv", drive.header, [*drive.body[:10], "1,2", *drive.body[10:]])
     code, out, err = _run(capsys, "replay", drive.log, "--out", tmp_path / "est2.csv", "--truth", ragged)
     assert code == LogError.exit_code and f"{ragged}: line 12: 2 fields, the header has" in err
+    assert not (tmp_path / "est2.csv").exists()  # the truth is read before anything is written
 
 
 @pytest.mark.parametrize("text", ["", "t,slope_deg\n", "t,speed_mps\n1,2\n", "t,slope_deg,t\n1,2,3\n",
