@@ -5,7 +5,8 @@ sample. A unit in parentheses after a name is ignored (``t_s(boot)`` is ``t_s``)
 time in s on the log's clock and must be a finite number in every row; a reference also needs ``slope_deg``
 (deg), or else one grade column (``grade_pct`` or ``*_grade_pct``, %, as a real drive's reference has it),
 and may have the simulator's other truth columns (:data:`.sim.writer.TRUTH_COLUMNS`; ``speed_mps`` is used
-for the standstill metric): those are numbers, ``nan`` (any case) or an empty field being an unknown value.
+for the standstill metric): those are numbers, ``nan`` (any case), an empty field or an infinite number
+being an unknown value.
 A reference's other columns are kept as text, unchecked. Blank lines are skipped.
 
 Refused with a one-line :class:`.LogError` naming the file and line: bytes that are not UTF-8, a NUL byte, a
@@ -94,23 +95,24 @@ def read_table(path: str | Path, required: tuple[str, ...], text: Collection[str
                numeric: Callable[[str], bool] | None = None) -> Table:
     """The columns of a CSV in file order: the ``numeric`` ones (default: all but ``text``) as float64
     (unknown = NaN), the others as text. Rows as in the file (not sorted); ``t`` finite in every row."""
-    reader = csv.reader(io.StringIO(_read_text(path), newline=""))
+    reader = csv.reader(io.StringIO(_read_text(path), newline=""), strict=True)
+    start = 1  # the line a record starts on (a quoted field may span lines)
     try:
         header = [_name(field) for field in next(reader, [])]
         if "t" not in header and "t_s" in header:
             header[header.index("t_s")] = "t"
         rows: list[list[str]] = []
         lines: list[int] = []
+        start = reader.line_num + 1
         for row in reader:
-            if not row or (len(row) == 1 and not row[0].strip()):
-                continue
-            if len(row) != len(header):
-                raise LogError(f"{path}: line {reader.line_num}: {len(row)} fields, "
-                               f"the header has {len(header)}")
-            rows.append(row)
-            lines.append(reader.line_num)
+            if row and (len(row) > 1 or row[0].strip()):
+                if len(row) != len(header):
+                    raise LogError(f"{path}: line {start}: {len(row)} fields, the header has {len(header)}")
+                rows.append(row)
+                lines.append(start)
+            start = reader.line_num + 1
     except csv.Error as e:
-        raise LogError(f"{path}: line {reader.line_num}: not CSV ({e})") from e
+        raise LogError(f"{path}: line {start}: not CSV ({e})") from e
     missing = [k for k in required if k not in header]
     if missing:
         raise LogError(f"{path}: missing column(s) {', '.join(missing)}")

@@ -201,7 +201,8 @@ def test_order_and_duplicates_give_the_clean_metrics_with_counts(
         assert f"{ref.duplicates} with a repeated time (dropped, the first kept)" in first
 
 
-DAMAGE = ("short-row", "long-row", "word", "latin-1", "lone-byte", "surrogate", "nul", "no-time")
+DAMAGE = ("short-row", "long-row", "word", "open-quote", "stray-quote", "latin-1", "lone-byte", "surrogate",
+          "nul", "no-time")
 
 
 def _damage(kind: str, line: str, rng: np.random.Generator) -> bytes:
@@ -213,6 +214,11 @@ def _damage(kind: str, line: str, rng: np.random.Generator) -> bytes:
     if kind == "word":
         t, _, *rest = line.split(",")
         return ",".join([t, ["abc", "1.2.3", "0x1f", "--1"][int(rng.integers(4))], *rest]).encode()
+    if kind in ("open-quote", "stray-quote"):  # a quote that never closes, or text after a closing one
+        fields = line.split(",")
+        j = int(rng.integers(len(fields)))
+        fields[j] = '"' + fields[j] if kind == "open-quote" else f'"{fields[j]}"x'
+        return ",".join(fields).encode()
     if kind == "no-time":
         return (["nan", "", "inf", "-inf"][int(rng.integers(4))] + line[line.index(","):]).encode()
     text = line.encode()
