@@ -335,8 +335,8 @@ def test_shifted_spans_are_evaluated_on_the_overlap_or_refused(
     _check_text(m, out)
 
 
-def test_replay_truth_goes_through_the_same_reader(drive: Drive, tmp_path: Path,
-                                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_replay_and_tune_truth_go_through_the_same_reader(
+        drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     reversed_truth = _write(tmp_path / "reversed.csv", drive.header, list(drive.body)[::-1])
     code, out, _ = _run(capsys, "replay", drive.log, "--out", tmp_path / "est.csv", "--truth", reversed_truth)
     assert code == 0 and f"{len(drive.body) - 1} out of time order (sorted)" in out
@@ -344,6 +344,12 @@ def test_replay_truth_goes_through_the_same_reader(drive: Drive, tmp_path: Path,
     code, out, err = _run(capsys, "replay", drive.log, "--out", tmp_path / "est2.csv", "--truth", ragged)
     assert code == LogError.exit_code and f"{ragged}: line 12: 2 fields, the header has" in err
     assert not (tmp_path / "est2.csv").exists()  # the truth is read before anything is written
+    code, _, err = _run(capsys, "tune", drive.log, "--truth", ragged)
+    assert code == LogError.exit_code and f"{ragged}: line 12: 2 fields, the header has" in err
+    pairs = (line.split(",", 1) for line in drive.body)
+    later = _write(tmp_path / "later.csv", drive.header, [f"{float(t) + 1e5:.6f},{r}" for t, r in pairs])
+    code, _, err = _run(capsys, "tune", drive.log, "--truth", later)
+    assert code == LogError.exit_code and "do not overlap in time" in err and err.count("\n") == 1
 
 
 @pytest.mark.parametrize("text", ["", "t,slope_deg\n", "t,speed_mps\n1,2\n", "t,slope_deg,t\n1,2,3\n",
