@@ -10,8 +10,9 @@ being an unknown value.
 A reference's other columns are kept as text, unchecked. Blank lines are skipped.
 
 Refused with a one-line :class:`.LogError` naming the file and line: bytes that are not UTF-8, a NUL byte, a
-row with more or fewer fields than the header, a field that is not a number, a row without a time, a header
-without a required column or with a repeated one, no data rows, a file over :data:`MAX_BYTES`.
+line over 1 MiB, broken CSV quoting, a row with more or fewer fields than the header, a field that is not a
+number, a row without a time, a header without a required column or with a repeated one, no data rows, a
+file over :data:`MAX_BYTES`.
 
 Repaired, and counted in :meth:`Reference.summary`: rows out of time order are sorted (stably), and of rows
 with the same time only the first in the file is kept. Rows whose ``slope_deg`` is unknown are kept (the
@@ -22,9 +23,10 @@ from __future__ import annotations
 
 import codecs
 import csv
-import io
+import math
 import re
-from collections.abc import Callable, Collection
+from array import array
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,39 +39,43 @@ from slope_daemon.sim.writer import TRUTH_COLUMNS
 FloatArray = NDArray[np.float64]
 Table = dict[str, NDArray[np.generic]]
 
-MAX_BYTES = 512 * 2**20  # about 5 million rows of the simulator's truth: 14 h at 100 Hz
+MAX_BYTES = 256 * 2**20  # 2.5 million rows of the simulator's truth: 7 h at 100 Hz
 _CHUNK = 2**20
 _UNKNOWN = {"", "nan", "+nan", "-nan"}
 
 
-def _read_text(path: str | Path) -> str:
-    """The file's text, read once in chunks (a FIFO works; ``/dev/zero`` stops at its first NUL byte)."""
-    decoder = codecs.getincrementaldecoder("utf-8")("strict")
-    parts: list[str] = []
-    lines, size = 0, 0
+def _lines(path: str | Path) -> Iterator[str]:
+    """The file's lines (ending in ``\\n``, the last one maybe not), read once in chunks: a FIFO works, memory
+    is bounded by two chunks (a longer line is refused), and ``/dev/zero`` stops at its first NUL byte."""
+    decoder = codecs.getincrementaldecoder("utf-8-sig")("strict")
+    carry, lines, size = "", 0, 0
     try:
         with open(path, "rb") as f:
             while True:
                 chunk = f.read(_CHUNK)
                 size += len(chunk)
                 if size > MAX_BYTES:
-                    raise LogError(f"{path}: larger than {MAX_BYTES // 2**20} MiB; not a reference CSV")
+                    raise LogError(f"{path}: larger than {MAX_BYTES // 2**20} MiB, too large to evaluate")
                 if b"\0" in chunk:
                     line = lines + chunk.count(b"\n", 0, chunk.index(b"\0")) + 1
                     raise LogError(f"{path}: line {line}: a NUL byte; not a text CSV")
                 pending = len(decoder.getstate()[0])  # an incomplete character from the chunk before
                 try:
-                    parts.append(decoder.decode(chunk, final=not chunk))
+                    text = carry + decoder.decode(chunk, final=not chunk)
                 except UnicodeDecodeError as e:
                     line = lines + chunk.count(b"\n", 0, max(e.start - pending, 0)) + 1
                     raise LogError(f"{path}: line {line}: bytes that are not UTF-8 text") from e
+                *complete, carry = text.split("\n")
+                yield from (line + "\n" for line in complete)
                 if not chunk:
                     break
                 lines += chunk.count(b"\n")
+                if len(carry) > _CHUNK:
+                    raise LogError(f"{path}: line {lines + 1}: longer than {_CHUNK // 2**10} KiB, not a row")
     except OSError as e:
         raise LogError(f"{path}: cannot read ({e.strerror})") from e
-    text = "".join(parts)
-    return text[1:] if text.startswith("\ufeff") else text
+    if carry:
+        yield carry
 
 
 def _number(path: str | Path, line: int, key: str, text: str) -> float:
@@ -95,43 +101,40 @@ def read_table(path: str | Path, required: tuple[str, ...], text: Collection[str
                numeric: Callable[[str], bool] | None = None) -> Table:
     """The columns of a CSV in file order: the ``numeric`` ones (default: all but ``text``) as float64
     (unknown = NaN), the others as text. Rows as in the file (not sorted); ``t`` finite in every row."""
-    reader = csv.reader(io.StringIO(_read_text(path), newline=""), strict=True)
+    reader = csv.reader(_lines(path), strict=True)
     start = 1  # the line a record starts on (a quoted field may span lines)
     try:
         header = [_name(field) for field in next(reader, [])]
         if "t" not in header and "t_s" in header:
             header[header.index("t_s")] = "t"
-        rows: list[list[str]] = []
-        lines: list[int] = []
+        missing = [k for k in required if k not in header]
+        if missing:
+            raise LogError(f"{path}: missing column(s) {', '.join(missing)}")
+        repeated = sorted({k for k in header if header.count(k) > 1})
+        if repeated:
+            raise LogError(f"{path}: column(s) {', '.join(repeated)} appear more than once in the header")
+        words = [key in text or (numeric is not None and not numeric(key)) for key in header]
+        columns: list[array[float] | list[str]] = [[] if w else array("d") for w in words]
         start = reader.line_num + 1
         for row in reader:
             if row and (len(row) > 1 or row[0].strip()):
                 if len(row) != len(header):
                     raise LogError(f"{path}: line {start}: {len(row)} fields, the header has {len(header)}")
-                rows.append(row)
-                lines.append(start)
+                for key, column, field in zip(header, columns, row, strict=True):
+                    if isinstance(column, list):
+                        column.append(field.strip())
+                        continue
+                    value = _number(path, start, key, field)
+                    if key == "t" and not math.isfinite(value):
+                        raise LogError(f"{path}: line {start}: column 't' has no time ({field.strip()!r})")
+                    column.append(value)
             start = reader.line_num + 1
     except csv.Error as e:
         raise LogError(f"{path}: line {start}: not CSV ({e})") from e
-    missing = [k for k in required if k not in header]
-    if missing:
-        raise LogError(f"{path}: missing column(s) {', '.join(missing)}")
-    repeated = sorted({k for k in header if header.count(k) > 1})
-    if repeated:
-        raise LogError(f"{path}: column(s) {', '.join(repeated)} appear more than once in the header")
-    if not rows:
+    if not columns or not len(columns[0]):
         raise LogError(f"{path}: no data rows")
-    out: Table = {}
-    for j, key in enumerate(header):
-        if key in text or (numeric is not None and not numeric(key)):
-            out[key] = np.array([r[j].strip() for r in rows])
-        else:
-            out[key] = np.array([_number(path, n, key, r[j]) for n, r in zip(lines, rows, strict=True)])
-    if "t" in out:
-        bad = np.flatnonzero(~np.isfinite(np.asarray(out["t"], dtype=np.float64)))
-        if bad.size:
-            raise LogError(f"{path}: line {lines[int(bad[0])]}: column 't' has no time")
-    return out
+    return {key: np.array(c) if isinstance(c, list) else np.frombuffer(c, dtype=np.float64).copy()
+            for key, c in zip(header, columns, strict=True)}
 
 
 @dataclass(frozen=True)

@@ -352,12 +352,16 @@ def test_replay_and_tune_truth_go_through_the_same_reader(
     assert code == LogError.exit_code and "do not overlap in time" in err and err.count("\n") == 1
 
 
-@pytest.mark.parametrize("text", ["", "t,slope_deg\n", "t,speed_mps\n1,2\n", "t,slope_deg,t\n1,2,3\n",
-                                  "t,slope_deg\n\n\n", 't,slope_deg\n"1,2\n'])
-def test_files_without_usable_rows_or_columns_are_refused(tmp_path: Path, text: str) -> None:
+@pytest.mark.parametrize(("text", "why"), [
+    ("", "missing column"), ("t,slope_deg\n", "no data rows"),
+    ("t,speed_mps\n1,2\n", "missing column slope_deg"),
+    ("t,slope_deg,t (s)\n1,2,3\n", r"column\(s\) t appear"), ("t,slope_deg\n\n\n", "no data rows"),
+    ('t,slope_deg\n"1,2\n', "line 2: not CSV"), ("t,slope_deg\n1," + "9" * 2**21, "line 2: longer than"),
+    ("t,slope_deg\n" + "1,2\n" * 2**17 + "3" * 2**21, f"line {2**17 + 2}: longer than")])
+def test_files_without_usable_rows_or_columns_are_refused(tmp_path: Path, text: str, why: str) -> None:
     path = tmp_path / "ref.csv"
     path.write_text(text)
-    with pytest.raises(LogError, match=f"^{path}: "):
+    with pytest.raises(LogError, match=f"^{path}: {why}"):
         load_reference(path)
 
 
