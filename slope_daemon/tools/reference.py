@@ -40,13 +40,14 @@ FloatArray = NDArray[np.float64]
 Table = dict[str, NDArray[np.generic]]
 
 MAX_BYTES = 256 * 2**20  # 2.5 million rows of the simulator's truth: 7 h at 100 Hz
+MAX_LINE = 2**20  # bytes (characters) of one line
 _CHUNK = 2**20
 _UNKNOWN = {"", "nan", "+nan", "-nan"}
 
 
 def _lines(path: str | Path) -> Iterator[str]:
     """The file's lines (ending in ``\\n``, the last one maybe not), read once in chunks: a FIFO works, memory
-    is bounded by two chunks (a longer line is refused), and ``/dev/zero`` stops at its first NUL byte."""
+    is bounded by a chunk and a line (a longer line is refused), ``/dev/zero`` stops at its first NUL."""
     decoder = codecs.getincrementaldecoder("utf-8-sig")("strict")
     carry, lines, size = "", 0, 0
     try:
@@ -70,8 +71,8 @@ def _lines(path: str | Path) -> Iterator[str]:
                 if not chunk:
                     break
                 lines += chunk.count(b"\n")
-                if len(carry) > _CHUNK:
-                    raise LogError(f"{path}: line {lines + 1}: longer than {_CHUNK // 2**10} KiB, not a row")
+                if len(carry) > MAX_LINE:
+                    raise LogError(f"{path}: line {lines + 1}: over {MAX_LINE // 2**10} KiB, not a row")
     except OSError as e:
         raise LogError(f"{path}: cannot read ({e.strerror})") from e
     if carry:

@@ -235,7 +235,7 @@ def test_a_damaged_row_is_refused_naming_file_and_line(
         kind: str, seed: int) -> None:
     rng = np.random.default_rng(seed)
     if seed:  # the file is read in chunks: a defect anywhere in a chunk, or across two, is placed right
-        monkeypatch.setattr(reference, "_CHUNK", int(rng.integers(3, 5000)))
+        monkeypatch.setattr(reference, "_CHUNK", int(rng.integers(3, 300)))
     row = int(rng.integers(len(drive.body)))
     data = [line.encode() for line in drive.body]
     data[row] = _damage(kind, drive.body[row], rng)
@@ -356,8 +356,8 @@ def test_replay_and_tune_truth_go_through_the_same_reader(
     ("", "missing column"), ("t,slope_deg\n", "no data rows"),
     ("t,speed_mps\n1,2\n", "missing column slope_deg"),
     ("t,slope_deg,t (s)\n1,2,3\n", r"column\(s\) t appear"), ("t,slope_deg\n\n\n", "no data rows"),
-    ('t,slope_deg\n"1,2\n', "line 2: not CSV"), ("t,slope_deg\n1," + "9" * 2**21, "line 2: longer than"),
-    ("t,slope_deg\n" + "1,2\n" * 2**17 + "3" * 2**21, f"line {2**17 + 2}: longer than")])
+    ('t,slope_deg\n"1,2\n', "line 2: not CSV"), ("t,slope_deg\n1," + "9" * 2**21, "line 2: over"),
+    ("t,slope_deg\n" + "1,2\n" * 2**17 + "3" * 2**21, f"line {2**17 + 2}: over")])
 def test_files_without_usable_rows_or_columns_are_refused(tmp_path: Path, text: str, why: str) -> None:
     path = tmp_path / "ref.csv"
     path.write_text(text)
