@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slope_daemon.errors import LogError
+from slope_daemon.files import open_stream
 from slope_daemon.sim.writer import TRUTH_COLUMNS
 
 FloatArray = NDArray[np.float64]
@@ -51,7 +52,7 @@ def _lines(path: str | Path) -> Iterator[str]:
     decoder = codecs.getincrementaldecoder("utf-8-sig")("strict")
     carry, lines, size = "", 0, 0
     try:
-        with open(path, "rb") as f:
+        with open_stream(Path(path), "CSV file", LogError) as f:
             while True:
                 chunk = f.read(_CHUNK)
                 size += len(chunk)

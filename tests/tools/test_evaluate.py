@@ -154,7 +154,7 @@ def test_csv_round_trip_and_errors(tmp_path: Path) -> None:
     assert "RMSE" in table and "0.100 deg" in table
     with pytest.raises(LogError, match="missing column"):
         load_estimates(truth)
-    with pytest.raises(LogError, match="cannot read"):
+    with pytest.raises(LogError, match="no such CSV file"):
         load_truth(tmp_path / "nope.csv")
     assert table.startswith(f"reference {truth}: 300 rows,")
 
