@@ -79,10 +79,12 @@ def inputs_of(args: argparse.Namespace, cfg: Config | None = None) -> list[Path]
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    from slope_daemon.tools.reference import load_reference
     from slope_daemon.tools.replay import run_replay
 
     cfg = load(args)
-    if args.truth and writes_through(args.out):
+    reference = load_reference(args.truth) if args.truth else None  # refused before anything is written
+    if reference is not None and writes_through(args.out):
         raise UsageError(f"--truth reads the estimates back from --out, which must be a file ({args.out} "
                          "is a FIFO or device)")
     metrics = None
@@ -93,11 +95,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             summary = run_smooth(cfg, args.log, out, channel=args.channel)
         else:
             summary = run_replay(cfg, args.log, out, channel=args.channel).summary()
-        if args.truth:
+        if reference is not None:
             from slope_daemon.tools.evaluate import run_evaluate
 
             out.flush()
-            metrics = run_evaluate(out.name, args.truth)  # before the estimates replace anything
+            metrics = run_evaluate(out.name, reference)  # before the estimates replace anything
     print(summary, file=sys.stderr)
     if metrics is not None:
         print(metrics)
