@@ -16,6 +16,7 @@ from slope_daemon import __version__
 from slope_daemon.config import PROFILES, Config, load_config
 from slope_daemon.errors import EXIT_BUG, OutputError, SlopeError, UsageError
 from slope_daemon.logsetup import setup_logging
+from slope_daemon.service.signals import STARTUP
 
 COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate", "tune", "bench",
             "benchmark")
@@ -271,8 +272,18 @@ def _default_command(argv: list[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    STARTUP.install()  # from the first instruction: a stop during start-up exits 0, a SIGHUP waits
+    try:
+        return _main(argv)
+    finally:
+        STARTUP.restore()
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = _default_command(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
+    if args.func is not _cmd_run:
+        STARTUP.restore()  # the offline commands keep the usual signal behaviour
     setup_logging(args.log_level)
     try:
         code: int = args.func(args)

@@ -18,10 +18,12 @@ from slope_daemon.canio.bus import BusFactory, BusOptions, open_bus
 from slope_daemon.canio.dbc import VehicleDbc, load_vehicle
 from slope_daemon.canio.encode import Encoder
 from slope_daemon.config import Config
-from slope_daemon.errors import EXIT_BUG, EXIT_OK, IdCollisionError, SlopeError
+from slope_daemon.errors import EXIT_BUG, EXIT_OK, ConfigError, IdCollisionError, SlopeError
 from slope_daemon.pipeline.core import Pipeline, build_pipeline
-from slope_daemon.service.loop import Runtime, Service
+from slope_daemon.service.loop import Service
+from slope_daemon.service.reload import Runtime
 from slope_daemon.service.sdnotify import SdNotifier
+from slope_daemon.service.signals import STARTUP
 
 log = logging.getLogger(__name__)
 
@@ -49,12 +51,13 @@ def build_runtime(cfg: Config, *, listen_only: bool = False, allow_id_collision:
         check_output_id(encoder, vehicle, pipeline.decoder.keys)
     bus = BusOptions(interface=cfg.bus.interface, channel=cfg.bus.channel, fd=cfg.bus.fd,
                      bitrate=cfg.bus.bitrate, listen_only=listen_only)
-    return Runtime(pipeline, encoder, bus)
+    return Runtime(pipeline, encoder, bus, cfg)
 
 
 @contextmanager
 def signals_stop(svc: Service) -> Iterator[None]:
-    """While inside: SIGTERM/SIGINT stop ``svc``, SIGHUP reloads it (main thread only; else a no-op)."""
+    """While inside: SIGTERM/SIGINT stop ``svc``, SIGHUP reloads it (main thread only; else a no-op). A
+    SIGHUP during start-up (see :mod:`.signals`) reloads it once it runs."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -67,6 +70,9 @@ def signals_stop(svc: Service) -> Iterator[None]:
 
     old = {sig: signal.signal(sig, handler) for sig, handler in
            ((signal.SIGTERM, on_stop), (signal.SIGINT, on_stop), (signal.SIGHUP, on_hup))}
+    if STARTUP.take_hup():
+        log.info("SIGHUP during start-up: reloading the configuration now")
+        svc.signal_reload()
     try:
         yield
     finally:
@@ -88,21 +94,42 @@ def serve(svc: Service) -> int:
     return EXIT_OK
 
 
+def runtime_builder(cfg: Config, *, listen_only: bool = False, allow_id_collision: bool = False,
+                    config_loader: Callable[[], Config] | None = None) -> Callable[[], Runtime]:
+    """The build :class:`Service` calls: the runtime of ``cfg`` first (built now: its errors propagate),
+    then on each reload the runtime of ``config_loader()`` (the same command-line overrides; without it,
+    ``cfg`` again). A reload's failure that is not a :class:`SlopeError` (a config nested too deep, a device
+    read as a DBC, ...) becomes a :class:`ConfigError` naming the files it was reading."""
+    first: Runtime | None = build_runtime(cfg, listen_only=listen_only, allow_id_collision=allow_id_collision)
+
+    def build() -> Runtime:
+        nonlocal first
+        if first is not None:
+            rt, first = first, None
+            return rt
+        try:
+            new_cfg = config_loader() if config_loader is not None else cfg
+        except SlopeError:
+            raise
+        except Exception as exc:
+            raise ConfigError(f"{cfg.source}: cannot load: {type(exc).__name__}: {exc}") from exc
+        try:
+            return build_runtime(new_cfg, listen_only=listen_only, allow_id_collision=allow_id_collision)
+        except SlopeError:
+            raise
+        except Exception as exc:
+            files = ", ".join(str(p) for p in new_cfg.dbc_files)
+            raise ConfigError(f"{new_cfg.source} (DBC {files}): cannot load: {type(exc).__name__}: "
+                              f"{exc}") from exc
+
+    return build
+
+
 def run_service(cfg: Config, *, listen_only: bool = False, allow_id_collision: bool = False,
                 config_loader: Callable[[], Config] | None = None, notifier: SdNotifier | None = None,
                 bus_factory: BusFactory = open_bus) -> int:
-    """``slope-daemon run``: serve until SIGTERM/SIGINT; exit code. ``config_loader`` re-reads the
-    configuration on SIGHUP (the same command-line overrides); without it SIGHUP rebuilds from ``cfg``."""
-    first = build_runtime(cfg, listen_only=listen_only, allow_id_collision=allow_id_collision)
-    builds = 0
-
-    def build() -> Runtime:
-        nonlocal builds
-        builds += 1
-        if builds == 1:
-            return first
-        new_cfg = config_loader() if config_loader is not None else cfg
-        return build_runtime(new_cfg, listen_only=listen_only, allow_id_collision=allow_id_collision)
-
+    """``slope-daemon run``: serve until SIGTERM/SIGINT; exit code (see :func:`runtime_builder`)."""
+    build = runtime_builder(cfg, listen_only=listen_only, allow_id_collision=allow_id_collision,
+                            config_loader=config_loader)
     svc = Service(build, notifier=notifier if notifier is not None else SdNotifier(), bus_factory=bus_factory)
     return serve(svc)

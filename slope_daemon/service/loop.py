@@ -11,8 +11,8 @@ The pipeline decides *what* is due; this module drives it and keeps the process 
   ``READY=1`` goes out after the first attempt to open it, successful or not (a missing interface is then
   reported in ``STATUS=`` rather than failing the start and looping through restarts);
 - SIGTERM/SIGINT: ``STOPPING=1``, exit 0, within 0.1 s (the longest wait for a frame), within 0.5 s during a
-  bus outage (the longest wait without a bus); SIGHUP: rebuild config and DBC, keep the old ones when the new
-  are invalid;
+  bus outage (the longest wait without a bus); SIGHUP: config and DBC are rebuilt off the publishing path
+  (:mod:`.reload`) and swapped in between two turns when complete; any failure keeps the old ones;
 - anything else raised in the loop is a bug: it propagates (:func:`slope_daemon.service.daemon.serve` logs it
   and returns exit code 1).
 
@@ -37,18 +37,16 @@ import can
 
 from slope_daemon.canio.bus import (
     BusFactory,
-    BusOptions,
     bus_event,
     input_filters,
     is_link_error,
     is_queue_full,
     open_bus,
 )
-from slope_daemon.canio.encode import Encoder
-from slope_daemon.errors import SlopeError
 from slope_daemon.pipeline.core import Pipeline, PipelineStats
 from slope_daemon.records import Estimate, Fault, csv_row
 from slope_daemon.service.frameclock import FrameClock
+from slope_daemon.service.reload import RELOAD_TIMEOUT_S, Reloader, Runtime, Spawn, carry_over, daemon_thread
 from slope_daemon.service.sdnotify import SdNotifier
 from slope_daemon.service.status import Snapshot, StatusReporter
 
@@ -57,15 +55,6 @@ log = logging.getLogger(__name__)
 MAX_WAIT_S = 0.1  # longest single wait for a frame: bounds the stop latency and the housekeeping jitter
 OUTAGE_WAIT_S = 5 * MAX_WAIT_S  # longest single wait without a bus (the stop latency of a signal then)
 DRAIN_MAX = 256  # frames read before a due timer publish, at most
-
-
-@dataclass(frozen=True)
-class Runtime:
-    """Everything a (re)load builds: the pipeline, the encoder and where to talk."""
-
-    pipeline: Pipeline
-    encoder: Encoder
-    bus: BusOptions
 
 
 @dataclass
@@ -83,7 +72,8 @@ class ServiceStats:
 class Service:
     """Run with :meth:`run` (blocks); :meth:`stop` and :meth:`request_reload` may be called from other
     threads and from signal handlers. ``build`` is called once at start (its errors propagate) and again on
-    each reload. ``on_publish`` sees every published estimate (the demo prints from it).
+    each reload, off the loop's thread (``spawn``: a daemon thread; a build still running after
+    ``reload_timeout_s`` is abandoned). ``on_publish`` sees every published estimate (the demo prints them).
 
     ``clock`` is the one monotonic clock (s) of the loop: deadlines, retries, status and watchdog ticks and
     the :class:`FrameClock` all read it. ``idle(timeout_s)`` is how the loop waits while it has no bus
@@ -93,19 +83,18 @@ class Service:
                  out: TextIO | None = None, bus_factory: BusFactory = open_bus, retry_s: float = 1.0,
                  on_publish: Callable[[Estimate], None] | None = None,
                  clock: Callable[[], float] = time.monotonic,
-                 idle: Callable[[float], object] | None = None) -> None:
+                 idle: Callable[[float], object] | None = None,
+                 reload_timeout_s: float = RELOAD_TIMEOUT_S, spawn: Spawn = daemon_thread) -> None:
         self._build = build
         self.notifier = notifier if notifier is not None else SdNotifier({})
+        self._reloader = Reloader(build, self.notifier, reload_timeout_s, spawn)
         self._out = out
         self._bus_factory = bus_factory
         self.retry_s = retry_s
         self._on_publish = on_publish
         self._stop = threading.Event()
         self._idle = idle if idle is not None else self._stop.wait
-        self._reload = threading.Event()
-        # set by signal handlers, which must not take the Events' locks (the loop may hold them)
-        self._stop_signalled = False
-        self._reload_signalled = False
+        self._stop_signalled = False  # set by a signal handler, which must not take the Event's lock
         self.stats = ServiceStats()
         self.clock = FrameClock(monotonic=clock)  # clock.monotonic is the loop's clock
         self.bus: can.BusABC | None = None
@@ -131,7 +120,7 @@ class Service:
         self._stop.set()
 
     def request_reload(self) -> None:
-        self._reload.set()
+        self._reloader.request()
 
     def signal_stop(self) -> None:
         """:meth:`stop` for a signal handler: a plain flag, no lock (the loop sees it within 0.1 s, 0.5 s
@@ -140,7 +129,7 @@ class Service:
 
     def signal_reload(self) -> None:
         """:meth:`request_reload` for a signal handler."""
-        self._reload_signalled = True
+        self._reloader.signal()
 
     @property
     def stopping(self) -> bool:
@@ -155,9 +144,10 @@ class Service:
         try:
             while not self.stopping:
                 now = self.clock.monotonic()
-                if self._reload_signalled or self._reload.is_set():
-                    self._reload_signalled = False
-                    self._do_reload()
+                reloaded = self._reloader.turn(now, self._swap, self._status.text)
+                if reloaded is not None:
+                    self.stats.reloads += reloaded
+                    self.stats.reload_failures += not reloaded
                 self._status.tick(now)
                 if self.bus is None:
                     if now >= self._next_open:
@@ -310,32 +300,16 @@ class Service:
             except (can.CanError, OSError) as exc:
                 log.warning("closing the bus failed: %s", exc)
 
-    def _do_reload(self) -> None:
-        self._reload.clear()
+    def _swap(self, built: Runtime) -> None:
         old = self.runtime
         assert old is not None
-        self.notifier.reloading()
-        if self.notifier.watchdog_interval_s is not None:
-            self.notifier.watchdog()  # loading DBC files may take a while
-        try:
-            new = self._build()
-            if new.bus != old.bus:
-                self._switch_bus(new)
-        except SlopeError as exc:
-            self.stats.reload_failures += 1
-            log.error("reload failed, keeping the running configuration: %s", exc)
-            self.notifier.ready(f"reload failed, running the old configuration: {exc}")
-            return
-        new.encoder.counter = old.encoder.counter  # consumers must not see the alive counter jump
-        if new.bus == old.bus:  # the kernel reports a bus-off once: the new pipeline must know of it
-            new.pipeline.set_fault(old.pipeline.fault)
+        if built.bus != old.bus:
+            self._switch_bus(built)
+        new = carry_over(old, built)
         self.runtime = new
-        self.stats.reloads += 1
-        if self.bus is not None and new.bus == old.bus:
+        if self.bus is not None and new.bus == old.bus and new.pipeline is not old.pipeline:
             self.bus.set_filters(input_filters(new.pipeline.input_keys))  # type: ignore[arg-type]
-        log.info("configuration reloaded")
         _freeze_heap()
-        self.notifier.ready(self._status.text())
 
     def _switch_bus(self, new: Runtime) -> None:
         """Open the reloaded configuration's bus. :class:`BusError` (it can never work): the old one stays;

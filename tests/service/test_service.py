@@ -21,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -40,7 +41,8 @@ from slope_daemon.errors import ConfigError, IdCollisionError
 from slope_daemon.records import Status
 from slope_daemon.service.daemon import build_runtime, serve
 from slope_daemon.service.frameclock import FrameClock
-from slope_daemon.service.loop import Runtime, Service
+from slope_daemon.service.loop import Service
+from slope_daemon.service.reload import Runtime
 from slope_daemon.service.sdnotify import SdNotifier
 
 SLOPE_DEG = 3.0
@@ -70,6 +72,8 @@ class FakeClock:
         self.limit = math.inf
         self._events: list[tuple[float, int, Callable[[], None]]] = []
         self._n = itertools.count()
+        self._building = threading.Event()  # clear while a reload's build runs (see spawn)
+        self._building.set()
 
     def __call__(self) -> float:
         return self.t
@@ -78,6 +82,8 @@ class FakeClock:
         heapq.heappush(self._events, (t, next(self._n), fn))
 
     def advance_to(self, t: float) -> None:
+        if not self._building.wait(30.0):
+            raise AssertionError("a reload's build did not end")
         if t > self.limit:
             raise AssertionError(f"still running at {self.t - T0:.3f} s")
         while self._events and self._events[0][0] <= t:
@@ -90,6 +96,19 @@ class FakeClock:
         """The service's wait without a bus."""
         self.advance_to(self.t + timeout_s)
         return False
+
+    def spawn(self, target: Callable[[], None]) -> None:
+        """The service's ``spawn`` for a reload's build: a thread, and the clock stands still until it ends
+        (a build takes no time), so that the swap comes at the loop's next turn."""
+        self._building.clear()
+
+        def run() -> None:
+            try:
+                target()
+            finally:
+                self._building.set()
+
+        threading.Thread(target=run, daemon=True).start()
 
 
 Traffic = list[tuple[float, can.Message]]  # (monotonic arrival, frame stamped with the wall clock)
@@ -205,7 +224,7 @@ def run_for(svc: Service, clock: FakeClock, seconds: float) -> None:
 
 
 def make_service(clock: FakeClock, build: Callable[[], Runtime], **kwargs: Any) -> Service:
-    return Service(build, clock=clock, idle=clock.idle, **kwargs)
+    return Service(build, clock=clock, idle=clock.idle, **{"spawn": clock.spawn, **kwargs})
 
 
 def one_bus(clock: FakeClock, buses: list[FakeBus], feed: Callable[[], Traffic] = list,
@@ -464,7 +483,10 @@ def test_reload_keeps_old_on_error_and_counter_continues(channel: str) -> None:
         clock.at(T0 + t + 0.25, lambda: seen.append(svc.runtime))
     run_for(svc, clock, 1.5)
     assert svc.stats.reload_failures == 1 and svc.stats.reloads == 1
-    assert seen == [results[0], results[2]] and results[0] is not results[2]
+    first, second = results[0], results[2]
+    assert isinstance(first, Runtime) and isinstance(second, Runtime) and seen[0] is first
+    # the same config: the new encoder, the running pipeline (and its estimator's state) kept
+    assert seen[1] is not None and seen[1].encoder is second.encoder and seen[1].pipeline is first.pipeline
     frames = checked(buses[0].sent, checker := FrameChecker())
     assert sum(1 for t, _d, _f in frames if t > T0 + 1.0) > 40  # publishing on after the reload
     assert checker.lost_frames == 0 and checker.repeated == 0  # the counter continues
@@ -540,11 +562,13 @@ def test_sd_notify_messages_arrive(channel: str, tmp_path: Path) -> None:
     finally:
         sock.close()
     assert got[0].startswith("READY=1")
-    assert 20 <= sum(g == "WATCHDOG=1" for g in got) <= 22  # every 0.1 s (half of WATCHDOG_USEC), reload
+    assert 20 <= sum(g == "WATCHDOG=1" for g in got) <= 22  # every 0.1 s (half of WATCHDOG_USEC)
     status = [g for g in got if g.startswith("STATUS=")]
     assert any(re.search(r"; accel 10[01]/s speed 5[01]/s out 10[01]/s; .*tx-dropped 0", s) for s in status)
     reloading = [g for g in got if g.startswith("RELOADING=1\nMONOTONIC_USEC=")]
-    assert len(reloading) == 1 and got[got.index(reloading[0]) + 2].startswith("READY=1")
+    assert len(reloading) == 1
+    after = got[got.index(reloading[0]) + 1:]  # built off the loop, swapped in at the next turn
+    assert [g.split("\n")[0] for g in after[:3]].count("READY=1") == 1, after[:3]
     assert got[-1].startswith("STOPPING=1")
 
 
@@ -592,8 +616,8 @@ def test_process_sighup_reloads_and_sigterm_exits_zero_quickly(channel: str, tmp
         proc.send_signal(signal.SIGHUP)
         while not any(g.startswith("RELOADING=1") for g in got):
             got.append(sock.recv(4096).decode())
-        got.append(sock.recv(4096).decode())
-        assert got[-1].startswith("READY=1") or got[-1].startswith("STATUS="), got
+        while not got[-1].startswith("READY=1"):  # the reload is built off the loop, then READY=1
+            got.append(sock.recv(4096).decode())
         assert proc.poll() is None
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
