@@ -45,13 +45,28 @@ def check_output_id(encoder: Encoder, vehicle: VehicleDbc, input_keys: list[tupl
 def build_runtime(cfg: Config, *, listen_only: bool = False, allow_id_collision: bool = False) -> Runtime:
     """Resolve ``cfg`` into what :class:`Service` runs (DBC files, signals, encoder, bus options)."""
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
-    pipeline: Pipeline = build_pipeline(cfg, vehicle)
-    encoder = Encoder(message=cfg.output.message, frame_id=cfg.output.frame_id)
-    if not allow_id_collision:
-        check_output_id(encoder, vehicle, pipeline.decoder.keys)
+    try:
+        pipeline: Pipeline = build_pipeline(cfg, vehicle)
+        encoder = Encoder(message=cfg.output.message, frame_id=cfg.output.frame_id)
+        if not allow_id_collision:
+            check_output_id(encoder, vehicle, pipeline.decoder.keys)
+    finally:
+        _release(vehicle)
     bus = BusOptions(interface=cfg.bus.interface, channel=cfg.bus.channel, fd=cfg.bus.fd,
                      bitrate=cfg.bus.bitrate, listen_only=listen_only)
     return Runtime(pipeline, encoder, bus, cfg)
+
+
+def _release(vehicle: VehicleDbc) -> None:
+    """Free the vehicle's databases a message at a time (the decoder keeps the messages it uses). Dropped
+    at once, a 10 000-message database is freed in one go, holding the GIL for several output periods: the
+    loop publishing beside a reload's build would wait that long."""
+    for _path, db in vehicle.databases:
+        messages = list(db.messages)
+        db.messages.clear()
+        db.refresh()
+        while messages:
+            messages.pop()
 
 
 @contextmanager
@@ -131,5 +146,7 @@ def run_service(cfg: Config, *, listen_only: bool = False, allow_id_collision: b
     """``slope-daemon run``: serve until SIGTERM/SIGINT; exit code (see :func:`runtime_builder`)."""
     build = runtime_builder(cfg, listen_only=listen_only, allow_id_collision=allow_id_collision,
                             config_loader=config_loader)
-    svc = Service(build, notifier=notifier if notifier is not None else SdNotifier(), bus_factory=bus_factory)
+    files = ", ".join(str(p) for p in cfg.dbc_files)
+    svc = Service(build, notifier=notifier if notifier is not None else SdNotifier(), bus_factory=bus_factory,
+                  reload_what=f"{cfg.source} (DBC {files})")
     return serve(svc)

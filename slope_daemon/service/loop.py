@@ -84,10 +84,11 @@ class Service:
                  on_publish: Callable[[Estimate], None] | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  idle: Callable[[float], object] | None = None,
-                 reload_timeout_s: float = RELOAD_TIMEOUT_S, spawn: Spawn = daemon_thread) -> None:
+                 reload_timeout_s: float = RELOAD_TIMEOUT_S, spawn: Spawn = daemon_thread,
+                 reload_what: str = "the configuration") -> None:
         self._build = build
         self.notifier = notifier if notifier is not None else SdNotifier({})
-        self._reloader = Reloader(build, self.notifier, reload_timeout_s, spawn)
+        self._reloader = Reloader(build, self.notifier, reload_timeout_s, spawn, reload_what)
         self._out = out
         self._bus_factory = bus_factory
         self.retry_s = retry_s
@@ -309,7 +310,6 @@ class Service:
         self.runtime = new
         if self.bus is not None and new.bus == old.bus and new.pipeline is not old.pipeline:
             self.bus.set_filters(input_filters(new.pipeline.input_keys))  # type: ignore[arg-type]
-        _freeze_heap()
 
     def _switch_bus(self, new: Runtime) -> None:
         """Open the reloaded configuration's bus. :class:`BusError` (it can never work): the old one stays;

@@ -12,7 +12,9 @@ when the reload did not change what it depends on.
 
 from __future__ import annotations
 
+import gc
 import logging
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,6 +29,7 @@ from slope_daemon.service.sdnotify import SdNotifier
 log = logging.getLogger(__name__)
 
 RELOAD_TIMEOUT_S = 60.0  # a build still running after this long is abandoned (blocked in a read)
+BUILD_SWITCH_S = 0.0005  # the GIL switch interval while a build runs: the loop waits at most this for it
 
 
 @dataclass(frozen=True)
@@ -75,8 +78,10 @@ class Reloader:
     one ended or was abandoned installs its runtime or logs why not, with the systemd notifications."""
 
     def __init__(self, build: Callable[[], Runtime], notifier: SdNotifier,
-                 timeout_s: float = RELOAD_TIMEOUT_S, spawn: Spawn = daemon_thread) -> None:
+                 timeout_s: float = RELOAD_TIMEOUT_S, spawn: Spawn = daemon_thread,
+                 what: str = "the configuration") -> None:
         self._build = build
+        self.what = what  # what a reload reads, for the message when one is abandoned
         self._spawn = spawn
         self._notifier = notifier
         self.timeout_s = timeout_s
@@ -84,6 +89,7 @@ class Reloader:
         self._again = False
         self._requested = threading.Event()
         self._signalled = False
+        self._restore: tuple[bool, float] | None = None  # while building: gc enabled, switch interval
 
     def request(self) -> None:
         self._requested.set()
@@ -109,6 +115,9 @@ class Reloader:
                 install(outcome)
             except Exception as exc:  # opening its bus: BusError, or whatever a python-can driver raises
                 outcome = exc
+            else:
+                gc.freeze()  # the new runtime out of the collector's reach, as at start (see _start)
+        self._end_quiet()
         ok = not isinstance(outcome, BaseException)
         if isinstance(outcome, BaseException):
             why = str(outcome) if isinstance(outcome, SlopeError) else f"{type(outcome).__name__}: {outcome}"
@@ -124,12 +133,28 @@ class Reloader:
         return ok
 
     def _start(self, now_s: float) -> bool:
-        """Start a build now (True), or after the running one (False)."""
+        """Start a build now (True), or after the running one (False). While it runs, the collector runs
+        only when asked: a full collection over a large DBC's objects holds the GIL for several output
+        periods (the swap freezes them instead, see :func:`gc.freeze`); and the GIL switch interval is
+        :data:`BUILD_SWITCH_S`, so that the loop gets the GIL back at once when its frame or deadline
+        comes."""
         if self._running is not None:
             self._again = True
             return False
+        if self._restore is None:
+            self._restore = (gc.isenabled(), sys.getswitchinterval())
+            gc.disable()
+            sys.setswitchinterval(BUILD_SWITCH_S)
         self._running = _Build(self._build, now_s, self._spawn)
         return True
+
+    def _end_quiet(self) -> None:
+        if self._running is None and self._restore is not None:
+            enabled, switch_s = self._restore
+            self._restore = None
+            sys.setswitchinterval(switch_s)
+            if enabled:
+                gc.enable()
 
     def _poll(self, now_s: float) -> Outcome | None:
         """The outcome of the running build when it is over (or abandoned: a TimeoutError), else None."""
@@ -140,12 +165,12 @@ class Reloader:
         if outcome is None:
             if now_s - job.started_s < self.timeout_s:
                 return None
-            outcome = TimeoutError(f"not complete after {self.timeout_s:g} s (blocked reading a FIFO or a "
-                                   f"device in place of a file?); abandoned")
+            outcome = TimeoutError(f"{self.what}: not read after {self.timeout_s:g} s (a FIFO or a device in "
+                                   f"place of a file?); abandoned")
         self._running = None
         if self._again:
             self._again = False
-            self._running = _Build(self._build, now_s, self._spawn)
+            self._start(now_s)
         return outcome
 
 
