@@ -1,0 +1,106 @@
+"""Signals from the first instruction of ``main``: the real entry point, signalled during its start-up."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from slope_daemon import cli
+from slope_daemon.service.signals import STARTUP
+
+from .test_reload import write_large_dbc
+
+ENTRY = "/work/venv/bin/slope-daemon"
+WORKTREE = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def slow_dbc(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A DBC that takes seconds to load: the start-up lasts long enough to be signalled at several points."""
+    return write_large_dbc(tmp_path_factory.mktemp("dbc") / "large.dbc")
+
+
+def _catches(pid: int, sig: int) -> bool:
+    """Whether the process has a handler for ``sig`` (``SigCgt`` in /proc): our code is running."""
+    for line in Path(f"/proc/{pid}/status").read_text(encoding="ascii").splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return False
+
+
+def _spawn(dbc: Path) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "PYTHONPATH": str(WORKTREE)}
+    env.pop("NOTIFY_SOCKET", None)
+    return subprocess.Popen([ENTRY, "--bustype", "virtual", "--iface", f"sig-{uuid.uuid4().hex[:8]}",
+                             "--dbc", str(dbc)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _still_running_after(proc: subprocess.Popen[bytes], seconds: float) -> None:
+    try:
+        code = proc.wait(seconds)
+    except subprocess.TimeoutExpired:
+        return
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    raise AssertionError(f"exited by itself with {code}: {err}")
+
+
+def _started(proc: subprocess.Popen[bytes]) -> None:
+    """Until ``main`` has installed its handlers (before that, the interpreter and its imports run)."""
+    deadline = time.monotonic() + 30.0
+    while not all(_catches(proc.pid, s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)):
+        assert time.monotonic() < deadline, "main never installed its handlers"
+        _still_running_after(proc, 0.002)
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.2])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP], ids=lambda s: s.name)
+def test_a_signal_during_start_up(slow_dbc: Path, sig: signal.Signals, delay_s: float) -> None:
+    """SIGTERM/SIGINT while the config and DBC load: exit 0 at once, not death by the signal; SIGHUP: not
+    death either, the daemon goes on (and then stops with exit 0 on SIGTERM)."""
+    proc = _spawn(slow_dbc)
+    try:
+        _started(proc)
+        _still_running_after(proc, delay_s)
+        proc.send_signal(sig)
+        if sig == signal.SIGHUP:
+            _still_running_after(proc, 0.1)
+            proc.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        code = proc.wait(30)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _out, err = proc.communicate(timeout=10)
+    assert code == 0, (code, err.decode())
+    assert "Traceback" not in err.decode(), err.decode()
+    assert elapsed < 1.0, f"{elapsed:.2f} s to stop"  # the start-up is abandoned, not finished first
+
+
+@pytest.mark.parametrize("argv", [["evaluate", "/nonexistent/a.csv", "/nonexistent/b.csv"],
+                                  ["run", "--config", "/nonexistent/slope.toml"], ["--version"]])
+def test_main_gives_the_handlers_back(argv: list[str]) -> None:
+    """In process: whatever the command and however it ends, the handlers are the caller's afterwards."""
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
+    with pytest.raises(SystemExit) if argv == ["--version"] else contextlib.nullcontext():
+        assert cli.main(argv) != 0
+    assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_startup_remembers_a_sighup_for_the_service() -> None:
+    before = signal.getsignal(signal.SIGHUP)
+    STARTUP.install()
+    try:
+        assert signal.getsignal(signal.SIGHUP) is not before
+        os.kill(os.getpid(), signal.SIGHUP)
+        assert STARTUP.take_hup() and not STARTUP.take_hup()  # taken once (signals_stop reloads on it)
+    finally:
+        STARTUP.restore()
+    assert signal.getsignal(signal.SIGHUP) is before
