@@ -7,9 +7,9 @@ stepped; the timer publishes otherwise. Error frames go through the bus adapter 
 The pipeline decides *what* is due; this module drives it and keeps the process alive:
 
 - transmit queue full (ENOBUFS): the frame is dropped and counted, never retried or waited for;
-- interface down, removed or absent: logged once, reported in the systemd status, retried every second;
-  ``READY=1`` goes out after the first attempt to open it, successful or not (a missing interface is then
-  reported in ``STATUS=`` rather than failing the start and looping through restarts);
+- interface down, removed or absent (:mod:`.link`): logged once, reported in the systemd status, retried
+  every second; ``READY=1`` goes out after the first attempt to open it, successful or not (a missing
+  interface is then reported in ``STATUS=`` rather than failing the start and looping through restarts);
 - SIGTERM/SIGINT: ``STOPPING=1``, exit 0, within 0.1 s (the longest wait for a frame), within 0.5 s during a
   bus outage (the longest wait without a bus); SIGHUP: config and DBC are rebuilt off the publishing path
   (:mod:`.reload`) and swapped in between two turns when complete; any failure keeps the old ones;
@@ -44,8 +44,9 @@ from slope_daemon.canio.bus import (
     open_bus,
 )
 from slope_daemon.pipeline.core import Pipeline, PipelineStats
-from slope_daemon.records import Estimate, Fault, csv_row
+from slope_daemon.records import Estimate, csv_row
 from slope_daemon.service.frameclock import FrameClock
+from slope_daemon.service.link import BusLink
 from slope_daemon.service.reload import RELOAD_TIMEOUT_S, Reloader, Runtime, Spawn, carry_over, daemon_thread
 from slope_daemon.service.sdnotify import SdNotifier
 from slope_daemon.service.status import Snapshot, StatusReporter
@@ -69,7 +70,7 @@ class ServiceStats:
     reload_failures: int = 0
 
 
-class Service:
+class Service(BusLink):
     """Run with :meth:`run` (blocks); :meth:`stop` and :meth:`request_reload` may be called from other
     threads and from signal handlers. ``build`` is called once at start (its errors propagate) and again on
     each reload, off the loop's thread (``spawn``: a daemon thread; a build still running after
@@ -78,6 +79,8 @@ class Service:
     ``clock`` is the one monotonic clock (s) of the loop: deadlines, retries, status and watchdog ticks and
     the :class:`FrameClock` all read it. ``idle(timeout_s)`` is how the loop waits while it has no bus
     (default: until :meth:`stop` or the timeout); tests pass a fake clock and an ``idle`` that advances it."""
+
+    stats: ServiceStats
 
     def __init__(self, build: Callable[[], Runtime], *, notifier: SdNotifier | None = None,
                  out: TextIO | None = None, bus_factory: BusFactory = open_bus, retry_s: float = 1.0,
@@ -106,6 +109,16 @@ class Service:
         self._outage_since: float | None = None  # monotonic start of the current outage
         self._tx_error_logged: set[str] = set()
         self._status = StatusReporter(self.notifier, self._snapshot, self.clock.monotonic())
+
+    def _swap(self, built: Runtime) -> None:
+        old = self.runtime
+        assert old is not None
+        if built.bus != old.bus:
+            self._switch_bus(built)
+        new = carry_over(old, built)
+        self.runtime = new
+        if self.bus is not None and new.bus == old.bus and new.pipeline is not old.pipeline:
+            self.bus.set_filters(input_filters(new.pipeline.input_keys))  # type: ignore[arg-type]
 
     def _snapshot(self) -> Snapshot:
         """The loop's counters and state, for the systemd status."""
@@ -251,81 +264,6 @@ class Service:
         self.stats.frames_out += 1
         if self._outage_since is not None:
             self._recovered()
-
-    # -- bus life cycle ---------------------------------------------------------------------------------
-
-    def _open_bus(self, now: float) -> None:
-        assert self.runtime is not None
-        opts = self.runtime.bus
-        try:
-            self.bus = self._bus_factory(opts, input_filters(self.runtime.pipeline.input_keys))
-        except (can.CanError, OSError) as exc:
-            self._outage(now, f"{opts.channel} not available ({exc})")
-            return
-        self.stats.bus_opens += 1
-        if self.runtime.pipeline.fault is Fault.BUS_OFF:
-            # reopened after an outage (e.g. `ip link set can0 down/up`, which restarts the controller
-            # without a restart error frame when restart-ms is not set): the bus-off is over
-            self.runtime.pipeline.set_fault(None)
-
-    def _lose_bus(self, why: str) -> None:
-        channel = self.runtime.bus.channel if self.runtime is not None else "?"
-        self.stats.bus_losses += 1
-        self._close_bus()
-        self._outage(self.clock.monotonic(), f"{channel} lost ({why})")
-
-    def _outage(self, now: float, problem: str) -> None:
-        """The bus cannot be used: retry in ``retry_s``; log and report once per outage."""
-        self._next_open = now + self.retry_s
-        self.bus_problem = f"{problem}; retrying every {self.retry_s:g} s"
-        if self._outage_since is None:
-            self._outage_since = now
-            log.warning("%s", self.bus_problem)
-            self._status.next_tick = 0.0  # report at once
-
-    def _recovered(self) -> None:
-        """The bus works again (a frame came or went): end the outage."""
-        if self._outage_since is not None:
-            assert self.runtime is not None
-            log.info("%s: bus working again after %.1f s", self.runtime.bus.channel,
-                     self.clock.monotonic() - self._outage_since)
-            self._outage_since = None
-            self._status.next_tick = 0.0
-        self.bus_problem = None
-
-    def _close_bus(self) -> None:
-        bus, self.bus = self.bus, None
-        if bus is not None:
-            try:
-                bus.shutdown()
-            except (can.CanError, OSError) as exc:
-                log.warning("closing the bus failed: %s", exc)
-
-    def _swap(self, built: Runtime) -> None:
-        old = self.runtime
-        assert old is not None
-        if built.bus != old.bus:
-            self._switch_bus(built)
-        new = carry_over(old, built)
-        self.runtime = new
-        if self.bus is not None and new.bus == old.bus and new.pipeline is not old.pipeline:
-            self.bus.set_filters(input_filters(new.pipeline.input_keys))  # type: ignore[arg-type]
-
-    def _switch_bus(self, new: Runtime) -> None:
-        """Open the reloaded configuration's bus. :class:`BusError` (it can never work): the old one stays;
-        not available right now: the old one is closed and the new one retried like any outage."""
-        bus: can.BusABC | None = None
-        problem = ""
-        try:
-            bus = self._bus_factory(new.bus, input_filters(new.pipeline.input_keys))
-        except (can.CanError, OSError) as exc:
-            problem = f"{new.bus.channel} not available ({exc})"
-        self._close_bus()
-        self.bus = bus
-        if bus is None:
-            self._outage(self.clock.monotonic(), problem)
-        else:
-            self.stats.bus_opens += 1
 
 
 def _freeze_heap() -> None:
