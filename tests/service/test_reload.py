@@ -8,6 +8,9 @@ import contextlib
 import itertools
 import logging
 import os
+import select
+import signal
+import subprocess
 import threading
 import time
 import uuid
@@ -331,3 +334,54 @@ def test_a_reload_asked_for_during_a_build_runs_after_it(channel: str) -> None:
     clock.at(T0 + 0.5, release.set)
     run_for(svc, clock, 30.0)  # the fake clock races ahead of the first build: long enough for it
     assert builds[0] == 3 and svc.stats.reloads == 2 and svc.stats.reload_failures == 0
+
+
+# -- the real process -------------------------------------------------------------------------------------
+
+
+def _lines(proc: subprocess.Popen[bytes], n: int, timeout_s: float = 20.0) -> list[bytes]:
+    """The next ``n`` lines the process prints (fails after ``timeout_s`` without them)."""
+    assert proc.stdout is not None
+    got: list[bytes] = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < n:
+        ready, _w, _x = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        assert ready, f"{len(got)} of {n} lines; exit {proc.poll()}"
+        line = proc.stdout.readline()
+        assert line, f"stdout closed after {len(got)} of {n} lines; exit {proc.wait(10)}"
+        got.append(line)
+    return got
+
+
+@pytest.mark.parametrize("which", ["config", "dbc"])
+def test_process_reload_blocked_on_a_fifo_keeps_publishing_and_stops(which: str, tmp_path: Path,
+                                                                     channel: str) -> None:
+    """The config, or its DBC, replaced by a FIFO that nobody writes; SIGHUP: the daemon keeps printing its
+    estimates (--listen-only) and SIGTERM still ends it with exit 0 at once."""
+    dbc = tmp_path / "vehicle.dbc"
+    dbc.write_bytes(resources.dbc_path(resources.EXAMPLE_DBC).read_bytes())
+    toml = tmp_path / "slope.toml"
+    toml.write_text(f'[dbc]\nfiles = ["{dbc}"]\n', encoding="utf-8")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    env.pop("NOTIFY_SOCKET", None)
+    proc = subprocess.Popen(["/work/venv/bin/slope-daemon", "--config", str(toml), "--bustype", "virtual",
+                             "--iface", channel, "--listen-only"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        _lines(proc, 20)
+        fifo = toml if which == "config" else dbc
+        fifo.unlink()
+        os.mkfifo(fifo)
+        proc.send_signal(signal.SIGHUP)
+        _lines(proc, 100)  # a second of estimates after the SIGHUP: publishing on the old runtime
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(10)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        _out, err = proc.communicate(timeout=10)
+    assert code == 0 and elapsed < 1.0, (code, elapsed, err.decode())
+    assert "Traceback" not in err.decode() and "CRITICAL" not in err.decode(), err.decode()
