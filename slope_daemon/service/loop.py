@@ -172,6 +172,7 @@ class Service(BusLink):
                 self._step(self.bus, self.runtime)
             clean = True
         finally:
+            self._reloader.close()
             self._close_bus()
             if clean:
                 self.notifier.stopping(f"stopped; {self._status.counts()}")

@@ -132,6 +132,13 @@ class Reloader:
             self._notifier.reloading()
         return ok
 
+    def close(self) -> None:
+        """The loop ends: a build still running is abandoned (its daemon thread is never joined), the
+        collector and the switch interval are as before."""
+        self._running = None
+        self._again = False
+        self._end_quiet()
+
     def _start(self, now_s: float) -> bool:
         """Start a build now (True), or after the running one (False). While it runs, the collector runs
         only when asked: a full collection over a large DBC's objects holds the GIL for several output

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import builtins
 import contextlib
+import gc
 import itertools
 import logging
 import os
 import select
 import signal
 import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -25,7 +27,7 @@ from slope_daemon.config import Config, load_config
 from slope_daemon.records import Status
 from slope_daemon.service.daemon import build_runtime, runtime_builder
 from slope_daemon.service.loop import Service
-from slope_daemon.service.reload import Runtime, daemon_thread
+from slope_daemon.service.reload import BUILD_SWITCH_S, Runtime, daemon_thread
 
 from .test_service import T0, FakeBus, FakeClock, Traffic, checked, make_service, one_bus, run_for, traffic
 
@@ -385,3 +387,29 @@ def test_process_reload_blocked_on_a_fifo_keeps_publishing_and_stops(which: str,
         _out, err = proc.communicate(timeout=10)
     assert code == 0 and elapsed < 1.0, (code, elapsed, err.decode())
     assert "Traceback" not in err.decode() and "CRITICAL" not in err.decode(), err.decode()
+
+
+def test_a_stop_during_a_build_leaves_the_collector_as_it_was(channel: str) -> None:
+    """Stopped while a reload's build blocks: run returns, and gc and the switch interval are restored."""
+    cfg = load_config(overrides={"bus": {"interface": "virtual", "channel": channel}})
+    clock = FakeClock()
+    release = threading.Event()
+    builds = [0]
+
+    def build() -> Runtime:
+        builds[0] += 1
+        if builds[0] == 2:
+            release.wait(30)  # blocked (a FIFO)
+        return build_runtime(cfg)
+
+    switch_s = sys.getswitchinterval()
+    svc = make_service(clock, build, spawn=daemon_thread, bus_factory=one_bus(clock, []))
+    clock.at(T0 + 0.2, svc.request_reload)
+    clock.at(T0 + 0.3, lambda: seen.append((gc.isenabled(), sys.getswitchinterval())))
+    seen: list[tuple[bool, float]] = []
+    try:
+        run_for(svc, clock, 0.5)
+    finally:
+        release.set()
+    assert seen == [(False, BUILD_SWITCH_S)] and builds[0] == 2 and svc.stats.reloads == 0
+    assert gc.isenabled() and sys.getswitchinterval() == switch_s
