@@ -9,12 +9,12 @@ the status (:class:`~slope_daemon.service.status.ForeignSender`), never decoded.
 The pipeline decides *what* is due; this module drives it and keeps the process alive:
 
 - transmit queue full (ENOBUFS): the frame is dropped and counted, never retried or waited for;
-- interface down, removed or absent: logged once, reported in the systemd status, retried every second;
-  ``READY=1`` goes out after the first attempt to open it, successful or not (a missing interface is then
-  reported in ``STATUS=`` rather than failing the start and looping through restarts);
+- interface down, removed or absent (:mod:`.link`): logged once, reported in the systemd status, retried
+  every second; ``READY=1`` goes out after the first attempt to open it, successful or not (a missing
+  interface is then reported in ``STATUS=`` rather than failing the start and looping through restarts);
 - SIGTERM/SIGINT: ``STOPPING=1``, exit 0, within 0.1 s (the longest wait for a frame), within 0.5 s during a
-  bus outage (the longest wait without a bus); SIGHUP: rebuild config and DBC, keep the old ones when the new
-  are invalid;
+  bus outage (the longest wait without a bus); SIGHUP: config and DBC are rebuilt off the publishing path
+  (:mod:`.reload`) and swapped in between two turns when complete; any failure keeps the old ones;
 - anything else raised in the loop is a bug: it propagates (:func:`slope_daemon.service.daemon.serve` logs it
   and returns exit code 1).
 
@@ -33,25 +33,22 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cached_property
-from typing import Any, TextIO
+from typing import TextIO
 
 import can
 
 from slope_daemon.canio.bus import (
     BusFactory,
-    BusOptions,
     bus_event,
-    input_filters,
     is_link_error,
     is_queue_full,
     open_bus,
 )
-from slope_daemon.canio.encode import Encoder
-from slope_daemon.errors import SlopeError
 from slope_daemon.pipeline.core import Pipeline, PipelineStats
-from slope_daemon.records import Estimate, Fault, csv_row
+from slope_daemon.records import Estimate, csv_row
 from slope_daemon.service.frameclock import FrameClock
+from slope_daemon.service.link import BusLink
+from slope_daemon.service.reload import RELOAD_TIMEOUT_S, Reloader, Runtime, Spawn, carry_over, daemon_thread
 from slope_daemon.service.sdnotify import SdNotifier
 from slope_daemon.service.status import ForeignSender, Snapshot, StatusReporter
 
@@ -60,27 +57,6 @@ log = logging.getLogger(__name__)
 MAX_WAIT_S = 0.1  # longest single wait for a frame: bounds the stop latency and the housekeeping jitter
 OUTAGE_WAIT_S = 5 * MAX_WAIT_S  # longest single wait without a bus (the stop latency of a signal then)
 DRAIN_MAX = 256  # frames read before a due timer publish, at most
-
-
-@dataclass(frozen=True)
-class Runtime:
-    """Everything a (re)load builds: the pipeline, the encoder and where to talk."""
-
-    pipeline: Pipeline
-    encoder: Encoder
-    bus: BusOptions
-
-    @cached_property
-    def foreign_key(self) -> tuple[int, bool] | None:
-        """Our output (arbitration id, is_extended): a data frame with it is another node's (ours are not
-        looped back to us). None when it is also an input (a collision allowed with --allow-id-collision):
-        such frames are decoded as the input they are."""
-        key = (self.encoder.frame_id, self.encoder.is_extended_id)
-        return None if key in self.pipeline.input_keys else key
-
-    def filters(self) -> list[dict[str, Any]]:
-        """The bus filters: the input IDs and our output ID (to see another node on it)."""
-        return input_filters(self.pipeline.input_keys, (self.encoder.frame_id, self.encoder.is_extended_id))
 
 
 @dataclass
@@ -95,32 +71,35 @@ class ServiceStats:
     reload_failures: int = 0
 
 
-class Service:
+class Service(BusLink):
     """Run with :meth:`run` (blocks); :meth:`stop` and :meth:`request_reload` may be called from other
     threads and from signal handlers. ``build`` is called once at start (its errors propagate) and again on
-    each reload. ``on_publish`` sees every published estimate (the demo prints from it).
+    each reload, off the loop's thread (``spawn``: a daemon thread; a build still running after
+    ``reload_timeout_s`` is abandoned). ``on_publish`` sees every published estimate (the demo prints them).
 
     ``clock`` is the one monotonic clock (s) of the loop: deadlines, retries, status and watchdog ticks and
     the :class:`FrameClock` all read it. ``idle(timeout_s)`` is how the loop waits while it has no bus
     (default: until :meth:`stop` or the timeout); tests pass a fake clock and an ``idle`` that advances it."""
 
+    stats: ServiceStats
+
     def __init__(self, build: Callable[[], Runtime], *, notifier: SdNotifier | None = None,
                  out: TextIO | None = None, bus_factory: BusFactory = open_bus, retry_s: float = 1.0,
                  on_publish: Callable[[Estimate], None] | None = None,
                  clock: Callable[[], float] = time.monotonic,
-                 idle: Callable[[float], object] | None = None) -> None:
+                 idle: Callable[[float], object] | None = None,
+                 reload_timeout_s: float = RELOAD_TIMEOUT_S, spawn: Spawn = daemon_thread,
+                 reload_what: str = "the configuration") -> None:
         self._build = build
         self.notifier = notifier if notifier is not None else SdNotifier({})
+        self._reloader = Reloader(build, self.notifier, reload_timeout_s, spawn, reload_what)
         self._out = out
         self._bus_factory = bus_factory
         self.retry_s = retry_s
         self._on_publish = on_publish
         self._stop = threading.Event()
         self._idle = idle if idle is not None else self._stop.wait
-        self._reload = threading.Event()
-        # set by signal handlers, which must not take the Events' locks (the loop may hold them)
-        self._stop_signalled = False
-        self._reload_signalled = False
+        self._stop_signalled = False  # set by a signal handler, which must not take the Event's lock
         self.stats = ServiceStats()
         self.clock = FrameClock(monotonic=clock)  # clock.monotonic is the loop's clock
         self.bus: can.BusABC | None = None
@@ -132,6 +111,16 @@ class Service:
         self._tx_error_logged: set[str] = set()
         self.foreign = ForeignSender()  # another node's frames on our output ID
         self._status = StatusReporter(self.notifier, self._snapshot, self.clock.monotonic())
+
+    def _swap(self, built: Runtime) -> None:
+        old = self.runtime
+        assert old is not None
+        if built.bus != old.bus:
+            self._switch_bus(built)
+        new = carry_over(old, built)
+        self.runtime = new
+        if self.bus is not None and new.bus == old.bus and new.pipeline is not old.pipeline:
+            self.bus.set_filters(new.filters())  # type: ignore[arg-type]
 
     def _snapshot(self) -> Snapshot:
         """The loop's counters and state, for the systemd status."""
@@ -147,7 +136,7 @@ class Service:
         self._stop.set()
 
     def request_reload(self) -> None:
-        self._reload.set()
+        self._reloader.request()
 
     def signal_stop(self) -> None:
         """:meth:`stop` for a signal handler: a plain flag, no lock (the loop sees it within 0.1 s, 0.5 s
@@ -156,7 +145,7 @@ class Service:
 
     def signal_reload(self) -> None:
         """:meth:`request_reload` for a signal handler."""
-        self._reload_signalled = True
+        self._reloader.signal()
 
     @property
     def stopping(self) -> bool:
@@ -171,9 +160,10 @@ class Service:
         try:
             while not self.stopping:
                 now = self.clock.monotonic()
-                if self._reload_signalled or self._reload.is_set():
-                    self._reload_signalled = False
-                    self._do_reload()
+                reloaded = self._reloader.turn(now, self._swap, self._status.text)
+                if reloaded is not None:
+                    self.stats.reloads += reloaded
+                    self.stats.reload_failures += not reloaded
                 self._status.tick(now)
                 self.foreign.flush(now)
                 if self.bus is None:
@@ -185,6 +175,7 @@ class Service:
                 self._step(self.bus, self.runtime)
             clean = True
         finally:
+            self._reloader.close()
             self._close_bus()
             self.foreign.flush(self.clock.monotonic(), final=True)
             if clean:
@@ -283,98 +274,6 @@ class Service:
         self.stats.frames_out += 1
         if self._outage_since is not None:
             self._recovered()
-
-    # -- bus life cycle ---------------------------------------------------------------------------------
-
-    def _open_bus(self, now: float) -> None:
-        assert self.runtime is not None
-        opts = self.runtime.bus
-        try:
-            self.bus = self._bus_factory(opts, self.runtime.filters())
-        except (can.CanError, OSError) as exc:
-            self._outage(now, f"{opts.channel} not available ({exc})")
-            return
-        self.stats.bus_opens += 1
-        if self.runtime.pipeline.fault is Fault.BUS_OFF:
-            # reopened after an outage (e.g. `ip link set can0 down/up`, which restarts the controller
-            # without a restart error frame when restart-ms is not set): the bus-off is over
-            self.runtime.pipeline.set_fault(None)
-
-    def _lose_bus(self, why: str) -> None:
-        channel = self.runtime.bus.channel if self.runtime is not None else "?"
-        self.stats.bus_losses += 1
-        self._close_bus()
-        self._outage(self.clock.monotonic(), f"{channel} lost ({why})")
-
-    def _outage(self, now: float, problem: str) -> None:
-        """The bus cannot be used: retry in ``retry_s``; log and report once per outage."""
-        self._next_open = now + self.retry_s
-        self.bus_problem = f"{problem}; retrying every {self.retry_s:g} s"
-        if self._outage_since is None:
-            self._outage_since = now
-            log.warning("%s", self.bus_problem)
-            self._status.next_tick = 0.0  # report at once
-
-    def _recovered(self) -> None:
-        """The bus works again (a frame came or went): end the outage."""
-        if self._outage_since is not None:
-            assert self.runtime is not None
-            log.info("%s: bus working again after %.1f s", self.runtime.bus.channel,
-                     self.clock.monotonic() - self._outage_since)
-            self._outage_since = None
-            self._status.next_tick = 0.0
-        self.bus_problem = None
-
-    def _close_bus(self) -> None:
-        bus, self.bus = self.bus, None
-        if bus is not None:
-            try:
-                bus.shutdown()
-            except (can.CanError, OSError) as exc:
-                log.warning("closing the bus failed: %s", exc)
-
-    def _do_reload(self) -> None:
-        self._reload.clear()
-        old = self.runtime
-        assert old is not None
-        self.notifier.reloading()
-        if self.notifier.watchdog_interval_s is not None:
-            self.notifier.watchdog()  # loading DBC files may take a while
-        try:
-            new = self._build()
-            if new.bus != old.bus:
-                self._switch_bus(new)
-        except SlopeError as exc:
-            self.stats.reload_failures += 1
-            log.error("reload failed, keeping the running configuration: %s", exc)
-            self.notifier.ready(f"reload failed, running the old configuration: {exc}")
-            return
-        new.encoder.counter = old.encoder.counter  # consumers must not see the alive counter jump
-        if new.bus == old.bus:  # the kernel reports a bus-off once: the new pipeline must know of it
-            new.pipeline.set_fault(old.pipeline.fault)
-        self.runtime = new
-        self.stats.reloads += 1
-        if self.bus is not None and new.bus == old.bus:
-            self.bus.set_filters(new.filters())  # type: ignore[arg-type]
-        log.info("configuration reloaded")
-        _freeze_heap()
-        self.notifier.ready(self._status.text())
-
-    def _switch_bus(self, new: Runtime) -> None:
-        """Open the reloaded configuration's bus. :class:`BusError` (it can never work): the old one stays;
-        not available right now: the old one is closed and the new one retried like any outage."""
-        bus: can.BusABC | None = None
-        problem = ""
-        try:
-            bus = self._bus_factory(new.bus, new.filters())
-        except (can.CanError, OSError) as exc:
-            problem = f"{new.bus.channel} not available ({exc})"
-        self._close_bus()
-        self.bus = bus
-        if bus is None:
-            self._outage(self.clock.monotonic(), problem)
-        else:
-            self.stats.bus_opens += 1
 
 
 def _freeze_heap() -> None:
