@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+from array import array
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -21,6 +23,7 @@ from slope_daemon.canio.decode import build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import Config
 from slope_daemon.errors import CalibrationError
+from slope_daemon.pipeline.segments import ClockSegments
 from slope_daemon.records import Kind
 
 GRID_DT_S = 0.01  # fit grid, s
@@ -38,7 +41,9 @@ MIN_KNOT_SAMPLES = 50  # a road knot needs this many fitted samples near it
 
 @dataclass(frozen=True)
 class Samples:
-    """The inputs as the daemon decodes them (SI, after the config's unit and scale, before calibration)."""
+    """The inputs as the daemon decodes them (SI, after the config's unit and scale, before calibration),
+    each in time order within its segment of the log's clock (:mod:`slope_daemon.pipeline.segments`):
+    ``seg_speed``/``seg_accel`` say which (ascending; None: all in one segment)."""
 
     t_speed_s: FloatArray
     speed_mps: FloatArray
@@ -46,36 +51,81 @@ class Samples:
     accel_mps2: FloatArray
     frames: int
     drops: Counter[str]
+    seg_speed: NDArray[np.int64] | None = None
+    seg_accel: NDArray[np.int64] | None = None
+    segment_count: int = 1
+
+    def _bounds(self, seg: NDArray[np.int64] | None, n: int) -> NDArray[np.int64]:
+        """Index where each segment starts, and the end (``segment_count + 1`` values)."""
+        if seg is None:
+            return np.array([0, *([n] * self.segment_count)], dtype=np.int64)
+        return np.searchsorted(seg, np.arange(self.segment_count + 1)).astype(np.int64)
+
+    def segment(self, k: int) -> Samples:
+        """Segment ``k``'s samples alone (``frames`` and ``drops`` stay the whole log's)."""
+        bs = self._bounds(self.seg_speed, len(self.t_speed_s))
+        ba = self._bounds(self.seg_accel, len(self.t_accel_s))
+        vs, va = slice(bs[k], bs[k + 1]), slice(ba[k], ba[k + 1])
+        return Samples(self.t_speed_s[vs], self.speed_mps[vs], self.t_accel_s[va], self.accel_mps2[va],
+                       self.frames, self.drops)
+
+    def overlaps_s(self) -> FloatArray:
+        """Per segment, how long both inputs have samples together (0 when one has fewer than 2), s."""
+        bs = self._bounds(self.seg_speed, len(self.t_speed_s))
+        ba = self._bounds(self.seg_accel, len(self.t_accel_s))
+        ok = (np.diff(bs) >= 2) & (np.diff(ba) >= 2)
+        out = np.zeros(self.segment_count)
+        if not ok.any():
+            return out
+        k = np.flatnonzero(ok)
+        t0 = np.maximum(self.t_speed_s[bs[k]], self.t_accel_s[ba[k]])
+        t1 = np.minimum(self.t_speed_s[bs[k + 1] - 1], self.t_accel_s[ba[k + 1] - 1])
+        out[k] = np.maximum(t1 - t0, 0.0)
+        return out
+
+    def longest_index(self) -> int:
+        """The segment where both inputs overlap longest (the first of equals)."""
+        return int(np.argmax(self.overlaps_s()))
+
+    def longest(self) -> Samples:
+        """:meth:`longest_index`'s samples: what ``calibrate`` and ``tune`` work on."""
+        return self.segment(self.longest_index())
 
 
 def decode_frames(cfg: Config, frames: Iterable[can.Message], vehicle: VehicleDbc | None = None) -> Samples:
     """Decode ``frames`` exactly as the pipeline does (the decoder's one sample path: same routing, frame
-    checks, validity, SNA and plausibility rules, drops counted by reason). Samples are returned in time
-    order."""
+    checks, validity, SNA and plausibility rules, drops counted by reason). Samples are cut into the
+    segments of the log's clock (:class:`.segments.ClockSegments`, every frame's time in the log's order)
+    and returned in time order within each."""
     if vehicle is None:
         vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     decoder = build_decoder(cfg, vehicle)
-    out: dict[Kind, tuple[list[float], list[float]]] = {Kind.SPEED: ([], []), Kind.ACCEL: ([], [])}
+    out: dict[Kind, tuple[array[float], array[float], array[int]]] = {
+        kind: (array("d"), array("d"), array("q")) for kind in (Kind.SPEED, Kind.ACCEL)}
+    clock = ClockSegments()
     n = 0
     for msg in frames:
         n += 1
+        t = float(msg.timestamp)
+        k = clock.see(t)
         routed = decoder.samples(msg)
         if routed is None:
             continue
-        t = float(msg.timestamp)
         for dec in routed:
-            if dec.value == dec.value:  # not NaN
-                ts, vs = out[dec.kind]
+            if dec.value == dec.value and math.isfinite(t):  # not NaN, and a time that can be ordered
+                ts, vs, ks = out[dec.kind]
                 ts.append(t)
                 vs.append(dec.value)
+                ks.append(k)
 
-    def arrays(kind: Kind) -> tuple[FloatArray, FloatArray]:
-        t_arr, v_arr = np.array(out[kind][0]), np.array(out[kind][1])
-        order = np.argsort(t_arr, kind="stable")
-        return t_arr[order], v_arr[order]
+    def arrays(kind: Kind) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+        t_arr, v_arr = np.asarray(out[kind][0], dtype=np.float64), np.asarray(out[kind][1], dtype=np.float64)
+        k_arr = np.asarray(out[kind][2], dtype=np.int64)
+        order = np.lexsort((t_arr, k_arr))  # by segment, then time (stable)
+        return t_arr[order], v_arr[order], k_arr[order]
 
-    (ts_, vs_), (ta_, va_) = arrays(Kind.SPEED), arrays(Kind.ACCEL)
-    return Samples(ts_, vs_, ta_, va_, n, decoder.drops)
+    (ts_, vs_, ks_), (ta_, va_, ka_) = arrays(Kind.SPEED), arrays(Kind.ACCEL)
+    return Samples(ts_, vs_, ta_, va_, n, decoder.drops, ks_, ka_, max(clock.index + 1, 1))
 
 
 def decode_log(cfg: Config, log_path: Path, channel: str | None) -> Samples:
@@ -109,13 +159,18 @@ class FitData:
 
 
 def prepare(samples: Samples) -> FitData:
-    """Resample both inputs to the fit grid, integrate and smooth them, and choose the samples to fit."""
+    """Resample both inputs to the fit grid, integrate and smooth them, and choose the samples to fit: of a
+    log whose clock steps or pauses, the longest segment (:meth:`Samples.longest`), so the grid is as long
+    as that stretch of driving, never the span of the timestamps."""
+    where = (f" in the longest of its {samples.segment_count} clock segments" if samples.segment_count > 1
+             else "")
+    samples = samples.longest()
     if len(samples.t_speed_s) < 2 or len(samples.t_accel_s) < 2:
-        raise CalibrationError("too short: the log has fewer than 2 speed or accelerometer samples")
+        raise CalibrationError(f"too short: fewer than 2 speed or accelerometer samples{where}")
     t0 = max(samples.t_speed_s[0], samples.t_accel_s[0])
     t1 = min(samples.t_speed_s[-1], samples.t_accel_s[-1])
     if t1 - t0 < MIN_FIT_S:
-        raise CalibrationError(f"too short: {max(t1 - t0, 0.0):.1f} s with both inputs, "
+        raise CalibrationError(f"too short: {max(t1 - t0, 0.0):.1f} s with both inputs{where}, "
                                f"need {MIN_FIT_S:.0f} s")
     t = t0 + np.arange(int((t1 - t0) / GRID_DT_S) + 1) * GRID_DT_S
     a, ok_a = resample(t, samples.t_accel_s, samples.accel_mps2)

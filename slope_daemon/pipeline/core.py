@@ -21,10 +21,10 @@ from slope_daemon.config import Config
 from slope_daemon.estimation.factory import Estimator, make_estimator
 from slope_daemon.pipeline.health import InputMonitor, StuckDetector
 from slope_daemon.pipeline.schedule import PublishSchedule
+from slope_daemon.pipeline.segments import BACKWARD_JUMP_S
 from slope_daemon.records import BusEvent, Estimate, Fault, Kind, Status, Step
 from slope_daemon.units import G_MPS2
 
-BACKWARD_JUMP_S = 0.2  # frame time going back more than this is a clock jump, not jitter
 _ACCEL = Kind.ACCEL
 _NOTHING = Step()  # the usual answer, allocated once
 _STEPPED = Step(clock_step=True)

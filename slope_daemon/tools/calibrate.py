@@ -26,6 +26,9 @@ the offset. Refusals (:class:`CalibrationError`): too short, too little excitati
 spanning +-1 m/s^2), or not flat (the residual's slow part, a 4 s average, is larger than a flat road and
 the noise explain: a slope signal).
 
+Time. A log whose clock steps or pauses (:mod:`slope_daemon.pipeline.segments`) is fitted on its longest
+segment (:meth:`.inputs.Samples.longest`), on a grid as long as that segment.
+
 Offset uncertainty. The offset's 1-sigma comes from the least-squares covariance, inflated by the
 residual's integrated autocorrelation time (``n / tau`` effective samples) and carried through the delta
 method, with a floor of 0.005 m/s^2 (0.03 deg: on the simulated cars the inflated covariance alone says

@@ -20,7 +20,8 @@ import can
 from slope_daemon.canio.bus import bus_event
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import Config
-from slope_daemon.pipeline.core import BACKWARD_JUMP_S, Pipeline, build_pipeline
+from slope_daemon.pipeline.core import Pipeline, build_pipeline
+from slope_daemon.pipeline.segments import ClockSegments
 from slope_daemon.records import CSV_COLUMNS, Estimate, csv_row
 
 T = TypeVar("T")
@@ -49,6 +50,8 @@ def estimates(pipeline: Pipeline, frames: Iterable[can.Message]) -> Iterator[Est
     on_bus_event = pipeline.on_bus_event
     gridded = False  # the first timer slot was served (the deadline never goes back to -inf after it)
     isfinite = math.isfinite
+    clock = ClockSegments()  # the shared rule: a step back of the frame clock starts over from there
+    see = clock.see
     for msg in frames:
         t = msg.timestamp
         if t > last_t and isfinite(last_t):
@@ -70,13 +73,36 @@ def estimates(pipeline: Pipeline, frames: Iterable[can.Message]) -> Iterator[Est
             if est is not None:
                 yield est
         if isfinite(t):
-            last_t = (t if t > last_t else last_t) if t >= last_t - BACKWARD_JUMP_S else t
+            see(t)
+            last_t = clock.latest_s
             if not gridded:
                 if next_deadline() == -math.inf:
                     first = on_timer(t).estimate  # the first timer slot starts the grid
                     if first is not None:
                         yield first
                 gridded = next_deadline() != -math.inf
+
+
+def segmented_estimates(pipeline: Pipeline, frames: Iterable[can.Message]) -> Iterator[tuple[int, Estimate]]:
+    """:func:`estimates` with the segment (:class:`.segments.ClockSegments`) of each row: that of the frame
+    it was published for, the timer rows served before a segment's first frame (earlier than it) being
+    the previous segment's."""
+    clock = ClockSegments()
+    tag, pending, start = 0, 0, -math.inf  # the rows' segment; the segment that starts at ``start``
+
+    def tagged() -> Iterator[can.Message]:
+        nonlocal tag, pending, start
+        for msg in frames:
+            tag = pending
+            k = clock.see(msg.timestamp)
+            if k != pending:
+                pending, start = k, msg.timestamp
+            yield msg
+
+    for est in estimates(pipeline, tagged()):
+        if est.t >= start:
+            tag = pending
+        yield tag, est
 
 
 def _read_ahead(frames: Iterator[T], n: int = READ_AHEAD_FRAMES) -> Iterator[T]:

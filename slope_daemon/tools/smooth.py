@@ -33,9 +33,12 @@ the larger random walk instead.
 
 Forward Kalman filter storing the predicted and filtered ``x``, ``P`` and ``F`` of every step, then the
 backward RTS pass: ``C_k = P_k|k F_k+1^T P_k+1|k^-1``, ``x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k)``,
-``P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k^T``. A hole longer than the model's ``gap_s`` splits the log
-into intervals
-smoothed separately. Output rows are those of ``replay`` (same times, status and inputs), with the smoothed
+``P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k^T``. The log is cut into the segments of its clock
+(:mod:`slope_daemon.pipeline.segments`: a step back, or forward or a silence beyond the model's ``gap_s``),
+each smoothed on its own, on grids as long as the segment; a hole longer than ``gap_s`` inside one splits
+it into intervals smoothed separately too. A segment too short to smooth keeps the causal rows; a log with
+no segment to smooth (all timestamps equal, a single frame) is refused (LogError). Output rows are those
+of ``replay`` (same times, status and inputs), with the smoothed
 slope and its sigma.
 """
 
@@ -55,11 +58,12 @@ from slope_daemon.calibration.signal import gaussian, moving_mean, pitch_mode
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import CalibrationConfig, Config
+from slope_daemon.errors import LogError
 from slope_daemon.estimation.base import SIGMA_LIMIT_RAD, SLOPE_LIMIT_SIN
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import CSV_COLUMNS, Estimate, Status, csv_row
-from slope_daemon.tools.replay import estimates
+from slope_daemon.tools.replay import segmented_estimates
 from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
@@ -83,6 +87,7 @@ class Smoothed:
     var_s: FloatArray  # smoothed variance of s
     used: int  # accelerometer samples used (not gated out)
     rejected: int
+    seg: NDArray[np.int64]  # the clock segment of each row (ascending; time order within each)
 
 
 def _accel_measurements(samples: Samples, cal: CalibrationConfig,
@@ -90,7 +95,7 @@ def _accel_measurements(samples: Samples, cal: CalibrationConfig,
     """(z, R) per accelerometer sample: calibrated ``a + g s`` and its local noise variance."""
     t_a = samples.t_accel_s
     a = cal.accel_sign * samples.accel_mps2 - cal.accel_offset_mps2
-    if len(t_a) < 2 or len(samples.t_speed_s) < 2:
+    if len(t_a) < 2 or len(samples.t_speed_s) < 2 or t_a[-1] - t_a[0] < NOISE_WINDOW_S:
         return a, np.full(len(a), R_ACCEL_SHORT)
     dt = GRID_DT_S
     grid = np.arange(t_a[0], t_a[-1] + dt, dt)
@@ -108,8 +113,25 @@ def _accel_measurements(samples: Samples, cal: CalibrationConfig,
 
 def smooth_samples(samples: Samples, cal: CalibrationConfig, speed_delay_s: float = 0.0,
                    model: DefaultModel | None = None) -> Smoothed:
-    """Forward filter + RTS backward pass over the decoded samples (module docstring)."""
+    """Forward filter + RTS backward pass over the decoded samples (module docstring), each clock segment
+    on its own; a segment without 2 samples of each input over a positive time is left out."""
     model = DefaultModel().for_smoother() if model is None else model
+    parts = []
+    for k in range(samples.segment_count):
+        seg = samples.segment(k)
+        t_v, t_a = seg.t_speed_s, seg.t_accel_s
+        if len(t_v) >= 2 and len(t_a) >= 2 and max(t_v[-1], t_a[-1]) > min(t_v[0], t_a[0]):
+            parts.append((k, _smooth_segment(seg, cal, speed_delay_s, model)))
+    if not parts:
+        return Smoothed(np.zeros(0), np.zeros((0, DIM_X)), np.zeros(0), 0, 0, np.zeros(0, dtype=np.int64))
+    return Smoothed(np.concatenate([p.t_s for _, p in parts]), np.concatenate([p.x for _, p in parts]),
+                    np.concatenate([p.var_s for _, p in parts]), sum(p.used for _, p in parts),
+                    sum(p.rejected for _, p in parts),
+                    np.concatenate([np.full(len(p.t_s), k, dtype=np.int64) for k, p in parts]))
+
+
+def _smooth_segment(samples: Samples, cal: CalibrationConfig, speed_delay_s: float,
+                    model: DefaultModel) -> Smoothed:
     z_a, r_a = _accel_measurements(samples, cal, model)
     kinds = np.concatenate((np.zeros(len(samples.t_speed_s), dtype=np.int8),
                             np.ones(len(samples.t_accel_s), dtype=np.int8)))
@@ -145,7 +167,7 @@ def smooth_samples(samples: Samples, cal: CalibrationConfig, speed_delay_s: floa
             used += u_
             rejected += r_
         start = end
-    return Smoothed(ts, x_out, var_out, used, rejected)
+    return Smoothed(ts, x_out, var_out, used, rejected, np.zeros(n, dtype=np.int64))
 
 
 def _interval(model: DefaultModel, h_v: FloatArray, ts: FloatArray, kinds: NDArray[np.int8], zs: FloatArray,
@@ -216,20 +238,40 @@ def _interval(model: DefaultModel, h_v: FloatArray, ts: FloatArray, kinds: NDArr
 
 
 def smoothed_estimates(cfg: Config, frames: list[can.Message]) -> list[Estimate]:
-    """The replay rows of ``frames`` with the smoothed slope and sigma in place of the causal ones."""
+    """The replay rows of ``frames`` with the smoothed slope and sigma in place of the causal ones; each row
+    takes its clock segment's smoothing (:func:`.replay.segmented_estimates`); the rows of a segment left
+    unsmoothed (too short: :func:`smooth_samples`) stay the causal filter's. :class:`LogError` when no
+    segment can be smoothed."""
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
-    sm = smooth_samples(decode_frames(cfg, frames, vehicle), cfg.calibration, cfg.filter.speed_delay_s)
-    rows = list(estimates(build_pipeline(cfg, vehicle), iter(frames)))
-    if not rows or len(sm.t_s) == 0:
+    samples = decode_frames(cfg, frames, vehicle)
+    sm = smooth_samples(samples, cfg.calibration, cfg.filter.speed_delay_s)
+    tagged = list(segmented_estimates(build_pipeline(cfg, vehicle), iter(frames)))
+    rows = [e for _, e in tagged]
+    if not rows:
         return rows
+    if len(sm.t_s) == 0:
+        raise LogError("nothing to smooth: no stretch of the log with a continuous clock has 2 speed and 2 "
+                       "accelerometer samples over a positive time")
+    segs = np.array([k for k, _ in tagged], dtype=np.int64)  # ascending, like sm.seg
     t = np.array([e.t for e in rows])
-    s = np.clip(np.interp(t, sm.t_s, sm.x[:, S]), -SLOPE_LIMIT_SIN, SLOPE_LIMIT_SIN)
-    var = np.interp(t, sm.t_s, sm.var_s)
-    inside = (t >= sm.t_s[0]) & (t <= sm.t_s[-1])
+    s = np.full(len(rows), math.nan)
+    var = np.full(len(rows), math.nan)
+    inside = np.zeros(len(rows), dtype=bool)
+    n_seg = samples.segment_count + 1
+    rb, sb = np.searchsorted(segs, np.arange(n_seg)), np.searchsorted(sm.seg, np.arange(n_seg))
+    for k in np.unique(sm.seg).tolist():
+        r, m = slice(rb[k], rb[k + 1]), slice(sb[k], sb[k + 1])
+        ts = sm.t_s[m]
+        s[r] = np.clip(np.interp(t[r], ts, sm.x[m, S]), -SLOPE_LIMIT_SIN, SLOPE_LIMIT_SIN)
+        var[r] = np.interp(t[r], ts, sm.var_s[m])
+        inside[r] = (t[r] >= ts[0]) & (t[r] <= ts[-1])
     out = []
     var_offset = (cfg.calibration.accel_offset_sigma_mps2 / G_MPS2) ** 2  # the calibration's own doubt
     floor2 = DefaultModel().for_smoother().sigma_floor_rad ** 2  # model error not in P
     for e, sk, vk, ok in zip(rows, s.tolist(), var.tolist(), inside.tolist(), strict=True):
+        if sk != sk:  # a segment not smoothed: the causal row
+            out.append(e)
+            continue
         sigma = min(math.sqrt(max(vk, 0.0) / (1.0 - sk * sk) + floor2 + var_offset), SIGMA_LIMIT_RAD)
         status, reason = e.status, e.reason
         if status is Status.INIT and ok and e.reason == "converging":

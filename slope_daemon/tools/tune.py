@@ -15,6 +15,11 @@
    ``(a - dv/dt)/g`` (the cross-correlation peak); the suggestion is the quietest setting whose lag is at
    most :data:`MAX_LAG_S`.
 The log is read and decoded once; the replays share the frames and the DBC.
+
+Time: of a log whose clock steps or pauses (:mod:`slope_daemon.pipeline.segments`), the variances, the raw
+slope and the noise and lag come from the longest segment (both inputs together longest) and its rows of
+each replay; the metrics against a truth use every row. A log whose longest segment is shorter than
+:data:`MIN_TUNE_S` is refused (LogError).
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from slope_daemon.errors import LogError
 from slope_daemon.estimation.paper import R1
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.tools.evaluate import Metrics, evaluate, load_truth
-from slope_daemon.tools.replay import estimates
+from slope_daemon.tools.replay import segmented_estimates
 from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
@@ -49,6 +54,7 @@ WINDOWS = (25, 50, 100, 200)  # adaptive rule N, samples
 GAINS = (1e2, 1e3, 1e4, 1e5)  # adaptive rule p
 MAX_LAG_S = 1.0  # without a truth: the quietest setting with at most this lag is suggested
 GRID_DT_S = 0.01
+MIN_TUNE_S = 5.0  # the longest segment with both inputs must be this long, s
 
 
 @dataclass(frozen=True)
@@ -86,7 +92,12 @@ def variances(samples: Samples) -> tuple[tuple[float, float], tuple[float, float
         if len(t) < 50:
             noise.append(math.nan)
             continue
-        dt = float(np.median(np.diff(t)))
+        steps = np.diff(t)
+        steps = steps[steps > 0.0]
+        if not steps.size:
+            noise.append(math.nan)
+            continue
+        dt = float(np.median(steps))
         grid = np.arange(t[0], t[-1], dt)
         xg, ok = resample(grid, t, x)
         k = gaussian(0.1, dt)
@@ -114,7 +125,8 @@ def noise_and_lag(t: FloatArray, slope_deg: FloatArray, ok: NDArray[np.bool_], r
     """(std of the estimate above ~1 Hz, lag behind the raw slope by cross-correlation) -- no truth needed."""
     if ok.sum() < 200 or len(raw_t) < 200:
         return math.nan, math.nan
-    est = np.interp(raw_t, t[ok], slope_deg[ok])
+    order = np.argsort(t[ok], kind="stable")  # jitter within a segment may put a row slightly early
+    est = np.interp(raw_t, t[ok][order], slope_deg[ok][order])
     k = gaussian(0.15, GRID_DT_S)
     half = len(k) // 2
     hp = (est - np.convolve(est, k, mode="same"))[half:-half]
@@ -129,10 +141,12 @@ def noise_and_lag(t: FloatArray, slope_deg: FloatArray, ok: NDArray[np.bool_], r
 
 def replay_setting(cfg: Config, vehicle: VehicleDbc, frames: Sequence[can.Message], setting: Setting,
                    truth: dict[str, NDArray[np.generic]] | None,
-                   raw: tuple[FloatArray, FloatArray]) -> Outcome:
-    """Replay ``frames`` through the pipeline with ``setting``; its metrics, noise and lag."""
+                   raw: tuple[FloatArray, FloatArray], segment: int = 0) -> Outcome:
+    """Replay ``frames`` through the pipeline with ``setting``; its metrics, and the noise and lag of the
+    rows in clock segment ``segment`` (that of ``raw``)."""
     pipeline = build_pipeline(dataclasses.replace(cfg, filter=setting.filter), vehicle)
-    rows = list(estimates(pipeline, iter(frames)))
+    tagged = list(segmented_estimates(pipeline, iter(frames)))
+    rows = [e for _, e in tagged]
     t = np.array([e.t for e in rows])
     y = np.array([e.slope_deg for e in rows])
     words = np.array([e.status.word for e in rows])
@@ -141,7 +155,8 @@ def replay_setting(cfg: Config, vehicle: VehicleDbc, frames: Sequence[can.Messag
     if truth is not None:
         metrics = evaluate({"t": t, "slope_deg": y, "status": words,
                             "sigma_deg": np.array([e.sigma_deg for e in rows])}, truth)
-    noise, lag = noise_and_lag(t, y, ok, *raw)
+    mine = np.array([k == segment for k, _ in tagged], dtype=bool)
+    noise, lag = noise_and_lag(t[mine], y[mine], ok[mine], *raw)
     return Outcome(setting, metrics, noise, lag)
 
 
@@ -160,16 +175,22 @@ def run_tune(cfg: Config, log_path: Path, truth_path: Path | None = None, channe
     frames = list(read_log(log_path, read, channel))
     require_frames(read, log_path, channel)
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
-    samples = decode_frames(cfg, frames, vehicle)
-    if len(samples.t_speed_s) < 50 or len(samples.t_accel_s) < 50:
-        raise LogError(f"{log_path}: too few speed/accelerometer samples to tune on")
+    every = decode_frames(cfg, frames, vehicle)
+    segment = every.longest_index()
+    samples = every.segment(segment)
+    span_s = float(every.overlaps_s()[segment])
+    where = f" (the longest of {every.segment_count} clock segments)" if every.segment_count > 1 else ""
+    if len(samples.t_speed_s) < 50 or len(samples.t_accel_s) < 50 or span_s < MIN_TUNE_S:
+        raise LogError(f"{log_path}: too short to tune on: {len(samples.t_speed_s)} speed and "
+                       f"{len(samples.t_accel_s)} accelerometer samples over {span_s:.1f} s together{where}, "
+                       f"need 50 of each over {MIN_TUNE_S:g} s")
     truth = load_truth(truth_path) if truth_path is not None else None
     (pv, pa), (nv, na) = variances(samples)
     raw = raw_slope(samples)
-    outcomes = [replay_setting(cfg, vehicle, frames, s, truth, raw) for s in settings(cfg.filter)]
+    outcomes = [replay_setting(cfg, vehicle, frames, s, truth, raw, segment) for s in settings(cfg.filter)]
     lines = [
         f"tune: {log_path} ({read.frames} frames, {len(samples.t_speed_s)} speed, "
-        f"{len(samples.t_accel_s)} accel samples)",
+        f"{len(samples.t_accel_s)} accel samples, {span_s:.1f} s{where})",
         f"R1 as the paper computed it (variance of the signals): speed {pv:.4g} m^2/s^2, "
         f"accel {pa:.4g} m^2/s^4 (paper: {R1[0]}, {R1[1]})",
         f"noise-only variance (high-pass residual):             speed {nv:.4g} m^2/s^2, "
