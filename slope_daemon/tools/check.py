@@ -7,7 +7,13 @@ a strongly negative correlation means the accelerometer reads the other way (``s
 ``a - dv/dt`` near zero at every speed while the estimate shows no grade anywhere means the signal is
 probably dv/dt computed from the wheel speeds, with no gravity in it, and useless for a slope. Finally the
 estimate itself, replayed through the same pipeline as the daemon. The log is read twice, in constant memory
-apart from two float arrays of the decoded samples.
+apart from float arrays of the decoded samples.
+
+Time: the log's clock is cut into segments (:mod:`slope_daemon.pipeline.segments`: steps back, steps
+forward and silences over 1 s); the checks that compare times (constant runs, the stuck tests, the
+cross-check's grid) run within each segment, on grids as long as the segments, and their statistics are
+pooled over all segments. The last line is the verdict, made from the warnings alone (:func:`verdict`):
+"no problems found" only when there is none. A readable log exits 0 whatever it found: it is a report.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from slope_daemon.canio.decode import Decoder, InputDecoder, build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import Config, InputConfig
 from slope_daemon.pipeline.core import build_pipeline
+from slope_daemon.pipeline.segments import MAX_GAP_S, ClockSegments
 from slope_daemon.records import Kind, Status
 from slope_daemon.tools.replay import estimates
 
@@ -45,6 +52,7 @@ SPEED_BANDS = ((RESIDUAL_MPS, 5.0), (5.0, 15.0), (15.0, 25.0), (25.0, math.inf))
 STUCK_ACCEL_DV = 1.0  # accel constant while the speed changes by this much, m/s
 STUCK_SPEED_STD = 0.5  # speed constant (moving) while the accelerometer varies this much, m/s^2
 STUCK_MIN_S = 1.0
+DROPPED_SHARE = 0.5  # more than half of an input's frames dropped is a problem (a power cycle: a quarter)
 
 
 @dataclass
@@ -58,6 +66,7 @@ class _Input:
     frame_t: array[float] = field(default_factory=lambda: array("d"))  # every frame's time, for the rate
     t: array[float] = field(default_factory=lambda: array("d"))
     v: array[float] = field(default_factory=lambda: array("d"))
+    seg: array[int] = field(default_factory=lambda: array("q"))  # the clock segment of each sample
     drops: Counter[str] = field(default_factory=Counter)
 
     @property
@@ -70,13 +79,14 @@ class _Input:
 
 
 def _collect(decoder: Decoder, configs: tuple[InputConfig, InputConfig],
-             frames: Iterator[can.Message]) -> list[_Input]:
+             frames: Iterator[can.Message], clock: ClockSegments) -> list[_Input]:
     inputs = {id(d): _Input(d.kind, c, d) for d, c in zip(decoder.inputs, configs, strict=True)}
     for msg in frames:
+        t = float(msg.timestamp)
+        k = clock.see(t)
         routed = decoder.samples(msg)
         if routed is None:
             continue
-        t = float(msg.timestamp)
         for dec in routed:
             value = dec.value
             inp = inputs[id(dec)]
@@ -85,16 +95,18 @@ def _collect(decoder: Decoder, configs: tuple[InputConfig, InputConfig],
             if value == value:  # not NaN
                 inp.t.append(t)
                 inp.v.append(value)
+                inp.seg.append(k)
     for inp in inputs.values():
         inp.drops = decoder.input_drops(inp.dec)  # a dropped frame counts for each input of its message
     return list(inputs.values())
 
 
-def _longest_run(t: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[float, int, int]:
-    """(duration s, first index, last index) of the longest run of one exact value."""
+def _longest_run(t: NDArray[np.float64], v: NDArray[np.float64],
+                 seg: NDArray[np.int64]) -> tuple[float, int, int]:
+    """(duration s, first index, last index) of the longest run of one exact value within a segment."""
     if len(v) < 2:
         return 0.0, 0, 0
-    breaks = np.flatnonzero(np.diff(v) != 0.0)
+    breaks = np.flatnonzero((np.diff(v) != 0.0) | (np.diff(seg) != 0))
     starts = np.concatenate(([0], breaks + 1))
     ends = np.concatenate((breaks, [len(v) - 1]))
     dur = t[ends] - t[starts]
@@ -120,13 +132,9 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
     want = dec.dbc_period_s
     lines.append(f"  frames {inp.frames}, {rate:.1f} Hz over {float(steady.sum()):.1f} s of traffic"
                  + (f" (expected {1 / want:.1f} Hz)" if want else " (no period in the DBC or config)"))
-    jumps = int((gaps < -0.2).sum())
-    if jumps:
-        warnings.append(f"CLOCK: [{inp.name}] the log's time goes back {jumps} time{'s' * (jumps != 1)} "
-                        "(a spliced log or a clock step)")
     if want and rate > 0 and not 0.5 < rate * want < 2.0:
         warnings.append(f"RATE: [{inp.name}] {msg.name} comes at {rate:.1f} Hz, expected {1 / want:.1f} Hz")
-    t, v = np.asarray(inp.t), np.asarray(inp.v)
+    t, v, seg = _in_time_order(inp)
     good = len(v)
     lines.append(f"  samples {good} good ({100.0 * good / inp.frames:.1f} %)" + (
         f", range {v.min():.3f} .. {v.max():.3f} {inp.si_unit}, mean {v.mean():.3f}" if good else ""))
@@ -142,26 +150,31 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
     if good == 0:
         warnings.append(f"NO SAMPLES: [{inp.name}] every frame was dropped ({total_drops}); check the "
                         "validity rule, the signal and the plausibility limits")
-    run_s, i0, _ = _longest_run(t, v)
+    elif total_drops > DROPPED_SHARE * inp.frames:
+        warnings.append(f"DROPPED: [{inp.name}] {100.0 * total_drops / inp.frames:.1f} % of the frames were "
+                        "dropped (" + ", ".join(f"{k} {n}" for k, n in sorted(inp.drops.items()))
+                        + "); check the validity rule, the signal and the plausibility limits")
+    run_s, i0, _ = _longest_run(t, v, seg)
     if run_s > 0:
         lines.append(f"  longest constant run: {run_s:.1f} s at {v[i0]:.3f} {inp.si_unit}")
     return lines
 
 
 def _stuck(speed: _Input, accel: _Input, warnings: list[str]) -> None:
-    ts, vs = _in_time_order(speed)
-    ta, va = _in_time_order(accel)
+    ts, vs, ks = _in_time_order(speed)
+    ta, va, ka = _in_time_order(accel)
     if len(vs) < 2 or len(va) < 2:
         return
-    run_s, i0, i1 = _longest_run(ta, va)
-    if run_s >= STUCK_MIN_S:
-        dv = np.interp([ta[i0], ta[i1]], ts, vs)
+    run_s, i0, i1 = _longest_run(ta, va, ka)
+    same = ks == ka[i0]  # the speed in the run's segment
+    if run_s >= STUCK_MIN_S and same.any():
+        dv = np.interp([ta[i0], ta[i1]], ts[same], vs[same])
         if abs(dv[1] - dv[0]) >= STUCK_ACCEL_DV:
             warnings.append(f"STUCK: [accel] stays at {va[i0]:.3f} m/s^2 for {run_s:.1f} s while the speed "
                             f"changes by {abs(dv[1] - dv[0]):.1f} m/s")
-    run_s, i0, i1 = _longest_run(ts, vs)
+    run_s, i0, i1 = _longest_run(ts, vs, ks)
     if run_s >= STUCK_MIN_S and abs(vs[i0]) > MOVING_MPS:
-        inside = va[(ta >= ts[i0]) & (ta <= ts[i1])]
+        inside = va[(ka == ks[i0]) & (ta >= ts[i0]) & (ta <= ts[i1])]
         if len(inside) > 10 and float(np.std(inside)) > STUCK_SPEED_STD:
             warnings.append(f"STUCK: [speed] stays at {vs[i0]:.2f} m/s for {run_s:.1f} s while the "
                             f"accelerometer varies (std {np.std(inside):.2f} m/s^2)")
@@ -175,29 +188,46 @@ def _smooth(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     return np.convolve(padded, kernel, mode="valid")
 
 
+def _grids(speed: _Input, accel: _Input) -> tuple[list[NDArray[np.float64]], float]:
+    """Per clock segment with enough of both inputs: the rows (v, a, dv/dt, their high-passed changes,
+    moving and not in a hole) on the cross-check grid; and the longest time both inputs are together."""
+    ts_all, vs_all, ks = _in_time_order(speed)
+    ta_all, va_all, ka = _in_time_order(accel)
+    out, longest = [], 0.0
+    n = max(1, round(SMOOTH_S / GRID_S))
+    hp = max(3, round(HIGHPASS_S / GRID_S))
+    for k in np.intersect1d(ks, ka).tolist():
+        ts, vs = ts_all[ks == k], vs_all[ks == k]
+        ta, va = ta_all[ka == k], va_all[ka == k]
+        t0, t1 = max(ts[0], ta[0]), min(ts[-1], ta[-1])
+        longest = max(longest, t1 - t0)
+        if len(ts) < 10 or len(ta) < 10 or t1 - t0 < 10 * SMOOTH_S:
+            continue
+        grid = np.arange(t0, t1, GRID_S)
+        v = _smooth(np.interp(grid, ts, vs), n)
+        a = _smooth(np.interp(grid, ta, _smooth(va, max(1, round(GRID_S / max(_period(ta), 1e-3))))), n)
+        dvdt = np.gradient(v, GRID_S)
+        gap_ok = _near_samples(grid, ts, 1.0) & _near_samples(grid, ta, 1.0)
+        mask = (np.abs(v) > MOVING_MPS) & gap_ok
+        out.append(np.vstack((v, a, dvdt, a - _smooth(a, hp), dvdt - _smooth(dvdt, hp), mask)))
+    return out, longest
+
+
 def _cross_check(speed: _Input, accel: _Input, max_slope_deg: float | None, warnings: list[str]) -> list[str]:
     lines = ["cross-check: acceleration against dv/dt from the speed"]
-    ts, vs = _in_time_order(speed)
-    ta, va = _in_time_order(accel)
-    if len(ts) < 10 or len(ta) < 10:
+    if len(speed.t) < 10 or len(accel.t) < 10:
         return [*lines, "  not enough samples of both inputs"]
-    t0, t1 = max(ts[0], ta[0]), min(ts[-1], ta[-1])
-    if t1 - t0 < 10 * SMOOTH_S:
-        return [*lines, f"  both inputs together for only {max(t1 - t0, 0.0):.1f} s: too short to check"]
-    grid = np.arange(t0, t1, GRID_S)
-    n = max(1, round(SMOOTH_S / GRID_S))
-    v = _smooth(np.interp(grid, ts, vs), n)
-    a = _smooth(np.interp(grid, ta, _smooth(va, max(1, round(GRID_S / max(_period(ta), 1e-3))))), n)
-    dvdt = np.gradient(v, GRID_S)
-    gap_ok = _near_samples(grid, ts, 1.0) & _near_samples(grid, ta, 1.0)
-    mask = (np.abs(v) > MOVING_MPS) & gap_ok
+    parts, longest = _grids(speed, accel)
+    if not parts:
+        return [*lines, f"  both inputs together for only {max(longest, 0.0):.1f} s: too short to check"]
+    v, a, dvdt, a_hp, dvdt_hp, moving = np.hstack(parts)
+    mask = moving > 0.5
     moving_s = float(mask.sum()) * GRID_S
     if moving_s < 5.0 or float(np.std(dvdt[mask])) < MIN_DVDT_STD:
         return [*lines, f"  not enough driving to check the sign ({moving_s:.0f} s above {MOVING_MPS:g} m/s"
                         + (f", dv/dt std {np.std(dvdt[mask]):.2f} m/s^2)" if moving_s > 0 else ")")]
     # the sign test on the changes only: the slow gravity term of a on a grade would dilute the correlation
-    hp = max(3, round(HIGHPASS_S / GRID_S))
-    corr = float(np.corrcoef((a - _smooth(a, hp))[mask], (dvdt - _smooth(dvdt, hp))[mask])[0, 1])
+    corr = float(np.corrcoef(a_hp[mask], dvdt_hp[mask])[0, 1])
     lines.append(f"  {moving_s:.0f} s moving; correlation of acceleration with dv/dt {corr:+.2f}")
     if corr <= -SIGN_CORR:
         warnings.append(f"SIGN REVERSED: the acceleration reads opposite to dv/dt (correlation {corr:+.2f}); "
@@ -224,10 +254,12 @@ def _cross_check(speed: _Input, accel: _Input, max_slope_deg: float | None, warn
     return lines
 
 
-def _in_time_order(inp: _Input) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    t, v = np.asarray(inp.t), np.asarray(inp.v)
-    order = np.argsort(t, kind="stable")  # a log whose clock jumped back: interpolation needs order
-    return t[order], v[order]
+def _in_time_order(inp: _Input) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """(t, v, segment), by segment and in time order within each (jitter back is put in order)."""
+    t, v = np.asarray(inp.t, dtype=np.float64), np.asarray(inp.v, dtype=np.float64)
+    seg = np.asarray(inp.seg, dtype=np.int64)
+    order = np.lexsort((t, seg))
+    return t[order], v[order], seg[order]
 
 
 def _period(t: NDArray[np.float64]) -> float:
@@ -239,7 +271,8 @@ def _near_samples(grid: NDArray[np.float64], t: NDArray[np.float64], max_gap_s: 
     return (t[idx] - t[idx - 1]) <= max_gap_s
 
 
-def _estimate(cfg: Config, log_path: Path, channel: str | None) -> tuple[list[str], float | None]:
+def _estimate(cfg: Config, log_path: Path, channel: str | None,
+              warnings: list[str]) -> tuple[list[str], float | None]:
     """Report lines of a replay through the daemon's own pipeline; the 95th percentile of |slope|, deg."""
     pipeline = build_pipeline(cfg)
     status: Counter[Status] = Counter()
@@ -250,10 +283,12 @@ def _estimate(cfg: Config, log_path: Path, channel: str | None) -> tuple[list[st
             slopes.append(est.slope_deg)
     total = sum(status.values())
     if total == 0:
+        warnings.append("NO ESTIMATE: the pipeline published nothing for this log")
         return ["estimate: no output"], None
     shares = ", ".join(f"{s.word} {100.0 * n / total:.0f} %" for s, n in sorted(status.items()))
     lines = [f"estimate ({cfg.filter.profile} profile): {total} rows: {shares}"]
     if not slopes:
+        warnings.append(f"NEVER VALID: none of the {total} estimates is valid ({shares})")
         return [*lines, "  never valid"], None
     arr = np.asarray(slopes)
     lines.append(f"  valid slope {arr.min():+.2f} .. {arr.max():+.2f} deg, median {np.median(arr):+.2f} deg")
@@ -268,17 +303,44 @@ def run_check(cfg: Config, log_path: Path, channel: str | None = None) -> str:
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     decoder = build_decoder(cfg, vehicle)  # its inputs: speed, then accel
     read = ReadStats()
-    speed, accel = _collect(decoder, (cfg.speed, cfg.accel), read_log(log_path, read, channel))
+    clock = ClockSegments()
+    speed, accel = _collect(decoder, (cfg.speed, cfg.accel), read_log(log_path, read, channel), clock)
     where = f" on channel {channel}" if channel else ""
     lines = [f"slope-daemon check: {log_path}{where}, config {cfg.source}"
              + (f" (preset {cfg.preset})" if cfg.preset else ""),
              f"log: {read.summary()}; channels in the log: {', '.join(sorted(read.channels)) or 'none'}"]
     warnings: list[str] = []
+    lines += _time(clock, warnings)
     for inp in (speed, accel):
         lines += _describe(inp, warnings)
     _stuck(speed, accel, warnings)
-    est_lines, max_slope = _estimate(cfg, log_path, channel) if read.frames else ([], None)
+    est_lines, max_slope = _estimate(cfg, log_path, channel, warnings) if read.frames else ([], None)
     lines += _cross_check(speed, accel, max_slope, warnings)
     lines += est_lines
-    lines += [f"WARNING {w}" for w in warnings] or ["no problems found"]
+    lines += [f"WARNING {w}" for w in warnings]
+    lines.append(verdict(warnings))
     return "\n".join(lines)
+
+
+def _time(clock: ClockSegments, warnings: list[str]) -> list[str]:
+    """The log's clock: its segments, and a CLOCK warning when it steps back."""
+    count = clock.index + 1
+    if count <= 1:
+        return []
+    back = clock.steps_back
+    lines = [f"time: {count} segments of the log's clock ({back} step{'s' * (back != 1)} back, "
+             f"{count - 1 - back} forward or silences over {MAX_GAP_S:g} s); "
+             f"{float(clock.durations_s.sum()):.1f} s of log in them, checked segment by segment"]
+    if back:
+        warnings.append(f"CLOCK: the log's time goes back {back} time{'s' * (back != 1)} (a spliced log or a "
+                        "clock step)")
+    return lines
+
+
+def verdict(warnings: list[str]) -> str:
+    """The report's last line, from its warnings alone: the one place that says whether it found problems."""
+    if not warnings:
+        return "no problems found"
+    kinds = list(dict.fromkeys(w.split(":", 1)[0] for w in warnings))
+    return (f"{len(warnings)} problem{'s' * (len(warnings) != 1)} found: {', '.join(kinds)} "
+            "(see the WARNING lines)")

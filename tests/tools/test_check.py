@@ -159,7 +159,8 @@ def test_hostile_log_gives_a_report(tmp_path: Path, uphill: object) -> None:
     assert "unreadable lines skipped" in report and "bad timestamp 1" in report
     assert "wrong dlc 1" in report and "remote frame 1" in report
     assert "frames 4695, 100.0 Hz over 47.0 s of traffic" in report  # the rate ignores the jump
-    assert "WARNING CLOCK: [accel] the log's time goes back 1 time " in report
+    assert "WARNING CLOCK: the log's time goes back 1 time " in report
+    assert "time: 3 segments of the log's clock (1 step back, 1 forward or silences over 1 s)" in report
     assert not any(w.startswith("WARNING RATE") for w in _warnings(report))
 
 
@@ -178,3 +179,33 @@ def test_a_dropped_frame_counts_once_for_each_input_of_its_message(small_dbc: Pa
     report = run_check(cfg, log, "can0")
     assert report.count("dropped: wrong dlc 10 (10.0 %)") == 2, report
     assert report.count("samples 90 good (90.0 %)") == 2, report
+
+
+@pytest.mark.parametrize("share", [0.0, 0.2, 0.45, 0.55, 0.8, 0.95])
+def test_the_verdict_follows_the_findings(tmp_path: Path, uphill: object, share: float) -> None:
+    """Was: "no problems found" with 90 % of the frames implausible or the estimate never valid. The
+    plausibility limit ``[accel] max`` is put at the quantile that drops ``share`` of the accelerometer
+    frames: more than half dropped is a DROPPED warning, and the last line says "no problems found" only
+    when there is no warning at all."""
+    from slope_daemon.calibration.inputs import decode_frames
+
+    path = _log(tmp_path, uphill.frames, "share")  # type: ignore[attr-defined]
+    accel = decode_frames(load_config(), sim.messages(uphill.frames)).accel_mps2  # type: ignore[attr-defined]
+    cfg = load_config(None, overrides={"accel": {"max": float(np.quantile(accel, 1.0 - share)) if share
+                                                 else 20.0}})
+    report = run_check(cfg, path, "can0")
+    warnings = _warnings(report)
+    last = report.splitlines()[-1]
+    assert any(w.startswith("WARNING DROPPED: [accel]") for w in warnings) == (share > 0.5), report
+    assert (last == "no problems found") == (not warnings), report
+    if warnings:
+        assert last.startswith(f"{len(warnings)} problem") and all(
+            w.removeprefix("WARNING ").split(":")[0] in last for w in warnings)
+    if "never valid" in report:
+        assert "NEVER VALID" in last
+
+
+def test_a_log_never_valid_is_a_problem(tmp_path: Path, uphill: object) -> None:
+    frames = [(uphill.frames[0][0], fid, data) for _, fid, data in uphill.frames]  # type: ignore[attr-defined]
+    report = run_check(load_config(), _log(tmp_path, frames, "frozen"), "can0")  # all timestamps equal
+    assert "never valid" in report and report.splitlines()[-1].startswith("1 problem found: NEVER VALID")
