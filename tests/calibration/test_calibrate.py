@@ -7,6 +7,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
@@ -16,7 +17,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from slope_daemon.calibration.fit import OFFSET_SIGMA_FLOOR_MPS2, _autocorr_time, fit
-from slope_daemon.calibration.inputs import decode_frames
+from slope_daemon.calibration.inputs import GRID_DT_S, MIN_FIT_S, decode_frames, prepare
 from slope_daemon.calibration.signal import gaussian, pitch_mode
 from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, load_config
@@ -276,3 +277,38 @@ def test_there_and_back_over_a_hilly_road_cancels_the_road(tmp_path: Path, there
 def test_one_way_hilly_drive_fails_the_there_and_back_model_too() -> None:
     samples = decode_frames(load_config(), messages(simulate("urban-bumps", 2).frames))
     assert any(p.startswith("not flat") for p in fit(samples, there_and_back=True).problems)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_decoded_samples_are_cut_at_clock_steps_and_ordered_in_each(seed: int) -> None:
+    """Steps back and forward of generated sizes at generated places: each segment's samples are those of
+    its frames decoded alone, in time order, and the fit sees the longest one (never the whole span)."""
+    rng = np.random.default_rng(seed)
+    msgs = list(messages(simulate("uphill", 1).frames))
+    cuts = np.sort(rng.choice(np.arange(100, len(msgs) - 100), size=int(rng.integers(1, 4)), replace=False))
+    shifts = rng.choice([-1, 1], size=len(cuts)) * 10.0 ** rng.uniform(0.0, 9.0, size=len(cuts))
+    parts = np.split(np.arange(len(msgs)), cuts)
+    offset = np.concatenate([[0.0], np.cumsum(shifts)])
+    stepped = [_replace_time(msgs[i], msgs[i].timestamp + offset[k]) for k, idx in enumerate(parts)
+               for i in idx]
+    samples = decode_frames(load_config(), stepped)
+    assert samples.segment_count == len(parts)
+    for k, idx in enumerate(parts):
+        alone = decode_frames(load_config(), [stepped[i] for i in idx])
+        mine = samples.segment(k)
+        assert np.array_equal(mine.t_speed_s, alone.t_speed_s) and np.array_equal(mine.t_accel_s,
+                                                                                     alone.t_accel_s)
+        assert np.all(np.diff(mine.t_accel_s) >= 0.0)
+    spans = [float(np.ptp([stepped[i].timestamp for i in idx])) for idx in parts]
+    longest_s = float(samples.overlaps_s()[samples.longest_index()])
+    assert longest_s <= max(spans)
+    if longest_s < MIN_FIT_S:
+        with pytest.raises(CalibrationError, match=f"longest of its {len(parts)} clock segments"):
+            prepare(samples)
+    else:
+        assert prepare(samples).t_s.size <= longest_s / GRID_DT_S + 2
+
+
+def _replace_time(msg: can.Message, t: float) -> can.Message:
+    return can.Message(timestamp=t, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                       data=msg.data, channel=msg.channel, check=False)
