@@ -18,7 +18,6 @@ pooled over all segments. The last line is the verdict, made from the warnings a
 
 from __future__ import annotations
 
-import math
 from array import array
 from collections import Counter
 from collections.abc import Iterator
@@ -36,19 +35,9 @@ from slope_daemon.config import Config, InputConfig
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.pipeline.segments import MAX_GAP_S, ClockSegments
 from slope_daemon.records import Kind, Status
+from slope_daemon.tools.crosscheck import MOVING_MPS, Series, cross_check
 from slope_daemon.tools.replay import estimates
 
-GRID_S = 0.1  # the cross-check resamples both inputs on this grid, s
-SMOOTH_S = 1.0  # centred moving average applied to both before differentiating, s
-MOVING_MPS = 1.0  # the cross-check uses only the moving parts of the log
-RESIDUAL_MPS = 2.0  # the residual bands start above the wheel-speed dropout (about 2 km/h) and its smear
-HIGHPASS_S = 4.0  # the sign test compares the changes: both minus their moving average over this, s
-MIN_DVDT_STD = 0.2  # m/s^2: less than this much acceleration/braking cannot tell the sign
-SIGN_CORR = 0.5  # |correlation| beyond this is a verdict
-NO_GRAVITY_MPS2 = 0.05  # |median residual| below this in every speed band ...
-NO_GRAVITY_STD = 0.1  # ... with this little scatter ...
-FLAT_DEG = 0.5  # ... while the estimate never leaves +-0.5 deg: probably no gravity in the signal
-SPEED_BANDS = ((RESIDUAL_MPS, 5.0), (5.0, 15.0), (15.0, 25.0), (25.0, math.inf))  # m/s
 STUCK_ACCEL_DV = 1.0  # accel constant while the speed changes by this much, m/s
 STUCK_SPEED_STD = 0.5  # speed constant (moving) while the accelerometer varies this much, m/s^2
 STUCK_MIN_S = 1.0
@@ -180,95 +169,12 @@ def _stuck(speed: _Input, accel: _Input, warnings: list[str]) -> None:
                             f"accelerometer varies (std {np.std(inside):.2f} m/s^2)")
 
 
-def _smooth(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-    if n <= 1 or len(x) < n:
-        return x
-    kernel = np.ones(n) / n
-    padded = np.concatenate((np.full(n // 2, x[0]), x, np.full(n - 1 - n // 2, x[-1])))
-    return np.convolve(padded, kernel, mode="valid")
-
-
-def _grids(speed: _Input, accel: _Input) -> tuple[list[NDArray[np.float64]], float]:
-    """Per clock segment with enough of both inputs: the rows (v, a, dv/dt, their high-passed changes,
-    moving and not in a hole) on the cross-check grid; and the longest time both inputs are together."""
-    ts_all, vs_all, ks = _in_time_order(speed)
-    ta_all, va_all, ka = _in_time_order(accel)
-    out, longest = [], 0.0
-    n = max(1, round(SMOOTH_S / GRID_S))
-    hp = max(3, round(HIGHPASS_S / GRID_S))
-    for k in np.intersect1d(ks, ka).tolist():
-        ts, vs = ts_all[ks == k], vs_all[ks == k]
-        ta, va = ta_all[ka == k], va_all[ka == k]
-        t0, t1 = max(ts[0], ta[0]), min(ts[-1], ta[-1])
-        longest = max(longest, t1 - t0)
-        if len(ts) < 10 or len(ta) < 10 or t1 - t0 < 10 * SMOOTH_S:
-            continue
-        grid = np.arange(t0, t1, GRID_S)
-        v = _smooth(np.interp(grid, ts, vs), n)
-        a = _smooth(np.interp(grid, ta, _smooth(va, max(1, round(GRID_S / max(_period(ta), 1e-3))))), n)
-        dvdt = np.gradient(v, GRID_S)
-        gap_ok = _near_samples(grid, ts, 1.0) & _near_samples(grid, ta, 1.0)
-        mask = (np.abs(v) > MOVING_MPS) & gap_ok
-        out.append(np.vstack((v, a, dvdt, a - _smooth(a, hp), dvdt - _smooth(dvdt, hp), mask)))
-    return out, longest
-
-
-def _cross_check(speed: _Input, accel: _Input, max_slope_deg: float | None, warnings: list[str]) -> list[str]:
-    lines = ["cross-check: acceleration against dv/dt from the speed"]
-    if len(speed.t) < 10 or len(accel.t) < 10:
-        return [*lines, "  not enough samples of both inputs"]
-    parts, longest = _grids(speed, accel)
-    if not parts:
-        return [*lines, f"  both inputs together for only {max(longest, 0.0):.1f} s: too short to check"]
-    v, a, dvdt, a_hp, dvdt_hp, moving = np.hstack(parts)
-    mask = moving > 0.5
-    moving_s = float(mask.sum()) * GRID_S
-    if moving_s < 5.0 or float(np.std(dvdt[mask])) < MIN_DVDT_STD:
-        return [*lines, f"  not enough driving to check the sign ({moving_s:.0f} s above {MOVING_MPS:g} m/s"
-                        + (f", dv/dt std {np.std(dvdt[mask]):.2f} m/s^2)" if moving_s > 0 else ")")]
-    # the sign test on the changes only: the slow gravity term of a on a grade would dilute the correlation
-    corr = float(np.corrcoef(a_hp[mask], dvdt_hp[mask])[0, 1])
-    lines.append(f"  {moving_s:.0f} s moving; correlation of acceleration with dv/dt {corr:+.2f}")
-    if corr <= -SIGN_CORR:
-        warnings.append(f"SIGN REVERSED: the acceleration reads opposite to dv/dt (correlation {corr:+.2f}); "
-                        "set scale = -1 under [accel]")
-    elif corr < SIGN_CORR:
-        warnings.append(f"WEAK: acceleration and dv/dt hardly agree (correlation {corr:+.2f}): is it the "
-                        "longitudinal axis?")
-    else:
-        lines.append("  sign: OK (acceleration follows dv/dt)")
-    resid = a - dvdt
-    flat_everywhere = True
-    for lo, hi in SPEED_BANDS:
-        band = mask & (np.abs(v) >= lo) & (np.abs(v) < hi)
-        if band.sum() < 20:
-            continue
-        med, std = float(np.median(resid[band])), float(np.std(resid[band]))
-        lines.append(f"  residual a - dv/dt at {lo:g}-{hi:g} m/s: median {med:+.3f}, std {std:.3f} m/s^2 "
-                     f"(gravity on a 1 % grade: 0.098)")
-        flat_everywhere &= abs(med) < NO_GRAVITY_MPS2 and std < NO_GRAVITY_STD
-    if flat_everywhere and corr >= SIGN_CORR and max_slope_deg is not None and max_slope_deg < FLAT_DEG:
-        warnings.append("NO GRAVITY: the acceleration equals dv/dt at every speed and the estimate shows no "
-                        "grade anywhere: probably a signal computed from the wheel speeds, useless for a "
-                        "slope (or the whole log is on a flat road); use the accelerometer's own signal")
-    return lines
-
-
-def _in_time_order(inp: _Input) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+def _in_time_order(inp: _Input) -> Series:
     """(t, v, segment), by segment and in time order within each (jitter back is put in order)."""
     t, v = np.asarray(inp.t, dtype=np.float64), np.asarray(inp.v, dtype=np.float64)
     seg = np.asarray(inp.seg, dtype=np.int64)
     order = np.lexsort((t, seg))
     return t[order], v[order], seg[order]
-
-
-def _period(t: NDArray[np.float64]) -> float:
-    return float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-
-
-def _near_samples(grid: NDArray[np.float64], t: NDArray[np.float64], max_gap_s: float) -> NDArray[np.bool_]:
-    idx = np.clip(np.searchsorted(t, grid), 1, len(t) - 1)
-    return (t[idx] - t[idx - 1]) <= max_gap_s
 
 
 def _estimate(cfg: Config, log_path: Path, channel: str | None,
@@ -315,7 +221,7 @@ def run_check(cfg: Config, log_path: Path, channel: str | None = None) -> str:
         lines += _describe(inp, warnings)
     _stuck(speed, accel, warnings)
     est_lines, max_slope = _estimate(cfg, log_path, channel, warnings) if read.frames else ([], None)
-    lines += _cross_check(speed, accel, max_slope, warnings)
+    lines += cross_check(_in_time_order(speed), _in_time_order(accel), max_slope, warnings)
     lines += est_lines
     lines += [f"WARNING {w}" for w in warnings]
     lines.append(verdict(warnings))
