@@ -21,8 +21,12 @@ import pytest
 from numpy.typing import NDArray
 
 from slope_daemon.cli import main
+from slope_daemon.config import load_config
+from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.pipeline.segments import BACKWARD_JUMP_S, MAX_GAP_S, ClockSegments, segment_ids
-from slope_daemon.sim import simulate, write_candump
+from slope_daemon.sim import messages, simulate, write_candump
+from slope_daemon.tools.check import run_check
+from slope_daemon.tools.replay import estimates, segmented_estimates
 
 Frame = tuple[float, int, bytes]
 GROWTH_LIMIT_B = 300 * 2**20
@@ -148,6 +152,9 @@ def test_check_smooth_and_calibrate_on_a_stepped_clock(tmp_path: Path, capsys: p
         assert "time: 2 segments of the log's clock (0 steps back, 1 forward" in report
     if degenerate:
         assert "NEVER VALID" in last or "NO ESTIMATE" in last
+    else:  # the cross-check is pooled over the segments: as on the unstepped drive
+        assert _correlation(report) == pytest.approx(_correlation(run_check(load_config(), _log(
+            tmp_path, drive, "clean"))), abs=0.05)
 
     csv = tmp_path / "smooth.csv"
     code, _, err = _run(["replay", str(log), "--smooth", "--out", str(csv)], capsys)
@@ -177,6 +184,10 @@ def test_check_smooth_and_calibrate_on_a_stepped_clock(tmp_path: Path, capsys: p
     assert np.max(np.abs(slope[inside] - np.interp(t[inside], ta, sa))) < 0.05
 
 
+def _correlation(report: str) -> float:
+    return float(report.split("correlation of acceleration with dv/dt ")[1].split()[0])
+
+
 def _calibration(path: Path) -> str:
     text = path.read_text(encoding="utf-8")
     return text[text.index("[calibration]"):]
@@ -204,3 +215,24 @@ def test_tune_on_a_stepped_clock(tmp_path: Path, capsys: pytest.CaptureFixture[s
     variances = [line for line in report.splitlines() if "variance" in line]
     assert len(variances) == 2 and variances == [line for line in alone.splitlines() if "variance" in line]
     assert "suggested (quietest with a lag of at most 1 s): " in report
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_each_replay_row_is_tagged_with_its_segment(drive: list[Frame], seed: int) -> None:
+    """:func:`segmented_estimates`: the rows are :func:`estimates`'s, their segments ascend, and each row's
+    time lies in its segment's frame times (the timer rows of a silence up to 1 s past its last frame)."""
+    rng = np.random.default_rng(seed)
+    cuts = np.sort(rng.choice(np.arange(100, len(drive) - 100), size=3, replace=False))
+    shifts = rng.choice([-1, 1], size=3) * 10.0 ** rng.uniform(0.0, 6.0, size=3)
+    offset = np.concatenate([[0.0], np.cumsum(shifts)])
+    frames = [(t + offset[k], fid, data) for k, part in enumerate(np.split(np.arange(len(drive)), cuts))
+              for t, fid, data in (drive[i] for i in part)]
+    tagged = list(segmented_estimates(build_pipeline(load_config()), messages(frames)))
+    assert [e for _, e in tagged] == list(estimates(build_pipeline(load_config()), messages(frames)))
+    segs = [k for k, _ in tagged]
+    assert segs == sorted(segs) and set(segs) == {0, 1, 2, 3}
+    clock = ClockSegments()
+    for t, _, _ in frames:
+        clock.see(t)
+    for k, e in tagged:
+        assert clock.first_s[k] - BACKWARD_JUMP_S <= e.t <= clock.last_s[k] + MAX_GAP_S
