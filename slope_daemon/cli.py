@@ -7,10 +7,12 @@ code of its :mod:`~slope_daemon.errors` class; a traceback means a bug.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from slope_daemon import __version__
 from slope_daemon.config import PROFILES, Config, load_config
@@ -21,22 +23,80 @@ COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate
             "benchmark")
 
 
-def _seed(text: str) -> int:
-    """An argparse type: a seed is an integer >= 0 (numpy's generators refuse negative seeds)."""
+def _integer(low: int, high: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [low, high] (argparse makes a refusal exit 2)."""
+
+    def parse(text: str) -> int:
+        wanted = f"expected an integer from {low} to {high}, got {text!r}"
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(wanted) from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(wanted)
+        return value
+
+    return parse
+
+
+_seed = _integer(0, 2**32 - 1)  # numpy's generators refuse negative seeds
+SEEDS_MAX = 1000  # benchmark --seeds: 1..N
+JOBS_MAX = 256  # worker processes
+
+
+def _text(text: str) -> str:
+    """An argparse type: a non-empty name (an empty one would silently mean "not given")."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
+
+
+def _path(text: str) -> Path:
+    """An argparse type: a file path (an empty one would mean the current directory)."""
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path is not a file")
+    if "\0" in text:
+        raise argparse.ArgumentTypeError(f"a path cannot contain a NUL character: {text!r}")
+    return Path(text)
+
+
+def _channel(text: str) -> str:
+    """An argparse type: a CAN channel name, a token a candump log can hold (so that a simulated log can be
+    replayed, and a filter can match)."""
+    from slope_daemon.sim.writer import channel_problem
+
+    problem = channel_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"{text!r}: {problem}")
+    return text
+
+
+def _stdout() -> TextIO:
+    """The standard output, or OutputError when it is closed (Python then sets ``sys.stdout`` to None)."""
+    if sys.stdout is None:
+        raise OutputError("stdout: closed; this command writes its result there")
+    return sys.stdout
+
+
+def _print(text: str) -> None:
+    """Print a command's result; a standard output that cannot take it (closed, a full disk, /dev/full) is
+    an OutputError, not a bug. A reader that went away (BrokenPipeError) is a normal end (see main)."""
+    out = _stdout()
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
+        print(text, file=out, flush=True)
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        with contextlib.suppress(OSError, ValueError):  # what is still buffered must not fail again at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), out.fileno())
+        raise OutputError(f"stdout: cannot write the result ({exc.strerror})") from exc
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, help="TOML config file")
-    p.add_argument("--dbc", type=Path, action="append", help="vehicle DBC file (repeatable; replaces the "
+    p.add_argument("--config", type=_path, help="TOML config file")
+    p.add_argument("--dbc", type=_path, action="append", help="vehicle DBC file (repeatable; replaces the "
                    "config's list)")
-    p.add_argument("--preset", help="vehicle preset (see README)")
+    p.add_argument("--preset", type=_text, help="vehicle preset (see README)")
     p.add_argument("--profile", choices=PROFILES, help="estimator profile (default: the config's)")
 
 
@@ -54,10 +114,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from slope_daemon.service.daemon import run_service
 
     bus: dict[str, Any] = {}
-    if args.iface:
+    if args.iface is not None:
         bus["channel"] = args.iface
-    if args.bustype:
+    if args.bustype is not None:
         bus["interface"] = args.bustype
+    if args.listen_only:
+        _stdout()  # where the estimates go
     cfg = load(args, bus=bus)
     code: int = run_service(cfg, listen_only=args.listen_only, allow_id_collision=args.allow_id_collision,
                        config_loader=lambda: load(args, bus=bus))
@@ -85,7 +147,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.truth:
         from slope_daemon.tools.evaluate import run_evaluate
 
-        print(run_evaluate(out_path, args.truth))
+        _print(run_evaluate(out_path, args.truth))
     return 0
 
 
@@ -107,7 +169,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.evaluate import run_evaluate
 
-    print(run_evaluate(args.estimates, args.truth))
+    _print(run_evaluate(args.estimates, args.truth))
     return 0
 
 
@@ -121,28 +183,28 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_check(args: argparse.Namespace) -> int:
     from slope_daemon.tools.check import run_check
 
-    print(run_check(load(args), args.log, channel=args.channel))
+    _print(run_check(load(args), args.log, channel=args.channel))
     return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.calibrate import run_calibrate
 
-    print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
+    _print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
     return 0
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from slope_daemon.tools.tune import run_tune
 
-    print(run_tune(load(args), args.log, args.truth, channel=args.channel))
+    _print(run_tune(load(args), args.log, args.truth, channel=args.channel))
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from slope_daemon.bench.run import run_bench
 
-    print(run_bench(quick=args.quick))
+    _print(run_bench(quick=args.quick))
     return 0
 
 
@@ -158,14 +220,14 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     if args.ablation:
         from slope_daemon.tools.ablation import run_ablation
 
-        print(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
+        _print(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
         return 0
     calibrator = None
     if not args.no_calibration:
         from slope_daemon.tools.calibrate import sim_calibrator
 
         calibrator = sim_calibrator
-    print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator))
+    _print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator))
     if args.plot:
         from slope_daemon.tools.plot import plot_run
 
@@ -173,7 +235,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
             plot_run("garage-ramp", 1, args.plot, calibrator)
         except OSError as exc:
             raise OutputError(f"{args.plot}: cannot write the plot: {exc.strerror}") from exc
-        print(f"plot: {args.plot}")
+        _print(f"plot: {args.plot}")
     return 0
 
 
@@ -185,60 +247,61 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="the live daemon (default command)")
     _config_args(p)
-    p.add_argument("--iface", help="CAN channel, e.g. can0 (overrides [bus] channel)")
-    p.add_argument("--bustype", help="python-can interface type (overrides [bus] interface)")
+    p.add_argument("--iface", type=_channel, help="CAN channel, e.g. can0 (overrides [bus] channel)")
+    p.add_argument("--bustype", type=_text, help="python-can interface type (overrides [bus] interface)")
     p.add_argument("--listen-only", action="store_true", help="never transmit; print estimates as CSV")
     p.add_argument("--allow-id-collision", action="store_true",
                    help="start even if the output ID collides with a vehicle or input message")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("replay", help="run a CAN log through the daemon's pipeline, write estimates CSV")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=_path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--out", type=Path, required=True, help="estimates CSV to write")
-    p.add_argument("--truth", type=Path, help="truth CSV: also print the metrics")
+    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=_path, required=True, help="estimates CSV to write")
+    p.add_argument("--truth", type=_path, help="truth CSV: also print the metrics")
     p.add_argument("--smooth", action="store_true",
                    help="offline fixed-interval (RTS) smoother instead of the causal filter: no delay")
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("simulate", help="write a simulated drive (candump log + truth CSV)")
-    p.add_argument("--scenario", required=True)
+    p.add_argument("--scenario", type=_text, required=True)
     p.add_argument("--seed", type=_seed, default=1)
-    p.add_argument("--log", type=Path, required=True)
-    p.add_argument("--truth", type=Path, required=True)
-    p.add_argument("--channel", default="can0")
+    p.add_argument("--log", type=_path, required=True)
+    p.add_argument("--truth", type=_path, required=True)
+    p.add_argument("--channel", type=_channel, default="can0", help="the channel written in the log")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("evaluate", help="metrics of an estimates CSV against a truth CSV")
-    p.add_argument("estimates", type=Path)
-    p.add_argument("truth", type=Path)
+    p.add_argument("estimates", type=_path)
+    p.add_argument("truth", type=_path)
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("demo", help="the live service on a virtual bus fed by the simulator")
-    p.add_argument("--iface", help="use this real interface (e.g. vcan0) instead of python-can's virtual bus")
+    p.add_argument("--iface", type=_channel,
+                   help="use this real interface (e.g. vcan0) instead of python-can's virtual bus")
     p.add_argument("--seed", type=_seed, default=1)
     p.add_argument("--profile", choices=PROFILES)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("check", help="inspect a log: rates, ranges, units, sign, stuck values, validity")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=_path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
     p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("calibrate", help="fit accelerometer offset, sign and body pitch on a flat drive")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=_path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--out", type=Path, required=True, help="calibrated config TOML to write")
+    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=_path, required=True, help="calibrated config TOML to write")
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("tune", help="the paper's parameter study on a log (R1, R/Q grid, adaptive N and p)")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=_path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--truth", type=Path, help="truth CSV (else only the noise/delay trade-off is shown)")
+    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--truth", type=_path, help="truth CSV (else only the noise/delay trade-off is shown)")
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("bench", help="what the daemon costs on this machine (per stage, per frame, CPU, RSS)")
@@ -246,11 +309,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table")
-    p.add_argument("--seeds", type=int, default=5, help="seeds 1..N (default 5)")
-    p.add_argument("--scenarios", help="comma-separated scenario names (default: the suite)")
-    p.add_argument("--profiles", help="comma-separated profiles (default: paper-fixed,paper,default)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes")
-    p.add_argument("--plot", type=Path, help="also draw the garage-ramp run (seed 1) to this PNG")
+    p.add_argument("--seeds", type=_integer(1, SEEDS_MAX), default=5,
+                   help=f"seeds 1..N (default 5, at most {SEEDS_MAX})")
+    p.add_argument("--scenarios", type=_text, help="comma-separated scenario names (default: the suite)")
+    p.add_argument("--profiles", type=_text,
+                   help="comma-separated profiles (default: paper-fixed,paper,default)")
+    p.add_argument("--jobs", type=_integer(1, JOBS_MAX), default=2,
+                   help=f"worker processes (at most {JOBS_MAX})")
+    p.add_argument("--plot", type=_path, help="also draw the garage-ramp run (seed 1) to this PNG")
     p.add_argument("--ablation", action="store_true",
                    help="the default profile's features switched off one at a time (calibrated)")
     p.add_argument("--no-calibration", action="store_true",

@@ -132,6 +132,12 @@ class Config:
     dbc_files: tuple[Path, ...]  # resolved; the shipped example DBC when none is configured
     source: str = "<defaults>"  # the config file, for messages
     preset: str | None = None
+    input_sources: tuple[tuple[str, str], ...] = ()  # (input table, the highest layer that set a key of it)
+
+    def source_of(self, table: str) -> str:
+        """The highest layer (config file, ``preset NAME``, ``command line``, ``<defaults>``) that set a key
+        of input ``table`` (``speed`` or ``accel``), for messages about the input."""
+        return dict(self.input_sources).get(table, self.source)
 
 
 _TABLES: dict[str, type] = {
@@ -190,8 +196,17 @@ def _resolve_dbc_paths(doc: dict[str, Any], base: Path) -> None:
     if isinstance(files, str):
         files = [files]
     if isinstance(files, list):
-        doc["dbc"] = dict(doc["dbc"], files=[str((base / f).resolve()) if isinstance(f, str) else f
+        doc["dbc"] = dict(doc["dbc"], files=[str(_absolute(base / f)) if isinstance(f, str) else f
                                              for f in files])
+
+
+def _absolute(path: Path) -> Path:
+    """``path`` resolved; only made absolute when it cannot be (a symlink loop), so that reading the DBC
+    reports the problem with the file's name."""
+    try:
+        return path.resolve()
+    except (RuntimeError, OSError):  # Python 3.11 raises RuntimeError for a loop, 3.13 OSError (ELOOP)
+        return path.absolute()
 
 
 def load_preset(name: str) -> dict[str, Any]:
@@ -213,38 +228,44 @@ def load_config(path: Path | None = None, *, preset: str | None = None,
         source = str(path)
         file_doc = _read_toml(path, source)
         _check_layer(file_doc, source)
-        _resolve_dbc_paths(file_doc, path.resolve().parent)
+        _resolve_dbc_paths(file_doc, _absolute(path).parent)
     cli_doc: dict[str, Any] = {k: dict(v) for k, v in (overrides or {}).items() if v}
     _check_layer(cli_doc, "command line")
     _resolve_dbc_paths(cli_doc, Path.cwd())
 
     preset_name = preset or file_doc.get("preset")
     doc: dict[str, Any] = merge({}, DEFAULTS)
+    origin = {"speed": "<defaults>", "accel": "<defaults>"}  # the highest layer that set a key of the input
     if preset_name:
         preset_doc = load_preset(preset_name)
         if "speed" in preset_doc or "accel" in preset_doc:  # a preset replaces the example inputs whole
             doc = {k: v for k, v in doc.items() if k not in preset_doc}
         doc = merge(doc, preset_doc)
-    for layer in (file_doc, cli_doc):
+        origin.update({kind: f"preset {preset_name}" for kind in origin if kind in preset_doc})
+    for layer, layer_name in ((file_doc, source), (cli_doc, "command line")):
         for kind in ("speed", "accel"):  # a new input message drops the lower layer's signal choice
+            if layer.get(kind):
+                origin[kind] = layer_name
             if kind in layer and "message" in layer[kind] and kind in doc:
                 doc[kind] = {k: v for k, v in doc[kind].items() if k in ("min", "max")}
             elif kind in layer and kind in doc and ("signal" in layer[kind] or "signals" in layer[kind]):
                 doc[kind] = {k: v for k, v in doc[kind].items() if k not in ("signal", "signals")}
         doc = merge(doc, layer)
     doc.pop("preset", None)
-    return _finish(doc, source, preset_name)
+    return _finish(doc, source, preset_name, tuple(origin.items()))
 
 
-def _finish(doc: Mapping[str, Any], source: str, preset: str | None) -> Config:
+def _finish(doc: Mapping[str, Any], source: str, preset: str | None,
+            input_sources: tuple[tuple[str, str], ...]) -> Config:
     tables: dict[str, Any] = {name: build(cls, doc.get(name, {}), f"{source}: [{name}]")
                               for name, cls in _TABLES.items()}
     for kind in ("speed", "accel"):
         inp: InputConfig = tables[kind]
+        where = dict(input_sources).get(kind, source)
         if inp.message == "":
-            raise ConfigError(f"{source}: [{kind}] message: missing required key")
+            raise ConfigError(f"{where}: [{kind}] message: missing required key")
         if not inp.signal_names:
-            raise ConfigError(f"{source}: [{kind}] signal: missing required key ('signal' or 'signals')")
+            raise ConfigError(f"{where}: [{kind}] signal: missing required key ('signal' or 'signals')")
         if inp.min is not None and inp.max is not None and inp.min >= inp.max:
             raise ConfigError(f"{source}: [{kind}] min: must be below max ({inp.min} >= {inp.max})")
     cal: CalibrationConfig = tables["calibration"]
@@ -255,4 +276,5 @@ def _finish(doc: Mapping[str, Any], source: str, preset: str | None) -> Config:
                           "(--dbc FILE, or files = [...] under [dbc])")
     files = tuple(Path(f) for f in dbc.files) or (resources.dbc_path(resources.EXAMPLE_DBC),)
     return Config(bus=tables["bus"], speed=tables["speed"], accel=tables["accel"], output=tables["output"],
-                  filter=tables["filter"], calibration=cal, dbc_files=files, source=source, preset=preset)
+                  filter=tables["filter"], calibration=cal, dbc_files=files, source=source, preset=preset,
+                  input_sources=input_sources)

@@ -74,8 +74,9 @@ def bus_event(error_frame: can.Message) -> BusEvent:
 
 
 def open_bus(opts: BusOptions, filters: Filters) -> can.BusABC:
-    """Open the bus. :class:`BusError` for a configuration that can never work (unknown interface type);
-    :class:`can.CanError`/:class:`OSError` for one that may work later (interface absent or down)."""
+    """Open the bus. :class:`BusError` for a configuration that can never work (unknown interface type, its
+    driver or driver library not installed, settings it refuses); :class:`can.CanError`/:class:`OSError`
+    with an OS error number for one that may work later (interface absent or down)."""
     kwargs: dict[str, Any] = {"receive_own_messages": False, "fd": opts.fd}
     if opts.bitrate is not None:
         kwargs["bitrate"] = opts.bitrate
@@ -86,6 +87,13 @@ def open_bus(opts: BusOptions, filters: Filters) -> can.BusABC:
     except (TypeError, ValueError) as exc:  # the interface wants other settings (host/port, a bitrate...)
         raise BusError(f"--bustype {opts.interface} --iface {opts.channel}: cannot be opened with these "
                        f"settings ({exc})") from exc
+    except (ImportError, NameError) as exc:  # python-can's drivers import their vendor module only now, and
+        # some (kvaser) call functions that are defined only when the vendor library loaded
+        raise BusError(f"--bustype {opts.interface}: its driver is not installed ({exc})") from exc
+    except OSError as exc:
+        if exc.errno is None:  # not the OS about the interface: a driver's library that cannot be loaded
+            raise BusError(f"--bustype {opts.interface}: driver library cannot be loaded: {exc}") from exc
+        raise
 
 
 def error_errno(exc: BaseException) -> int | None:

@@ -235,7 +235,7 @@ def build_decoder(cfg: Config, vehicle: VehicleDbc) -> Decoder:
     """Resolve the configured inputs in the vehicle DBC once; errors name the config key."""
     decoders = []
     for kind, inp, table in ((Kind.SPEED, cfg.speed, "speed"), (Kind.ACCEL, cfg.accel, "accel")):
-        where = f"{cfg.source}: [{table}]"
+        where = f"{cfg.source_of(table)}: [{table}]"
         msg = vehicle.find_message(inp.message, f"{where} message")
         decoders.append(InputDecoder(kind, inp, msg, where))
     return Decoder(decoders, cfg.bus.fd)

@@ -45,7 +45,7 @@ from slope_daemon.canio.bus import (
     open_bus,
 )
 from slope_daemon.canio.encode import Encoder
-from slope_daemon.errors import SlopeError
+from slope_daemon.errors import OutputError, SlopeError
 from slope_daemon.pipeline.core import Pipeline, PipelineStats
 from slope_daemon.records import Estimate, Fault, csv_row
 from slope_daemon.service.frameclock import FrameClock
@@ -239,6 +239,10 @@ class Service:
                     os.dup2(os.open(os.devnull, os.O_WRONLY), out.fileno())
                 self.stop()
                 return
+            except OSError as exc:  # a full disk, /dev/full: the estimates cannot go anywhere
+                with contextlib.suppress(OSError, ValueError):
+                    os.dup2(os.open(os.devnull, os.O_WRONLY), out.fileno())
+                raise OutputError(f"stdout: cannot write the estimates ({exc.strerror})") from exc
             self.stats.frames_out += 1
             return
         frame = rt.encoder.encode(est)

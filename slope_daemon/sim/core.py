@@ -14,7 +14,7 @@ from slope_daemon.sim.params import CLEAN_SENSORS, CarParams, SensorParams, clea
 from slope_daemon.sim.road import bump_heights
 from slope_daemon.sim.suspension import pitch
 from slope_daemon.sim.vehicle import DT_S
-from slope_daemon.sim.writer import Frame, to_frames, write_candump, write_truth
+from slope_daemon.sim.writer import Frame, check_channel, to_frames, write_candump, write_truth
 
 START_TIME_S = 1_765_000_000.0  # logs start at an epoch-like time, as a live candump does (2025-12-06)
 
@@ -65,8 +65,10 @@ def simulate(name: str, seed: int, *, channel: str = "can0", clean: bool = False
     ``clean`` switches off every imperfection but quantisation (no offset, pitch, noise, jitter, loss, SNA,
     dropout, tyre error or bumps); ``car``/``sensor_params``, when given, replace the seed's (or the clean)
     car and the default (or the clean) sensors.
-    Raises ConfigError for an unknown scenario or a missing drive cycle.
+    Raises ConfigError for an unknown scenario or a missing drive cycle, ValueError for a ``channel`` that is
+    no candump channel token (:func:`~slope_daemon.sim.writer.channel_problem`).
     """
+    check_channel(channel)
     plan = scenarios.get(name).build(scenarios.plan_rng(name, seed, 0))
     default_car = clean_car(draw_car(seed)) if clean else draw_car(seed)
     the_car = car if car is not None else default_car

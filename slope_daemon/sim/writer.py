@@ -22,6 +22,30 @@ from slope_daemon.sim.sensors import Frames
 
 Frame = tuple[float, int, bytes]  # (timestamp s, arbitration id, data)
 
+CHANNEL_MAX_CHARS = 255
+
+
+def channel_problem(name: str) -> str | None:
+    """Why ``name`` cannot be a channel token of a candump line (None: it can). A token is 1 to
+    :data:`CHANNEL_MAX_CHARS` printable ASCII characters without white space: a candump reader splits the
+    line at white space, and interface names (and python-can's channel names) are ASCII."""
+    if not name:
+        return "must not be empty"
+    if len(name) > CHANNEL_MAX_CHARS:
+        return f"longer than {CHANNEL_MAX_CHARS} characters"
+    bad = next((c for c in name if not "!" <= c <= "~"), None)
+    if bad is not None:
+        return f"{bad!r} is not allowed (printable ASCII without white space only)"
+    return None
+
+
+def check_channel(name: str) -> str:
+    """``name`` if it is a valid channel token, else ValueError (the CLI refuses such names before)."""
+    problem = channel_problem(name)
+    if problem is not None:
+        raise ValueError(f"channel {name!r}: {problem}")
+    return name
+
 TRUTH_COLUMNS = ("t", "slope_deg", "grade_pct", "speed_mps", "accel_mps2", "pitch_deg", "moving",
                  "dist_m", "specific_force_mps2", "bump")
 """Truth CSV columns, every 10 ms: t (s, the log's time base), slope_deg (chassis slope: road under the axles,
@@ -91,6 +115,7 @@ def to_frames(blocks: Sequence[Frames], start_time_s: float) -> list[Frame]:
 
 def write_candump(frames: Sequence[Frame], path: str | Path, channel: str = "can0") -> None:
     """Write ``(t) channel ID#DATA`` lines, as ``candump -l`` does (readable by ``can.LogReader``)."""
+    check_channel(channel)  # before the file is opened: a bad name leaves no empty log behind
     lines = [f"({t:.6f}) {channel} {fid:03X}#{data.hex().upper()}\n" for t, fid, data in frames]
     try:
         with open(path, "w", encoding="ascii") as f:

@@ -21,7 +21,16 @@ from dataclasses import dataclass, field
 
 from slope_daemon.config import CalibrationConfig
 from slope_daemon.sim import simulate
-from slope_daemon.tools.benchmark import SUITE, Case, _fmt, _t90, case_config, drive_table, summarise
+from slope_daemon.tools.benchmark import (
+    SUITE,
+    Case,
+    _fmt,
+    _t90,
+    case_config,
+    check_counts,
+    drive_table,
+    summarise,
+)
 from slope_daemon.tools.calibrate import sim_calibrator
 from slope_daemon.tools.evaluate import Metrics, evaluate
 
@@ -134,6 +143,7 @@ def run_ablation(seeds: int = 5, jobs: int = 2, scenarios: Sequence[str] = SUITE
                  variants: Sequence[Variant] = VARIANTS) -> str:
     """``slope-daemon benchmark --ablation``: the markdown tables of the ablation over ``seeds`` seeds
     (1..seeds)."""
+    check_counts(seeds, jobs)
     fitted = {seed: sim_calibrator(seed) for seed in range(1, seeds + 1)}
     cases = [Case(s, seed, v.label) for v in variants for s in scenarios for seed in fitted]
     by_label = {v.label: v for v in variants}
@@ -142,7 +152,7 @@ def run_ablation(seeds: int = 5, jobs: int = 2, scenarios: Sequence[str] = SUITE
     if jobs <= 1:
         results = [_run(w) for w in work]
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:
             results = list(pool.map(_run, work, chunksize=4))
     # summarise groups by (scenario, Case.profile): here the profile field carries the variant's label
     return markdown(summarise(cases, results), scenarios, variants, seeds)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slope_daemon.config import CalibrationConfig, Config, load_config
+from slope_daemon.errors import UsageError
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Estimate
 from slope_daemon.sim import SimResult, messages, simulate
@@ -77,11 +78,19 @@ def _run(args: tuple[Case, Calibrator | None]) -> Metrics:
     return run_case(*args)
 
 
+def check_counts(seeds: int, jobs: int) -> None:
+    """UsageError unless there is at least one seed and one worker (an empty table says nothing)."""
+    if seeds < 1:
+        raise UsageError(f"--seeds: expected at least 1 seed, got {seeds}")
+    if jobs < 1:
+        raise UsageError(f"--jobs: expected at least 1 worker process, got {jobs}")
+
+
 def run_suite(cases: Sequence[Case], calibrator: Calibrator | None = None, jobs: int = 2) -> list[Metrics]:
     work = [(c, calibrator) for c in cases]
-    if jobs <= 1:
+    if jobs <= 1 or len(work) <= 1:
         return [_run(w) for w in work]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:  # no idle workers forked
         return list(pool.map(_run, work))
 
 
@@ -145,6 +154,7 @@ def markdown(summary: dict[tuple[str, str], dict[str, float]], seeds: int) -> st
 
 def run_benchmark(scenarios: Sequence[str], seeds: int, profiles: Sequence[str], jobs: int = 2,
                   calibrator: Calibrator | None = None) -> str:
+    check_counts(seeds, jobs)
     cases = [Case(s, seed, p) for s in scenarios for p in profiles for seed in range(1, seeds + 1)]
     if calibrator is not None and "default" in profiles:
         cases += [Case(s, seed, "default", True) for s in scenarios for seed in range(1, seeds + 1)]

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import Decoder, InputDecoder, build_decoder
-from slope_daemon.canio.logs import ReadStats, read_log
+from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import Config, InputConfig
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Kind, Status
@@ -269,6 +269,8 @@ def run_check(cfg: Config, log_path: Path, channel: str | None = None) -> str:
     decoder = build_decoder(cfg, vehicle)  # its inputs: speed, then accel
     read = ReadStats()
     speed, accel = _collect(decoder, (cfg.speed, cfg.accel), read_log(log_path, read, channel))
+    if not read.channels:  # not one frame on any channel: a LogError, as in every command (a wrong
+        require_frames(read, log_path, channel)  # --channel is reported below, with the log's channels)
     where = f" on channel {channel}" if channel else ""
     lines = [f"slope-daemon check: {log_path}{where}, config {cfg.source}"
              + (f" (preset {cfg.preset})" if cfg.preset else ""),
