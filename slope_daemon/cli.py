@@ -29,6 +29,8 @@ def _integer(low: int, high: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
         wanted = f"expected an integer from {low} to {high}, got {text!r}"
         try:
+            if not text.isascii():  # int() also reads other scripts' digits
+                raise ValueError(text)
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(wanted) from None
@@ -92,6 +94,22 @@ def _print(text: str) -> None:
         raise OutputError(f"stdout: cannot write the result ({exc.strerror})") from exc
 
 
+def _output(path: Path, *, create_folder: bool = False) -> None:
+    """OutputError, before the command runs (so that nothing is written), for an output path that can never
+    be written as a file: a directory, a symlink loop, a folder that does not exist (unless the command
+    creates it) or is a file."""
+    try:
+        os.stat(path)  # follows symlinks: a loop raises here (pathlib's is_dir would only say False)
+    except FileNotFoundError:
+        pass  # a new file (or a symlink to one still to be created)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write: {exc.strerror}") from exc
+    if path.name in ("", ".", "..") or path.is_dir():
+        raise OutputError(f"{path}: is a directory, not a file to write")
+    if not create_folder and not path.parent.is_dir():
+        raise OutputError(f"{path}: cannot write: {path.parent} is not a directory")
+
+
 def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=_path, help="TOML config file")
     p.add_argument("--dbc", type=_path, action="append", help="vehicle DBC file (repeatable; replaces the "
@@ -129,6 +147,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from slope_daemon.tools.replay import run_replay
 
+    _output(args.out)
     cfg = load(args)
     out_path: Path = args.out
     if out_path.resolve() == args.log.resolve():  # opening it for writing would empty the log first
@@ -162,6 +181,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from slope_daemon.sim import SCENARIOS, run_simulate
 
     _known("--scenario", "scenario", [args.scenario], tuple(SCENARIOS))
+    _output(args.log)
+    _output(args.truth)
     run_simulate(args.scenario, args.seed, args.log, args.truth, args.channel)
     return 0
 
@@ -190,6 +211,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.calibrate import run_calibrate
 
+    _output(args.out)
     _print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
     return 0
 
@@ -217,6 +239,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     profiles = tuple(args.profiles.split(",")) if args.profiles else BENCH_PROFILES
     _known("--scenarios", "scenario", scenarios, tuple(SCENARIOS))
     _known("--profiles", "profile", profiles, PROFILES)
+    if args.plot:
+        _output(args.plot, create_folder=True)
     if args.ablation:
         from slope_daemon.tools.ablation import run_ablation
 

@@ -49,5 +49,5 @@ def plot_run(scenario: str, seed: int, out_png: Path, calibrator: Calibrator | N
     ax_v.grid(alpha=0.3)
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
+    fig.savefig(out_png, dpi=110, format="png")  # the name as given: no ".png" appended
     plt.close(fig)

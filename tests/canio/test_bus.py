@@ -1,11 +1,13 @@
-"""_busio.py: the bus adapter's filters (kernel and python-can software filters), error frames as events."""
+"""canio/bus.py: the bus adapter's filters (kernel and python-can software filters), error frames as events,
+what opening an interface without its driver gives."""
 
 from __future__ import annotations
 
 import can
 import pytest
 
-from slope_daemon.canio.bus import bus_event, input_filters
+from slope_daemon.canio.bus import BusOptions, bus_event, error_errno, input_filters, open_bus
+from slope_daemon.errors import BusError
 from slope_daemon.records import BusEvent
 
 INPUTS = [(0x130, False), (0x1A4, False)]
@@ -43,3 +45,36 @@ def test_filters_also_work_as_python_can_software_filters() -> None:
 def test_socketcan_error_classes_become_bus_events(err_class: int, event: BusEvent) -> None:
     frame = can.Message(timestamp=1.0, arbitration_id=err_class, is_error_frame=True, dlc=8)
     assert bus_event(frame) == event
+
+
+@pytest.mark.parametrize("interface", sorted(set(can.interfaces.VALID_INTERFACES) - {"virtual"}))
+def test_opening_any_interface_fails_as_a_bus_error_or_a_retryable_os_error(interface: str) -> None:
+    """Every python-can interface type, with whatever drivers this machine has: opening either works, or
+    fails as a BusError (no driver, no driver library, settings it refuses: exit 8 at start), or as an error
+    with an OS error number that the service retries (the interface is absent or down). Never an
+    ImportError/NameError from the driver, nor an errno-less OSError that would be retried for ever."""
+    try:
+        bus = open_bus(BusOptions(interface=interface, channel="0"), input_filters(INPUTS))
+    except BusError as exc:
+        assert f"--bustype {interface}" in str(exc)
+        return
+    except (can.CanError, OSError) as exc:
+        assert error_errno(exc) is not None, f"{interface}: {type(exc).__name__}: {exc}"
+        return
+    bus.shutdown()
+
+
+def test_a_missing_driver_library_is_a_bus_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The three ways python-can's drivers say their vendor part is missing, as they reach open_bus."""
+    for exc in (ImportError("Please install python-ics"), NameError("name 'canGetNumberOfChannels' is not "
+                                                                     "defined"),
+                OSError("pcanbasic library not found.")):
+        def fail(*args: object, _exc: BaseException = exc, **kwargs: object) -> can.BusABC:
+            raise _exc
+
+        monkeypatch.setattr(can, "Bus", fail)
+        with pytest.raises(BusError, match="--bustype pcan"):
+            open_bus(BusOptions(interface="pcan", channel="0"), [])
+    monkeypatch.setattr(can, "Bus", lambda *a, **k: (_ for _ in ()).throw(OSError(19, "No such device")))
+    with pytest.raises(OSError):  # the interface is absent: the service retries
+        open_bus(BusOptions(interface="socketcan", channel="can9"), [])
