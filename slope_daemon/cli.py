@@ -148,6 +148,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from slope_daemon.tools.replay import run_replay
 
     _output(args.out)
+    if args.truth:
+        _stdout()  # where the metrics go: known before the estimates are written
     cfg = load(args)
     out_path: Path = args.out
     if out_path.resolve() == args.log.resolve():  # opening it for writing would empty the log first
@@ -212,6 +214,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.calibrate import run_calibrate
 
     _output(args.out)
+    _stdout()  # where the report goes: known before the config is written
     _print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
     return 0
 

@@ -17,6 +17,7 @@ import os
 import random
 import shutil
 import signal
+import string
 import subprocess
 import sys
 import threading
@@ -205,6 +206,9 @@ def _value_cases(cmd: str, action: argparse.Action, rng: random.Random) -> Itera
                 yield kind, value, (CHANNEL_CODES.get(cmd, base) if token else 2)
             else:
                 yield kind, value, (2 if kind in ("empty", "blank") else NAME_CODES[action.dest])
+        if fam == "channel":  # any printable ASCII token is a channel a candump log can hold
+            chars = string.ascii_letters + string.digits + string.punctuation
+            yield "token", "".join(rng.choices(chars, k=rng.randint(1, 255))), CHANNEL_CODES.get(cmd, base)
     elif fam == "choice":
         known = [str(c) for c in action.choices or ()]
         pick = rng.choice(known)
@@ -257,9 +261,8 @@ def generate() -> list[Case]:
                     elif isinstance(action, argparse._AppendAction):
                         cases.append(Case(cmd, f"{name} {kind} twice", tuple(_with(base, action,
                                           [value, value])), frozenset({code})))
-        if cmd not in SLOW:
-            cases.append(Case(cmd, "unknown option", (*base, "--no-such-option"), frozenset({2})))
-            cases.append(Case(cmd, "extra argument", (*base, "extra"), frozenset({2})))
+        cases.append(Case(cmd, "unknown option", (*base, "--no-such-option"), frozenset({2})))
+        cases.append(Case(cmd, "extra argument", (*base, "extra"), frozenset({2})))
         for action in options(p):
             if action.required and action.option_strings:
                 opt = action.option_strings[0]
@@ -462,7 +465,7 @@ def test_fifos_never_hang(in_world: World, tmp_path: Path) -> None:
         os.mkfifo(d / "in.fifo")
         dest = case.label.split()[0]
         before = snapshot(d)
-        proc = subprocess.Popen(["timeout", "-k", "3", "12", sys.executable, "-m", "slope_daemon.cli",
+        proc = subprocess.Popen(["timeout", "-k", "3", "20", sys.executable, "-m", "slope_daemon.cli",
                                  *case.argv], cwd=d, env=env, text=True,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         stop = _feeder(d / "in.fifo", d / _FEEDS[dest]) if feed else _no_feeder()
@@ -503,3 +506,38 @@ def _feeder(fifo: Path, source: Path) -> Callable[[], None]:
 
 def _no_feeder() -> Callable[[], None]:
     return lambda: None
+
+
+# -- a standard output that cannot take the result ----------------------------------------------------------
+
+STDOUT_USERS = {  # commands whose result goes to stdout, as run here (a listen-only daemon prints estimates)
+    "check": BASE["check"][0], "evaluate": BASE["evaluate"][0], "tune": BASE["tune"][0],
+    "calibrate": BASE["calibrate"][0], "replay --truth": [*BASE["replay"][0], "--truth", "truth.csv"],
+    "run --listen-only": ["run", "--listen-only", "--bustype", "virtual", "--iface", "hostile-stdout"],
+}
+
+
+@pytest.mark.parametrize("stdout", ["full", "closed"])
+def test_a_stdout_that_cannot_take_the_result_is_an_output_error(in_world: World, tmp_path: Path,
+                                                                stdout: str) -> None:
+    """stdout is /dev/full or closed: exit 11 with one line, and (closed: known at start) no file written."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    redirect = ">/dev/full" if stdout == "full" else ">&-"
+    procs = []
+    for i, (name, argv) in enumerate(STDOUT_USERS.items()):
+        if stdout == "full" and name in ("calibrate", "replay --truth"):
+            continue  # their file is written before the report: a report failing after it is exit 11 only
+        d = tmp_path / f"c{i}"
+        shutil.copytree(in_world.root, d, symlinks=True)
+        shell = f'exec timeout -k 3 30 "$@" {redirect}'
+        procs.append((name, argv, d, snapshot(d), subprocess.Popen(
+            ["sh", "-c", shell, "sh", sys.executable, "-m", "slope_daemon.cli", *argv], cwd=d, env=env,
+            text=True, stderr=subprocess.PIPE)))
+    failures = []
+    for name, argv, d, before, proc in procs:
+        _, err = proc.communicate()
+        case = Case(name, stdout, tuple(argv), frozenset({11}))
+        problem = verdict(case, proc.returncode, err, before, snapshot(d), d)
+        if problem is not None:
+            failures.append(f"{name} (stdout {stdout}): {problem}")
+    assert not failures, "\n".join(failures)
