@@ -370,3 +370,30 @@ def test_fuzz_cli_overrides(overrides: dict[str, dict[str, Any]]) -> None:
         load_config(None, overrides=overrides)
     except Exception as exc:
         _must_be_one_line_slope_error(exc)
+
+
+@pytest.mark.parametrize("preset", [p for p in resources.preset_names() if p != "example"])
+def test_an_input_is_blamed_on_the_highest_layer_that_set_it(write_config: WriteConfig, preset: str) -> None:
+    """Messages about [speed]/[accel] name the layer that set the input: the preset when only the DBC comes
+    from the command line (not ``<defaults>``), a file or the command line when they set a key of it."""
+    dbc = {"dbc": {"files": [str(resources.dbc_path(resources.EXAMPLE_DBC))]}}
+    cfg = load_config(None, preset=preset, overrides=dbc)
+    assert (cfg.source_of("speed"), cfg.source_of("accel")) == (f"preset {preset}",) * 2
+    with pytest.raises(SlopeError, match=rf"^preset {preset}: \[speed\] message"):  # not in the example DBC
+        build_decoder(cfg, load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message]))
+    path = write_config("[speed]\nunit = 'km/h'\n")
+    cfg = load_config(path, preset=preset, overrides={**dbc, "accel": {"min": -20.0}})
+    assert (cfg.source_of("speed"), cfg.source_of("accel")) == (str(path), "command line")
+    assert load_config().source_of("speed") == "<defaults>"
+
+
+@pytest.mark.parametrize("where", ["file", "cli"])
+def test_a_dbc_path_through_a_symlink_loop_is_kept_for_the_dbc_reader(
+        write_config: WriteConfig, tmp_path: Path, where: str) -> None:
+    (tmp_path / "a.dbc").symlink_to("b.dbc")
+    (tmp_path / "b.dbc").symlink_to("a.dbc")
+    if where == "file":
+        cfg = load_config(write_config("[dbc]\nfiles = ['a.dbc']\n"))
+    else:
+        cfg = load_config(overrides={"dbc": {"files": [str(tmp_path / "a.dbc")]}})
+    assert cfg.dbc_files == (tmp_path / "a.dbc",)

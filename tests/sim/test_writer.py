@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import random
 from pathlib import Path
 
 import can
@@ -10,8 +11,18 @@ import numpy as np
 import pytest
 
 from slope_daemon.resources import EXAMPLE_DBC, dbc_path
+from slope_daemon.sim import simulate
 from slope_daemon.sim.sensors import Frames
-from slope_daemon.sim.writer import TRUTH_COLUMNS, example_db, pack, to_frames, write_candump, write_truth
+from slope_daemon.sim.writer import (
+    CHANNEL_MAX_CHARS,
+    TRUTH_COLUMNS,
+    channel_problem,
+    example_db,
+    pack,
+    to_frames,
+    write_candump,
+    write_truth,
+)
 
 
 def test_example_dbc_loads_strictly_and_looks_like_a_car() -> None:
@@ -72,3 +83,23 @@ def test_candump_lines_and_truth_csv(tmp_path: Path) -> None:
     rows = truth.read_text().splitlines()
     assert rows[0] == ",".join((*TRUTH_COLUMNS, "extra"))
     assert rows[2].split(",")[:2] == ["1.000000", "1.000000"] and rows[2].split(",")[6] == "1"
+
+
+def test_a_channel_that_is_no_candump_token_is_refused_before_anything_is_written(tmp_path: Path) -> None:
+    """Every kind of name a candump line cannot hold: refused by simulate and by the writer, no empty log."""
+    rng = random.Random(7)
+    frames = [(1.0, 0x130, b"\x00" * 8)]
+    bad = ["", " ", "can 0", "cän0", "can0\n", "\t", "x" * (CHANNEL_MAX_CHARS + 1),
+           *("".join(rng.choices("ab0", k=3)) + c for c in rng.sample([chr(i) for i in range(0, 0x21)]
+                                                                       + ["\x7f", "é", "\u2003"], 8))]
+    for name in bad:
+        assert channel_problem(name) is not None, repr(name)
+        with pytest.raises(ValueError, match="channel"):
+            write_candump(frames, tmp_path / "x.log", name)
+        with pytest.raises(ValueError, match="channel"):
+            simulate("demo", 1, channel=name)
+    assert not (tmp_path / "x.log").exists()
+    good = "".join(rng.choices([chr(i) for i in range(0x21, 0x7F)], k=CHANNEL_MAX_CHARS))
+    assert channel_problem(good) is None
+    write_candump(frames, tmp_path / "x.log", good)
+    assert (tmp_path / "x.log").read_text().split() == ["(1.000000)", good, "130#0000000000000000"]

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from slope_daemon.config import CalibrationConfig, FilterConfig, load_config
-from slope_daemon.errors import ConfigError
+from slope_daemon.errors import ConfigError, UsageError
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.sim import messages, simulate
 from slope_daemon.tools.ablation import BASELINE, VARIANTS, Variant, run_ablation, variant_calibration
@@ -99,3 +99,9 @@ def test_run_ablation_table() -> None:
     rows = [line for line in text.splitlines() if line.startswith("| no standstill mode |")]
     assert len(rows) == 2  # the RMSE/max table and the targeted-metrics table
     assert "- no standstill mode: worse: standstill-slope RMSE +" in text
+
+
+@pytest.mark.parametrize(("seeds", "jobs"), [(0, 1), (-3, 2), (1, 0), (2, -1)])
+def test_no_seeds_or_no_workers_is_a_usage_error_not_a_traceback(seeds: int, jobs: int) -> None:
+    with pytest.raises(UsageError, match="--seeds" if seeds < 1 else "--jobs"):
+        run_ablation(seeds=seeds, jobs=jobs, scenarios=("demo",))

@@ -14,7 +14,8 @@ from collections.abc import Callable
 import pytest
 
 from slope_daemon.config import CalibrationConfig
-from slope_daemon.tools.benchmark import SUITE, Case, run_suite
+from slope_daemon.errors import UsageError
+from slope_daemon.tools.benchmark import SUITE, Case, run_benchmark, run_suite
 from slope_daemon.tools.evaluate import Metrics
 
 SimCalibration = Callable[[int], CalibrationConfig]  # the fixture of conftest.py
@@ -80,3 +81,9 @@ def test_real_grade_trip(data_dir, sim_calibration: SimCalibration) -> None:  # 
     paper, default = run_suite(cases, sim_calibration, jobs=2)
     assert default.rmse_deg < paper.rmse_deg / 2
     assert default.sigma2_fraction >= 0.90
+
+
+@pytest.mark.parametrize(("seeds", "jobs"), [(0, 1), (-3, 2), (1, 0), (2, -1)])
+def test_no_seeds_or_no_workers_is_a_usage_error_not_an_empty_table(seeds: int, jobs: int) -> None:
+    with pytest.raises(UsageError, match="--seeds" if seeds < 1 else "--jobs"):
+        run_benchmark(("demo",), seeds, ("paper",), jobs=jobs)
