@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from slope_daemon import resources
 from slope_daemon.cli import main
 from slope_daemon.sim import simulate, write_candump
 
@@ -139,3 +140,12 @@ def test_a_calibrated_config_that_cannot_be_written_is_an_output_error(
     (tmp_path / "f").write_text("a file, not a directory")
     assert main(["calibrate", str(log), "--out", str(tmp_path / "f" / "cal.toml")]) == 11
     assert "f/cal.toml: cannot write" in _err(capsys)
+
+
+@pytest.mark.parametrize("preset", [p for p in resources.preset_names() if p != "example"])
+def test_a_preset_input_missing_from_the_dbc_blames_the_preset(
+        log: Path, capsys: pytest.CaptureFixture[str], preset: str) -> None:
+    """`--preset P --dbc other.dbc`: the preset's [speed] message is not in other.dbc; the preset set it."""
+    dbc = str(resources.dbc_path(resources.EXAMPLE_DBC))
+    assert main(["check", str(log), "--preset", preset, "--dbc", dbc]) == 5
+    assert _err(capsys).startswith(f"slope-daemon: preset {preset}: [speed] message:")
