@@ -37,6 +37,8 @@ CAN_RTR_FLAG = 0x40000000
 CAN_ERR_BUSOFF = 0x040  # SocketCAN error classes, in the error frame's arbitration id
 CAN_ERR_RESTARTED = 0x100
 
+IFNAME_MAX_BYTES = 15  # IFNAMSIZ - 1: a SocketCAN channel is a Linux interface name
+
 # errno values that mean "the interface is gone or down": close, retry every second.
 LINK_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF, errno.ENETUNREACH,
                          errno.EAFNOSUPPORT})
@@ -77,6 +79,9 @@ def open_bus(opts: BusOptions, filters: Filters) -> can.BusABC:
     """Open the bus. :class:`BusError` for a configuration that can never work (unknown interface type, its
     driver or driver library not installed, settings it refuses); :class:`can.CanError`/:class:`OSError`
     with an OS error number for one that may work later (interface absent or down)."""
+    if opts.interface == "socketcan" and len(opts.channel.encode()) > IFNAME_MAX_BYTES:
+        raise BusError(f"--iface {opts.channel}: longer than a Linux interface name can be "
+                       f"({IFNAME_MAX_BYTES} bytes), so it can never appear")
     kwargs: dict[str, Any] = {"receive_own_messages": False, "fd": opts.fd}
     if opts.bitrate is not None:
         kwargs["bitrate"] = opts.bitrate

@@ -6,7 +6,14 @@ from __future__ import annotations
 import can
 import pytest
 
-from slope_daemon.canio.bus import BusOptions, bus_event, error_errno, input_filters, open_bus
+from slope_daemon.canio.bus import (
+    IFNAME_MAX_BYTES,
+    BusOptions,
+    bus_event,
+    error_errno,
+    input_filters,
+    open_bus,
+)
 from slope_daemon.errors import BusError
 from slope_daemon.records import BusEvent
 
@@ -78,3 +85,10 @@ def test_a_missing_driver_library_is_a_bus_error(monkeypatch: pytest.MonkeyPatch
     monkeypatch.setattr(can, "Bus", lambda *a, **k: (_ for _ in ()).throw(OSError(19, "No such device")))
     with pytest.raises(OSError):  # the interface is absent: the service retries
         open_bus(BusOptions(interface="socketcan", channel="can9"), [])
+
+
+@pytest.mark.parametrize("extra", [1, 2, 40])
+def test_a_socketcan_name_no_interface_can_have_is_a_bus_error(extra: int) -> None:
+    """Not retried for ever: a Linux interface name has at most 15 bytes."""
+    with pytest.raises(BusError, match="longer than a Linux interface name"):
+        open_bus(BusOptions(interface="socketcan", channel="c" * (IFNAME_MAX_BYTES + extra)), [])
