@@ -243,7 +243,9 @@ def generate() -> list[Case]:
                                       frozenset({0 if cmd == "benchmark" else base_code})))
                 continue
             drawn = list(_value_cases(cmd, action, rng))
-            for kind, value, code in rng.sample(drawn, min(len(drawn), SAMPLES)):
+            if family(cmd, action) not in ("input", "output"):  # every path kind, the others sampled
+                drawn = rng.sample(drawn, min(len(drawn), SAMPLES))
+            for kind, value, code in drawn:
                 assert code is not None
                 if cmd in SLOW and code != 2:
                     continue
