@@ -7,14 +7,12 @@ code of its :mod:`~slope_daemon.errors` class; a traceback means a bug.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
-from slope_daemon import __version__
+from slope_daemon import __version__, cliargs
 from slope_daemon.config import PROFILES, Config, load_config
 from slope_daemon.errors import EXIT_BUG, OutputError, SlopeError, UsageError
 from slope_daemon.logsetup import setup_logging
@@ -23,98 +21,11 @@ COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate
             "benchmark")
 
 
-def _integer(low: int, high: int) -> Callable[[str], int]:
-    """An argparse type: an integer in [low, high] (argparse makes a refusal exit 2)."""
-
-    def parse(text: str) -> int:
-        wanted = f"expected an integer from {low} to {high}, got {text!r}"
-        try:
-            if not text.isascii():  # int() also reads other scripts' digits
-                raise ValueError(text)
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(wanted) from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(wanted)
-        return value
-
-    return parse
-
-
-_seed = _integer(0, 2**32 - 1)  # numpy's generators refuse negative seeds
-SEEDS_MAX = 1000  # benchmark --seeds: 1..N
-JOBS_MAX = 256  # worker processes
-
-
-def _text(text: str) -> str:
-    """An argparse type: a non-empty name (an empty one would silently mean "not given")."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must not be empty")
-    return text
-
-
-def _path(text: str) -> Path:
-    """An argparse type: a file path (an empty one would mean the current directory)."""
-    if not text:
-        raise argparse.ArgumentTypeError("an empty path is not a file")
-    if "\0" in text:
-        raise argparse.ArgumentTypeError(f"a path cannot contain a NUL character: {text!r}")
-    return Path(text)
-
-
-def _channel(text: str) -> str:
-    """An argparse type: a CAN channel name, a token a candump log can hold (so that a simulated log can be
-    replayed, and a filter can match)."""
-    from slope_daemon.sim.writer import channel_problem
-
-    problem = channel_problem(text)
-    if problem is not None:
-        raise argparse.ArgumentTypeError(f"{text!r}: {problem}")
-    return text
-
-
-def _stdout() -> TextIO:
-    """The standard output, or OutputError when it is closed (Python then sets ``sys.stdout`` to None)."""
-    if sys.stdout is None:
-        raise OutputError("stdout: closed; this command writes its result there")
-    return sys.stdout
-
-
-def _print(text: str) -> None:
-    """Print a command's result; a standard output that cannot take it (closed, a full disk, /dev/full) is
-    an OutputError, not a bug. A reader that went away (BrokenPipeError) is a normal end (see main)."""
-    out = _stdout()
-    try:
-        print(text, file=out, flush=True)
-    except BrokenPipeError:
-        raise
-    except OSError as exc:
-        with contextlib.suppress(OSError, ValueError):  # what is still buffered must not fail again at exit
-            os.dup2(os.open(os.devnull, os.O_WRONLY), out.fileno())
-        raise OutputError(f"stdout: cannot write the result ({exc.strerror})") from exc
-
-
-def _output(path: Path, *, create_folder: bool = False) -> None:
-    """OutputError, before the command runs (so that nothing is written), for an output path that can never
-    be written as a file: a directory, a symlink loop, a folder that does not exist (unless the command
-    creates it) or is a file."""
-    try:
-        os.stat(path)  # follows symlinks: a loop raises here (pathlib's is_dir would only say False)
-    except FileNotFoundError:
-        pass  # a new file (or a symlink to one still to be created)
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot write: {exc.strerror}") from exc
-    if path.name in ("", ".", "..") or path.is_dir():
-        raise OutputError(f"{path}: is a directory, not a file to write")
-    if not create_folder and not path.parent.is_dir():
-        raise OutputError(f"{path}: cannot write: {path.parent} is not a directory")
-
-
 def _config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=_path, help="TOML config file")
-    p.add_argument("--dbc", type=_path, action="append", help="vehicle DBC file (repeatable; replaces the "
-                   "config's list)")
-    p.add_argument("--preset", type=_text, help="vehicle preset (see README)")
+    p.add_argument("--config", type=cliargs.path, help="TOML config file")
+    p.add_argument("--dbc", type=cliargs.path, action="append",
+                   help="vehicle DBC file (repeatable; replaces the config's list)")
+    p.add_argument("--preset", type=cliargs.name, help="vehicle preset (see README)")
     p.add_argument("--profile", choices=PROFILES, help="estimator profile (default: the config's)")
 
 
@@ -137,7 +48,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.bustype is not None:
         bus["interface"] = args.bustype
     if args.listen_only:
-        _stdout()  # where the estimates go
+        cliargs.stdout()  # where the estimates go
     cfg = load(args, bus=bus)
     code: int = run_service(cfg, listen_only=args.listen_only, allow_id_collision=args.allow_id_collision,
                        config_loader=lambda: load(args, bus=bus))
@@ -147,9 +58,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from slope_daemon.tools.replay import run_replay
 
-    _output(args.out)
+    cliargs.check_output(args.out)
     if args.truth:
-        _stdout()  # where the metrics go: known before the estimates are written
+        cliargs.stdout()  # where the metrics go: known before the estimates are written
     cfg = load(args)
     out_path: Path = args.out
     if out_path.resolve() == args.log.resolve():  # opening it for writing would empty the log first
@@ -168,7 +79,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.truth:
         from slope_daemon.tools.evaluate import run_evaluate
 
-        _print(run_evaluate(out_path, args.truth))
+        cliargs.print_result(run_evaluate(out_path, args.truth))
     return 0
 
 
@@ -183,8 +94,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from slope_daemon.sim import SCENARIOS, run_simulate
 
     _known("--scenario", "scenario", [args.scenario], tuple(SCENARIOS))
-    _output(args.log)
-    _output(args.truth)
+    cliargs.check_output(args.log)
+    cliargs.check_output(args.truth)
     run_simulate(args.scenario, args.seed, args.log, args.truth, args.channel)
     return 0
 
@@ -192,7 +103,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.evaluate import run_evaluate
 
-    _print(run_evaluate(args.estimates, args.truth))
+    cliargs.print_result(run_evaluate(args.estimates, args.truth))
     return 0
 
 
@@ -206,30 +117,30 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_check(args: argparse.Namespace) -> int:
     from slope_daemon.tools.check import run_check
 
-    _print(run_check(load(args), args.log, channel=args.channel))
+    cliargs.print_result(run_check(load(args), args.log, channel=args.channel))
     return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.calibrate import run_calibrate
 
-    _output(args.out)
-    _stdout()  # where the report goes: known before the config is written
-    _print(run_calibrate(load(args), args.log, args.out, channel=args.channel))
+    cliargs.check_output(args.out)
+    cliargs.stdout()  # where the report goes: known before the config is written
+    cliargs.print_result(run_calibrate(load(args), args.log, args.out, channel=args.channel))
     return 0
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from slope_daemon.tools.tune import run_tune
 
-    _print(run_tune(load(args), args.log, args.truth, channel=args.channel))
+    cliargs.print_result(run_tune(load(args), args.log, args.truth, channel=args.channel))
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from slope_daemon.bench.run import run_bench
 
-    _print(run_bench(quick=args.quick))
+    cliargs.print_result(run_bench(quick=args.quick))
     return 0
 
 
@@ -243,18 +154,19 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     _known("--scenarios", "scenario", scenarios, tuple(SCENARIOS))
     _known("--profiles", "profile", profiles, PROFILES)
     if args.plot:
-        _output(args.plot, create_folder=True)
+        cliargs.check_output(args.plot, create_folder=True)
     if args.ablation:
         from slope_daemon.tools.ablation import run_ablation
 
-        _print(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
+        cliargs.print_result(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
         return 0
     calibrator = None
     if not args.no_calibration:
         from slope_daemon.tools.calibrate import sim_calibrator
 
         calibrator = sim_calibrator
-    _print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator))
+    table = run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator)
+    cliargs.print_result(table)
     if args.plot:
         from slope_daemon.tools.plot import plot_run
 
@@ -262,7 +174,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
             plot_run("garage-ramp", 1, args.plot, calibrator)
         except OSError as exc:
             raise OutputError(f"{args.plot}: cannot write the plot: {exc.strerror}") from exc
-        _print(f"plot: {args.plot}")
+        cliargs.print_result(f"plot: {args.plot}")
     return 0
 
 
@@ -274,61 +186,63 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="the live daemon (default command)")
     _config_args(p)
-    p.add_argument("--iface", type=_channel, help="CAN channel, e.g. can0 (overrides [bus] channel)")
-    p.add_argument("--bustype", type=_text, help="python-can interface type (overrides [bus] interface)")
+    p.add_argument("--iface", type=cliargs.channel, help="CAN channel, e.g. can0 (overrides [bus] channel)")
+    p.add_argument("--bustype", type=cliargs.name,
+                   help="python-can interface type (overrides [bus] interface)")
     p.add_argument("--listen-only", action="store_true", help="never transmit; print estimates as CSV")
     p.add_argument("--allow-id-collision", action="store_true",
                    help="start even if the output ID collides with a vehicle or input message")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("replay", help="run a CAN log through the daemon's pipeline, write estimates CSV")
-    p.add_argument("log", type=_path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--out", type=_path, required=True, help="estimates CSV to write")
-    p.add_argument("--truth", type=_path, help="truth CSV: also print the metrics")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=cliargs.path, required=True, help="estimates CSV to write")
+    p.add_argument("--truth", type=cliargs.path, help="truth CSV: also print the metrics")
     p.add_argument("--smooth", action="store_true",
                    help="offline fixed-interval (RTS) smoother instead of the causal filter: no delay")
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("simulate", help="write a simulated drive (candump log + truth CSV)")
-    p.add_argument("--scenario", type=_text, required=True)
-    p.add_argument("--seed", type=_seed, default=1)
-    p.add_argument("--log", type=_path, required=True)
-    p.add_argument("--truth", type=_path, required=True)
-    p.add_argument("--channel", type=_channel, default="can0", help="the channel written in the log")
+    p.add_argument("--scenario", type=cliargs.name, required=True)
+    p.add_argument("--seed", type=cliargs.SEED, default=1)
+    p.add_argument("--log", type=cliargs.path, required=True)
+    p.add_argument("--truth", type=cliargs.path, required=True)
+    p.add_argument("--channel", type=cliargs.channel, default="can0", help="the channel written in the log")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("evaluate", help="metrics of an estimates CSV against a truth CSV")
-    p.add_argument("estimates", type=_path)
-    p.add_argument("truth", type=_path)
+    p.add_argument("estimates", type=cliargs.path)
+    p.add_argument("truth", type=cliargs.path)
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("demo", help="the live service on a virtual bus fed by the simulator")
-    p.add_argument("--iface", type=_channel,
+    p.add_argument("--iface", type=cliargs.channel,
                    help="use this real interface (e.g. vcan0) instead of python-can's virtual bus")
-    p.add_argument("--seed", type=_seed, default=1)
+    p.add_argument("--seed", type=cliargs.SEED, default=1)
     p.add_argument("--profile", choices=PROFILES)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("check", help="inspect a log: rates, ranges, units, sign, stuck values, validity")
-    p.add_argument("log", type=_path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
     p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("calibrate", help="fit accelerometer offset, sign and body pitch on a flat drive")
-    p.add_argument("log", type=_path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--out", type=_path, required=True, help="calibrated config TOML to write")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=cliargs.path, required=True, help="calibrated config TOML to write")
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("tune", help="the paper's parameter study on a log (R1, R/Q grid, adaptive N and p)")
-    p.add_argument("log", type=_path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", type=_channel, help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--truth", type=_path, help="truth CSV (else only the noise/delay trade-off is shown)")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--truth", type=cliargs.path,
+                   help="truth CSV (else only the noise/delay trade-off is shown)")
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("bench", help="what the daemon costs on this machine (per stage, per frame, CPU, RSS)")
@@ -336,14 +250,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table")
-    p.add_argument("--seeds", type=_integer(1, SEEDS_MAX), default=5,
-                   help=f"seeds 1..N (default 5, at most {SEEDS_MAX})")
-    p.add_argument("--scenarios", type=_text, help="comma-separated scenario names (default: the suite)")
-    p.add_argument("--profiles", type=_text,
+    p.add_argument("--seeds", type=cliargs.integer(1, cliargs.SEEDS_MAX), default=5,
+                   help=f"seeds 1..N (default 5, at most {cliargs.SEEDS_MAX})")
+    p.add_argument("--scenarios", type=cliargs.name,
+                   help="comma-separated scenario names (default: the suite)")
+    p.add_argument("--profiles", type=cliargs.name,
                    help="comma-separated profiles (default: paper-fixed,paper,default)")
-    p.add_argument("--jobs", type=_integer(1, JOBS_MAX), default=2,
-                   help=f"worker processes (at most {JOBS_MAX})")
-    p.add_argument("--plot", type=_path, help="also draw the garage-ramp run (seed 1) to this PNG")
+    p.add_argument("--jobs", type=cliargs.integer(1, cliargs.JOBS_MAX), default=2,
+                   help=f"worker processes (at most {cliargs.JOBS_MAX})")
+    p.add_argument("--plot", type=cliargs.path, help="also draw the garage-ramp run (seed 1) to this PNG")
     p.add_argument("--ablation", action="store_true",
                    help="the default profile's features switched off one at a time (calibrated)")
     p.add_argument("--no-calibration", action="store_true",

@@ -29,7 +29,7 @@ from types import FrameType
 
 import pytest
 
-from slope_daemon import cli
+from slope_daemon import cli, cliargs
 from slope_daemon.resources import EXAMPLE_DBC, dbc_path
 from slope_daemon.sim import simulate, write_candump, write_truth
 
@@ -163,13 +163,13 @@ def family(cmd: str, action: argparse.Action) -> str:
     if action.choices is not None:
         return "choice"
     tp = action.type
-    if tp is cli._path:
+    if tp is cliargs.path:
         return "output" if (cmd, action.dest) in OUTPUTS else "input"
-    if tp is cli._channel:
+    if tp is cliargs.channel:
         return "channel"
-    if tp is cli._text:
+    if tp is cliargs.name:
         return "name"
-    if getattr(tp, "__qualname__", "").startswith("_integer."):
+    if getattr(tp, "__qualname__", "").startswith("integer."):
         return "integer"
     return "unknown"
 
