@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from slope_daemon import __version__
+from slope_daemon import __version__, cliargs
 from slope_daemon.config import PROFILES, Config, load_config
 from slope_daemon.errors import EXIT_BUG, SlopeError, UsageError
 from slope_daemon.logsetup import setup_logging
@@ -23,22 +23,11 @@ COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate
             "benchmark")
 
 
-def _seed(text: str) -> int:
-    """An argparse type: a seed is an integer >= 0 (numpy's generators refuse negative seeds)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
 def _config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, help="TOML config file")
-    p.add_argument("--dbc", type=Path, action="append", help="vehicle DBC file (repeatable; replaces the "
-                   "config's list)")
-    p.add_argument("--preset", help="vehicle preset (see README)")
+    p.add_argument("--config", type=cliargs.path, help="TOML config file")
+    p.add_argument("--dbc", type=cliargs.path, action="append",
+                   help="vehicle DBC file (repeatable; replaces the config's list)")
+    p.add_argument("--preset", type=cliargs.name, help="vehicle preset (see README)")
     p.add_argument("--profile", choices=PROFILES, help="estimator profile (default: the config's)")
 
 
@@ -56,10 +45,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from slope_daemon.service.daemon import run_service
 
     bus: dict[str, Any] = {}
-    if args.iface:
+    if args.iface is not None:
         bus["channel"] = args.iface
-    if args.bustype:
+    if args.bustype is not None:
         bus["interface"] = args.bustype
+    if args.listen_only:
+        cliargs.stdout()  # where the estimates go
     cfg = load(args, bus=bus)
     code: int = run_service(cfg, listen_only=args.listen_only, allow_id_collision=args.allow_id_collision,
                        config_loader=lambda: load(args, bus=bus))
@@ -83,6 +74,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from slope_daemon.tools.reference import load_reference
     from slope_daemon.tools.replay import run_replay
 
+    cliargs.check_output(args.out)
+    if args.truth:
+        cliargs.stdout()  # where the metrics go: known before the estimates are written
     cfg = load(args)
     reference = load_reference(args.truth) if args.truth else None  # refused before anything is written
     if reference is not None and writes_through(args.out):
@@ -103,7 +97,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             metrics = run_evaluate(out.name, reference)  # before the estimates replace anything
     print(summary, file=sys.stderr)
     if metrics is not None:
-        print(metrics)
+        cliargs.print_result(metrics)
     return 0
 
 
@@ -118,6 +112,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from slope_daemon.sim import SCENARIOS, run_simulate
 
     _known("--scenario", "scenario", [args.scenario], tuple(SCENARIOS))
+    cliargs.check_output(args.log)
+    cliargs.check_output(args.truth)
     run_simulate(args.scenario, args.seed, args.log, args.truth, args.channel)
     return 0
 
@@ -125,7 +121,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.evaluate import run_evaluate
 
-    print(run_evaluate(args.estimates, args.truth))
+    cliargs.print_result(run_evaluate(args.estimates, args.truth))
     return 0
 
 
@@ -139,29 +135,31 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_check(args: argparse.Namespace) -> int:
     from slope_daemon.tools.check import run_check
 
-    print(run_check(load(args), args.log, channel=args.channel))
+    cliargs.print_result(run_check(load(args), args.log, channel=args.channel))
     return 0
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from slope_daemon.tools.calibrate import run_calibrate
 
+    cliargs.stdout()  # where the report goes: known before the config is written
     cfg = load(args)
-    print(run_calibrate(cfg, args.log, args.out, channel=args.channel, inputs=inputs_of(args, cfg)))
+    report = run_calibrate(cfg, args.log, args.out, channel=args.channel, inputs=inputs_of(args, cfg))
+    cliargs.print_result(report)
     return 0
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from slope_daemon.tools.tune import run_tune
 
-    print(run_tune(load(args), args.log, args.truth, channel=args.channel))
+    cliargs.print_result(run_tune(load(args), args.log, args.truth, channel=args.channel))
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from slope_daemon.bench.run import run_bench
 
-    print(run_bench(quick=args.quick))
+    cliargs.print_result(run_bench(quick=args.quick))
     return 0
 
 
@@ -179,19 +177,20 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     if args.ablation:
         from slope_daemon.tools.ablation import run_ablation
 
-        print(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
+        cliargs.print_result(run_ablation(seeds=args.seeds, jobs=args.jobs, scenarios=scenarios))
         return 0
     calibrator = None
     if not args.no_calibration:
         from slope_daemon.tools.calibrate import sim_calibrator
 
         calibrator = sim_calibrator
-    print(run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator))
+    table = run_benchmark(scenarios, args.seeds, profiles, jobs=args.jobs, calibrator=calibrator)
+    cliargs.print_result(table)
     if args.plot:
         from slope_daemon.tools.plot import plot_run
 
         plot_run("garage-ramp", 1, args.plot, calibrator)
-        print(f"plot: {args.plot}")
+        cliargs.print_result(f"plot: {args.plot}")
     return 0
 
 
@@ -203,60 +202,63 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="the live daemon (default command)")
     _config_args(p)
-    p.add_argument("--iface", help="CAN channel, e.g. can0 (overrides [bus] channel)")
-    p.add_argument("--bustype", help="python-can interface type (overrides [bus] interface)")
+    p.add_argument("--iface", type=cliargs.channel, help="CAN channel, e.g. can0 (overrides [bus] channel)")
+    p.add_argument("--bustype", type=cliargs.name,
+                   help="python-can interface type (overrides [bus] interface)")
     p.add_argument("--listen-only", action="store_true", help="never transmit; print estimates as CSV")
     p.add_argument("--allow-id-collision", action="store_true",
                    help="start even if the output ID collides with a vehicle or input message")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("replay", help="run a CAN log through the daemon's pipeline, write estimates CSV")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--out", type=Path, required=True, help="estimates CSV to write")
-    p.add_argument("--truth", type=Path, help="truth CSV: also print the metrics")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=cliargs.path, required=True, help="estimates CSV to write")
+    p.add_argument("--truth", type=cliargs.path, help="truth CSV: also print the metrics")
     p.add_argument("--smooth", action="store_true",
                    help="offline fixed-interval (RTS) smoother instead of the causal filter: no delay")
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("simulate", help="write a simulated drive (candump log + truth CSV)")
-    p.add_argument("--scenario", required=True)
-    p.add_argument("--seed", type=_seed, default=1)
-    p.add_argument("--log", type=Path, required=True)
-    p.add_argument("--truth", type=Path, required=True)
-    p.add_argument("--channel", default="can0")
+    p.add_argument("--scenario", type=cliargs.name, required=True)
+    p.add_argument("--seed", type=cliargs.SEED, default=1)
+    p.add_argument("--log", type=cliargs.path, required=True)
+    p.add_argument("--truth", type=cliargs.path, required=True)
+    p.add_argument("--channel", type=cliargs.channel, default="can0", help="the channel written in the log")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("evaluate", help="metrics of an estimates CSV against a truth CSV")
-    p.add_argument("estimates", type=Path)
-    p.add_argument("truth", type=Path)
+    p.add_argument("estimates", type=cliargs.path)
+    p.add_argument("truth", type=cliargs.path)
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("demo", help="the live service on a virtual bus fed by the simulator")
-    p.add_argument("--iface", help="use this real interface (e.g. vcan0) instead of python-can's virtual bus")
-    p.add_argument("--seed", type=_seed, default=1)
+    p.add_argument("--iface", type=cliargs.channel,
+                   help="use this real interface (e.g. vcan0) instead of python-can's virtual bus")
+    p.add_argument("--seed", type=cliargs.SEED, default=1)
     p.add_argument("--profile", choices=PROFILES)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("check", help="inspect a log: rates, ranges, units, sign, stuck values, validity")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
     p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("calibrate", help="fit accelerometer offset, sign and body pitch on a flat drive")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--out", type=Path, required=True, help="calibrated config TOML to write")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--out", type=cliargs.path, required=True, help="calibrated config TOML to write")
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("tune", help="the paper's parameter study on a log (R1, R/Q grid, adaptive N and p)")
-    p.add_argument("log", type=Path)
+    p.add_argument("log", type=cliargs.path)
     _config_args(p)
-    p.add_argument("--channel", help="keep only frames of this channel (e.g. can0)")
-    p.add_argument("--truth", type=Path, help="truth CSV (else only the noise/delay trade-off is shown)")
+    p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--truth", type=cliargs.path,
+                   help="truth CSV (else only the noise/delay trade-off is shown)")
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("bench", help="what the daemon costs on this machine (per stage, per frame, CPU, RSS)")
@@ -264,11 +266,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table")
-    p.add_argument("--seeds", type=int, default=5, help="seeds 1..N (default 5)")
-    p.add_argument("--scenarios", help="comma-separated scenario names (default: the suite)")
-    p.add_argument("--profiles", help="comma-separated profiles (default: paper-fixed,paper,default)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes")
-    p.add_argument("--plot", type=Path, help="also draw the garage-ramp run (seed 1) to this PNG")
+    p.add_argument("--seeds", type=cliargs.integer(1, cliargs.SEEDS_MAX), default=5,
+                   help=f"seeds 1..N (default 5, at most {cliargs.SEEDS_MAX})")
+    p.add_argument("--scenarios", type=cliargs.name,
+                   help="comma-separated scenario names (default: the suite)")
+    p.add_argument("--profiles", type=cliargs.name,
+                   help="comma-separated profiles (default: paper-fixed,paper,default)")
+    p.add_argument("--jobs", type=cliargs.integer(1, cliargs.JOBS_MAX), default=2,
+                   help=f"worker processes (at most {cliargs.JOBS_MAX})")
+    p.add_argument("--plot", type=cliargs.path, help="also draw the garage-ramp run (seed 1) to this PNG")
     p.add_argument("--ablation", action="store_true",
                    help="the default profile's features switched off one at a time (calibrated)")
     p.add_argument("--no-calibration", action="store_true",

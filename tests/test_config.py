@@ -427,6 +427,8 @@ def test_a_cut_multibyte_character_is_not_utf8(tmp_path: Path, cut: int) -> None
     path = tmp_path / "cut.toml"
     path.write_bytes(b'[bus]\nchannel = "' + "€".encode()[:cut] + b'"\n')
     assert _error(path) == f"{path}: invalid TOML: not UTF-8 text (byte 17)"
+
+
 # --- choices: every key with choices refuses everything else, of every TOML type, with exit 3 -------------
 
 
@@ -529,3 +531,30 @@ def test_input_period_is_a_physical_range(write_config: WriteConfig, kind: str, 
         msg = _error(path)
         assert f"[{kind}] period_ms: {period_ms!r} is " in msg
         assert ("below the minimum 1.0" if period_ms < 1 else "above the maximum 10000.0") in msg
+
+
+@pytest.mark.parametrize("preset", [p for p in resources.preset_names() if p != "example"])
+def test_an_input_is_blamed_on_the_highest_layer_that_set_it(write_config: WriteConfig, preset: str) -> None:
+    """Messages about [speed]/[accel] name the layer that set the input: the preset when only the DBC comes
+    from the command line (not ``<defaults>``), a file or the command line when they set a key of it."""
+    dbc = {"dbc": {"files": [str(resources.dbc_path(resources.EXAMPLE_DBC))]}}
+    cfg = load_config(None, preset=preset, overrides=dbc)
+    assert (cfg.source_of("speed"), cfg.source_of("accel")) == (f"preset {preset}",) * 2
+    with pytest.raises(SlopeError, match=rf"^preset {preset}: \[speed\] message"):  # not in the example DBC
+        build_decoder(cfg, load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message]))
+    path = write_config("[speed]\nunit = 'km/h'\n")
+    cfg = load_config(path, preset=preset, overrides={**dbc, "accel": {"min": -20.0}})
+    assert (cfg.source_of("speed"), cfg.source_of("accel")) == (str(path), "command line")
+    assert load_config().source_of("speed") == "<defaults>"
+
+
+@pytest.mark.parametrize("where", ["file", "cli"])
+def test_a_dbc_path_through_a_symlink_loop_is_kept_for_the_dbc_reader(
+        write_config: WriteConfig, tmp_path: Path, where: str) -> None:
+    (tmp_path / "a.dbc").symlink_to("b.dbc")
+    (tmp_path / "b.dbc").symlink_to("a.dbc")
+    if where == "file":
+        cfg = load_config(write_config("[dbc]\nfiles = ['a.dbc']\n"))
+    else:
+        cfg = load_config(overrides={"dbc": {"files": [str(tmp_path / "a.dbc")]}})
+    assert cfg.dbc_files == (tmp_path / "a.dbc",)

@@ -277,7 +277,7 @@ def build_decoder(cfg: Config, vehicle: VehicleDbc) -> Decoder:
     decoders = []
     cycles: dict[int, float | None] = {}  # each message's DBC cycle time, read (and warned about) once
     for kind, inp, table in ((Kind.SPEED, cfg.speed, "speed"), (Kind.ACCEL, cfg.accel, "accel")):
-        where = f"{cfg.source}: [{table}]"
+        where = f"{cfg.source_of(table)}: [{table}]"
         msg = vehicle.find_message(inp.message, f"{where} message")
         if inp.period_ms is None and id(msg) not in cycles:
             cycles[id(msg)] = vehicle.cycle_time_s(msg)
