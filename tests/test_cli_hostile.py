@@ -128,7 +128,7 @@ def _output_code(dest: str, kind: str) -> int | None:
     if kind in ("devnull", "junk", "empty file"):
         return None  # an existing file or a device that can be written (overwriting: section 1's tests)
     if dest == "plot":
-        return 0 if kind == "missing" and PLOT_CODE == 11 else PLOT_CODE  # the plot's folder is created
+        return PLOT_CODE  # like every output: a missing folder is not created (exit 11)
     return 11
 
 
@@ -346,7 +346,7 @@ def verdict(case: Case, code: int, err: str, before: Snapshot, after: Snapshot, 
     else:
         changed = {k for k in set(after) | set(before) if after.get(k) != before.get(k)}
         named = [cwd / a.split("=", 1)[-1] for a in case.argv]
-        written = {str(p) for path in named for p in (path, *path.parents)}  # a plot's folder is created
+        written = {str(p) for path in named for p in (path, *path.parents)}  # and the folders above
         if changed - written:
             return f"succeeded but changed other files: {sorted(changed - written)[:4]}"
     return None
@@ -356,7 +356,7 @@ def verdict(case: Case, code: int, err: str, before: Snapshot, after: Snapshot, 
 def world(tmp_path_factory: pytest.TempPathFactory) -> World:
     root = tmp_path_factory.mktemp("hostile")
     drive = simulate("demo", 1)
-    write_candump(drive.frames[:600], root / "tiny.log", "can0")
+    write_candump(drive.frames[:1200], root / "tiny.log", "can0")  # 8 s: long enough for tune (5 s)
     write_truth(drive.truth, root / "truth.csv")
     write_candump(simulate("flat-calibration", 1).frames, root / "flat.log", "can0")
     shutil.copy(dbc_path(EXAMPLE_DBC), root / "vehicle.dbc")
@@ -470,7 +470,8 @@ def test_fifos_never_hang(in_world: World, tmp_path: Path) -> None:
         proc = subprocess.Popen(["timeout", "-k", "3", "20", sys.executable, "-m", "slope_daemon.cli",
                                  *case.argv], cwd=d, env=env, text=True,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        stop = _feeder(d / "in.fifo", d / _FEEDS[dest]) if feed else _no_feeder()
+        source = next((a for a in BASE[case.cmd][0] if a.endswith(".log")), "") if dest == "log" else ""
+        stop = _feeder(d / "in.fifo", d / (source or _FEEDS[dest])) if feed else _no_feeder()  # its own log
         procs.append((case, d, before, proc, stop))
     for case, d, before, proc, stop in procs:
         _, err = proc.communicate()

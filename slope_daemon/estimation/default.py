@@ -83,7 +83,7 @@ PERIOD_BLOCK = 20  # the accelerometer period is measured over blocks of this ma
 PERIOD_MEMORY = 25  # ... averaged over about this many blocks (500 frames, 5 s at 100 Hz)
 CONVERGE_MIN_S = 0.5  # INIT for at least this long after start-up or a reset, s
 RATE_MAX_DT_S = 0.1  # the slope-rate average takes accelerometer intervals shorter than this, s
-LOST_SIN = 0.9  # |sin(slope)| beyond this, |v| beyond LOST_SPEED_MPS or a NaN P_ss: numerically lost
+LOST_SIN = 0.9  # |sin(slope)| beyond this, |v| beyond LOST_SPEED_MPS or P_ss not > 0: numerically lost
 LOST_SPEED_MPS = 1e3
 INIT_SIN_LIMIT = 0.5  # the first accelerometer sample's slope sine is clamped to this
 INIT_SLOPE_VAR = 1e-6  # ... and its variance is the acceleration's share plus this (sine^2)
@@ -340,9 +340,12 @@ class DefaultEstimator(Estimator):
                 kf.P[A, A] += kf.y.item(Z_A) ** 2
                 kf.update_row(self.h_a, z, r, Z_A)
                 self.rejects = 0
-        if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS
-                and math.isfinite(kf.P.item(S, S))):
-            self.reset()  # numerically lost (cannot happen with plausible inputs): start again
+        p_ss = kf.P.item(S, S)
+        if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):
+            # numerically lost: a slope variance that is not positive (rounding in a nearly singular P,
+            # e.g. standstill updates right after a reset with one implausible accelerometer sample) would
+            # hold INIT "converging" at sigma 1 rad for good; start again instead
+            self.reset()
         if not self.valid_once:
             self._latch(t_s)
         return True

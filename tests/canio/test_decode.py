@@ -591,7 +591,8 @@ def test_signals_of_one_input_under_different_multiplexer_values_are_refused(tmp
         with pytest.raises(SignalError) as info:
             _decoder(_config(path, speed, accel))
         msg = str(info.value)
-        assert msg.startswith("<defaults>: [speed] signal: ") and "are never in one frame of MuxData" in msg
+        assert msg.startswith("command line: [speed] signal: ")  # the layer that set [speed]
+        assert "are never in one frame of MuxData" in msg
         assert "multiplexer Mux values [0] and [1]" in msg and "\n" not in msg
     # the multiplexer itself and a signal outside the multiplexing are in every frame
     dec = _decoder(_config(path, {"message": "MuxData", "signals": ["Speed1", "Counter"], "unit": "km/h"},

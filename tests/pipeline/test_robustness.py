@@ -49,7 +49,7 @@ import cantools
 import numpy as np
 import pytest
 from cantools.database.can import Database
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
 from slope_daemon import resources
@@ -302,9 +302,19 @@ def run_replay_checked(pipeline: Pipeline, frames: list[can.Message],
     return judge, outputs[mark[0]:]
 
 
+# Found by the search above (a +1 h clock step after flagged accelerometer frames, then one implausible
+# sample): the filter's slope variance went negative in rounding and held INIT at sigma 1 rad for good.
+_ACCEL_FLAGGED = {"arbitration_id": 304, "is_extended_id": False, "data": bytes(8), "is_remote_frame": False,
+                  "is_fd": False}
+_ACCEL_ONE = {**_ACCEL_FLAGGED, "data": bytes([0, 1, 0, 0, 0, 1, 0, 0])}
+NEGATIVE_P_SS = [(("step", 0.01), ("clean", 46)), (("step", 0.0), ("clean", 1)),
+                 (("step", 0.0), [_ACCEL_FLAGGED]), (("clock", 3600.0), [_ACCEL_FLAGGED] * 6 + [_ACCEL_ONE])]
+
+
 @settings(derandomize=True, max_examples=EXAMPLES, deadline=None, database=None,
           phases=PHASES, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(script=SCRIPTS, profile=st.sampled_from(PROFILES))
+@example(script=NEGATIVE_P_SS, profile="default")
 def test_replay_of_hostile_frames_and_timestamps(script: list[Any], profile: str) -> None:
     frames = list(replay_frames(script))
     resume = frames[-len(CLEAN) - 1]
