@@ -74,11 +74,13 @@ class Fault(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class BusEvent:
-    """An error frame, decoded by the bus adapter (:func:`slope_daemon.canio.bus.bus_event`) into what the
-    pipeline needs; no interface's encoding."""
+    """What the bus said about itself, decoded by the bus adapter (:func:`slope_daemon.canio.bus.bus_event`
+    from an error frame, :class:`slope_daemon.canio.bus.StateWatch` from the controller's state) into what
+    the pipeline needs; no interface's encoding."""
 
     bus_off: bool = False  # the controller went bus-off
     restarted: bool = False  # the controller restarted (ends a bus-off)
+    error_frame: bool = True  # False: read from the controller's state, not from an error frame
 
 
 class Step(NamedTuple):

@@ -13,11 +13,11 @@ The error classes read by :func:`bus_event` are SocketCAN's encoding (``linux/ca
 in the error frame's ID), which python-can's ``socketcan`` interface delivers as ``is_error_frame`` frames
 and candump logs record (``virtual`` passes frames through unchanged). Other python-can interfaces (pcan,
 kvaser, vector, ...) deliver their driver's error frames with ``is_error_frame`` set but with IDs in the
-driver's own encoding: they are counted as error frames and read as these classes all the same, so a
-bus-off is not reliably seen in them (nor is every "bus-off" one). Such a controller may report a bus-off
-as ``BusABC.state == BusState.ERROR`` (ixxat does; the base class always says ``ACTIVE``, pcan the mode it
-was opened in), which the daemon does not poll, or as an exception from ``recv``/``send``, which the
-service handles as a lost bus (closed and reopened, which ends a bus-off).
+driver's own encoding: there they are counted, not read (:attr:`BusOptions.reads_error_classes`), and the
+service reads the controller's state instead (:class:`StateWatch`, ``BusABC.state == BusState.ERROR`` is a
+bus-off: ixxat reports it; an interface whose ``state`` cannot tell, the base class always says ``ACTIVE``,
+shows a bus-off only as an exception from ``recv``/``send``, which the service handles as a lost bus,
+closed and reopened, which ends a bus-off). Replayed logs are read as SocketCAN's (candump records them).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ CAN_EFF_FLAG = 0x80000000  # SocketCAN's flags in a filter's can_id/can_mask
 CAN_RTR_FLAG = 0x40000000
 CAN_ERR_BUSOFF = 0x040  # SocketCAN error classes, in the error frame's arbitration id
 CAN_ERR_RESTARTED = 0x100
+ERROR_CLASS_INTERFACES = frozenset(("socketcan", "virtual"))  # error frames as linux/can/error.h has them
 
 IFNAME_MAX_BYTES = 15  # IFNAMSIZ - 1: a SocketCAN channel is a Linux interface name
 
@@ -51,6 +52,11 @@ class BusOptions:
     fd: bool = False  # open for CAN FD frames
     bitrate: int | None = None  # bit/s, for interfaces that set it themselves (not socketcan)
     listen_only: bool = False  # never transmit; estimates go to stdout as CSV
+
+    @property
+    def reads_error_classes(self) -> bool:
+        """Its error frames carry SocketCAN's error classes (else bus-off comes from :class:`StateWatch`)."""
+        return self.interface in ERROR_CLASS_INTERFACES
 
 
 Filters = Sequence[dict[str, Any]]
@@ -72,10 +78,33 @@ def input_filters(keys: Iterable[tuple[int, bool]],
     return out
 
 
-def bus_event(error_frame: can.Message) -> BusEvent:
-    """What an error frame (``is_error_frame``) says, read as SocketCAN's error classes (see above)."""
+def bus_event(error_frame: can.Message, classes: bool = True) -> BusEvent:
+    """What an error frame (``is_error_frame``) says, read as SocketCAN's error classes (see above);
+    ``classes=False`` (another driver's encoding): counted as an error frame, its ID not read."""
+    if not classes:
+        return BusEvent()
     err_class = error_frame.arbitration_id
     return BusEvent(bus_off=bool(err_class & CAN_ERR_BUSOFF), restarted=bool(err_class & CAN_ERR_RESTARTED))
+
+
+class StateWatch:
+    """Bus-off from the controller's state (``BusABC.state``), for interfaces whose error frames are not
+    SocketCAN's: ``BusState.ERROR`` is a bus-off, any other state after it a restart. An interface that
+    cannot tell (the base class always says ``ACTIVE``) never reports one."""
+
+    def __init__(self) -> None:
+        self.off = False
+
+    def poll(self, bus: can.BusABC) -> BusEvent | None:
+        """The change since the last poll, if any."""
+        try:
+            off = bus.state is can.BusState.ERROR
+        except (NotImplementedError, can.CanError, OSError):  # a driver that cannot say now
+            return None
+        if off == self.off:
+            return None
+        self.off = off
+        return BusEvent(bus_off=off, restarted=not off, error_frame=False)
 
 
 def open_bus(opts: BusOptions, filters: Filters) -> can.BusABC:

@@ -149,8 +149,9 @@ class Pipeline:
     def on_bus_event(self, ev: BusEvent) -> None:
         """What the bus said about itself: a bus-off is a fault until the controller restarts."""
         stats = self.stats
-        stats.frames_in += 1
-        stats.error_frames += 1
+        if ev.error_frame:
+            stats.frames_in += 1
+            stats.error_frames += 1
         if ev.bus_off:
             stats.bus_off += 1
             self.fault = Fault.BUS_OFF

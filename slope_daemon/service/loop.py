@@ -39,6 +39,7 @@ import can
 
 from slope_daemon.canio.bus import (
     BusFactory,
+    StateWatch,
     bus_event,
     is_link_error,
     is_queue_full,
@@ -56,6 +57,7 @@ from slope_daemon.service.status import ForeignSender, Snapshot, StatusReporter
 log = logging.getLogger(__name__)
 
 MAX_WAIT_S = 0.1  # longest single wait for a frame: bounds the stop latency and the housekeeping jitter
+STATE_POLL_S = 0.1  # how often the controller's state is read where error frames do not say bus-off, s
 OUTAGE_WAIT_S = 5 * MAX_WAIT_S  # longest single wait without a bus (the stop latency of a signal then)
 DRAIN_MAX = 256  # frames read before a due timer publish, at most
 
@@ -111,6 +113,9 @@ class Service(BusLink):
         self._outage_since: float | None = None  # monotonic start of the current outage
         self._tx_error_logged: set[str] = set()
         self.foreign = ForeignSender()  # another node's frames on our output ID
+        self._state = StateWatch()  # bus-off from the controller's state (interfaces without SocketCAN's)
+        self._state_bus: can.BusABC | None = None  # the bus it watches
+        self._next_state_poll = 0.0
         self._status = StatusReporter(self.notifier, self._snapshot, self.clock.monotonic())
 
     def _swap(self, built: Runtime) -> None:
@@ -122,6 +127,21 @@ class Service(BusLink):
         self.runtime = new
         if self.bus is not None and new.bus == old.bus and new.pipeline is not old.pipeline:
             self.bus.set_filters(new.filters())  # type: ignore[arg-type]
+
+    def _watch_state(self, now: float) -> None:
+        """Where error frames do not carry SocketCAN's classes, read the controller's state every
+        :data:`STATE_POLL_S` (a new bus starts a new watch: reopening ends a bus-off)."""
+        bus, rt = self.bus, self.runtime
+        if bus is None or rt is None or rt.bus.reads_error_classes or now < self._next_state_poll:
+            return
+        self._next_state_poll = now + STATE_POLL_S
+        if bus is not self._state_bus:
+            self._state, self._state_bus = StateWatch(), bus
+        event = self._state.poll(bus)
+        if event is not None:
+            rt.pipeline.on_bus_event(event)
+            what = "bus off (controller state)" if event.bus_off else "bus on again"
+            log.log(logging.ERROR if event.bus_off else logging.INFO, "%s: %s", rt.bus.channel, what)
 
     def _snapshot(self) -> Snapshot:
         """The loop's counters and state, for the systemd status."""
@@ -167,6 +187,7 @@ class Service(BusLink):
                     self.stats.reload_failures += not reloaded
                 self._status.tick(now)
                 self.foreign.flush(now)
+                self._watch_state(now)
                 if self.bus is None:
                     if now >= self._next_open:
                         self._open_bus(now)
@@ -224,7 +245,7 @@ class Service(BusLink):
         if self._outage_since is not None:
             self._recovered()
         if msg.is_error_frame:
-            pipeline.on_bus_event(bus_event(msg))
+            pipeline.on_bus_event(bus_event(msg, rt.bus.reads_error_classes))
             return self.bus is bus
         if (msg.arbitration_id, msg.is_extended_id) == rt.foreign_key and not msg.is_remote_frame:
             # not ours, not an input: counted and reported, never decoded (nor a sample of the frame clock)

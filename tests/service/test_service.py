@@ -542,6 +542,68 @@ def test_flaky_bus_does_not_kill_the_service(channel: str) -> None:
     assert any("lost" in n for n in notes)  # the outage is reported at once
 
 
+class StatefulBus(FakeBus):
+    """A controller that reports bus-off through ``BusABC.state`` (as ixxat does), from ``off_from`` to
+    ``off_until`` (fake clock), and error frames in its own encoding (the SocketCAN bus-off bit set)."""
+
+    def __init__(self, clock: FakeClock, feed: Traffic, off_from: float, off_until: float) -> None:
+        err = can.Message(arbitration_id=0x040, is_error_frame=True, timestamp=0.0, data=bytes(8))
+        super().__init__(clock, feed, script=[err])
+        self.off_from, self.off_until = off_from, off_until
+
+    @property
+    def state(self) -> can.BusState:
+        off = self.off_from <= self.clock.t < self.off_until
+        return can.BusState.ERROR if off else can.BusState.ACTIVE
+
+
+@pytest.mark.parametrize("interface", ["pcan", "ixxat", "kvaser"])
+def test_bus_off_from_the_controller_state_where_error_frames_are_not_socketcans(
+        channel: str, interface: str) -> None:
+    cfg = load_config(overrides={"bus": {"interface": interface, "channel": channel}})
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+
+    def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
+        bus = StatefulBus(clock, feed, T0 + 2.0, T0 + 3.0)
+        buses.append(bus)
+        return bus
+
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=factory)
+    feed[:] = traffic(svc.clock.offset_s, 4.0)
+    run_for(svc, clock, 4.0)
+    frames = checked(buses[0].sent)
+    at = {round(t - T0, 2): f.status for t, _d, f in frames}
+    assert svc.runtime is not None
+    ps = svc.runtime.pipeline.stats
+    assert ps.error_frames == 1 and (ps.bus_off, ps.restarts) == (1, 1)  # the error frame's ID not read
+    assert all(st == Status.VALID for t, st in at.items() if 1.5 <= t < 2.0)
+    assert all(st == Status.FAULT for t, st in at.items() if 2.15 <= t < 3.0)  # within one state poll
+    assert all(st == Status.VALID for t, st in at.items() if 3.15 <= t < 4.0)
+    assert len(buses) == 1  # a bus-off is not a lost bus
+
+
+def test_socketcan_error_frames_are_read_and_its_state_is_not_polled(channel: str) -> None:
+    cfg = virtual_cfg(channel)  # virtual passes SocketCAN's error frames through unchanged
+    clock = FakeClock()
+    buses: list[FakeBus] = []
+    feed: Traffic = []
+
+    def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
+        bus = StatefulBus(clock, feed, T0 + 2.0, T0 + 3.0)
+        buses.append(bus)
+        return bus
+
+    svc = make_service(clock, lambda: build_runtime(cfg), bus_factory=factory)
+    feed[:] = traffic(svc.clock.offset_s, 4.0)
+    run_for(svc, clock, 4.0)
+    assert svc.runtime is not None
+    ps = svc.runtime.pipeline.stats
+    assert (ps.error_frames, ps.bus_off, ps.restarts) == (1, 1, 0)  # the frame's bus-off; state not read
+    assert checked(buses[0].sent)[-1][2].status == Status.FAULT  # until a restart frame or a reopen
+
+
 def test_absent_interface_is_retried_and_reported(channel: str) -> None:
     cfg = virtual_cfg(channel)
     clock = FakeClock()
