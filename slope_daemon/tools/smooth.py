@@ -4,42 +4,42 @@ For engineers who analyse logs rather than drive with them: every estimate uses 
 the future, so a grade change is seen where it happens, not a filter delay later.
 
 Model: the ``default`` profile's, the same object (:class:`.model.DefaultModel`: the 4 states
-``x = [v, a, s, c]``, ``F``, ``Q``, the measurement rows and the constants), so the smoother and the causal
-filter cannot drift apart. Measurements, each sample on its own time stamp:
+``x = [v, a, s, c]``, ``F``, ``Q``, the measurement rows and the constants) run by the same
+:class:`~slope_daemon.estimation.kalman.KalmanFilter`. Where the smoother differs from the causal filter it
+says so below. Measurements, each sample on its own time stamp:
 
-* speed: ``z = speed_scale * v_CAN`` with the model's row ``h_v`` (the configured speed delay); a reading of
-  0 means "below the wheel-speed sensors' threshold": ``v`` uniform in ``[0, dropout]`` (mean and variance
-  of that), and after ``standstill_s`` of 0 with a quiet accelerometer a standstill: ``v = 0`` and ``a = 0``;
+* speed: ``z = speed_scale * v_CAN`` with the model's row ``h_v`` (the configured speed delay); a reading of 0
+  means "below the wheel-speed sensors' threshold": ``v`` uniform in ``[0, dropout]`` (its mean and variance
+  as a measurement through ``h_v``, where the causal filter only clamps ``v``), and after ``standstill_s`` of
+  0 with a quiet accelerometer a standstill: ``v = 0`` and ``a = 0``;
 * accelerometer: ``z = sign * a_CAN - offset - g * theta_pitch = a + g s`` (``h_a``) with the calibration's
   sign and offset and the body pitch of the calibrated suspension mode (the estimator's discretisation,
-  :func:`.calibrate.pitch_mode`) driven by the zero-phase smoothed dv/dt of the speed. Its noise variance is
-  the smoother's own (the causal filter measures it on line, the smoother can look ahead): the local
-  variance of the accelerometer's high-pass residual (vibration grows with speed); samples beyond the
-  model's gate (4 sigma) of the prediction (bumps) are not used.
+  :func:`slope_daemon.calibration.signal.pitch_mode`) driven by the zero-phase smoothed dv/dt of the speed.
+  Its noise variance is the smoother's own (the causal filter measures it on line, the smoother can look
+  ahead): the local variance of the accelerometer's high-pass residual (vibration grows with speed); samples
+  beyond the model's gate (4 sigma) of the prediction (bumps) are not used.
 * standstill: besides ``v = 0`` and ``a = 0``, the slope rate is 0 (``R_ZUPT_C``): the rate state is a time
-  derivative the model holds constant through a stop, and the two-sided pass would otherwise extrapolate
-  the rate of the drive before (or after) the stop into a ramp over it.
+  derivative the model holds constant through a stop, and the two-sided pass would otherwise extrapolate the
+  rate of the drive before (or after) the stop into a ramp over it.
 
-Two parameters differ, on purpose, and the model says so (:meth:`DefaultModel.for_smoother`). The sigma
-floor is 0.1 deg, not 0.05: the two-sided ``P`` is much smaller than the causal one, so the model errors
-it leaves out dominate (with 0.05 deg, 78 % of ``garage-ramp``'s errors were within 2 sigma, 87 % with
-0.1). The slope's random walk per metre is 1e-6, not the causal 1e-7. The causal filter can afford the
-stiff 1e-7 because its grade-change detector (a CUSUM on the speed innovations) inflates the covariance
-when the grade changes; with 1e-7 and no detector the smoother lags every grade change (test_smooth's
-drives, RMSE 0.14 -> 0.42 deg on ``uphill``, 0.15 -> 0.46 on ``garage-ramp``). The detector's impulse
-does not carry over: put into ``Q`` at the trip (or at the CUSUM's onset estimate, re-filtering from
-there) it made ``garage-ramp`` and ``urban-bumps`` worse (0.28-0.38 and 0.12 deg), so the smoother keeps
-the larger random walk instead.
+Two parameters differ, on purpose, and the model says so (:meth:`DefaultModel.for_smoother`). The sigma floor
+is 0.1 deg, not 0.05: the two-sided ``P`` is much smaller than the causal one, so the model errors it leaves
+out dominate (with 0.05 deg, 78 % of ``garage-ramp``'s errors were within 2 sigma, 87 % with 0.1). The slope's
+random walk per metre is 1e-6, not the causal 1e-7. The causal filter can afford the stiff 1e-7 because its
+grade-change detector (a CUSUM on the speed innovations) inflates the covariance when the grade changes; with
+1e-7 and no detector the smoother lags every grade change (test_smooth's drives, RMSE 0.14 -> 0.42 deg on
+``uphill``, 0.15 -> 0.46 on ``garage-ramp``). The detector's impulse does not carry over: put into ``Q`` at
+the trip (or at the CUSUM's onset estimate, re-filtering from there) it made ``garage-ramp`` and
+``urban-bumps`` worse (0.28-0.38 and 0.12 deg), so the smoother keeps the larger random walk instead.
 
-Forward Kalman filter storing the predicted and filtered ``x``, ``P`` and ``F`` of every step, then the
-backward RTS pass: ``C_k = P_k|k F_k+1^T P_k+1|k^-1``, ``x_k|N = x_k|k + C_k (x_k+1|N - x_k+1|k)``,
-``P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k^T``. The log is cut into the segments of its clock
+The forward pass is that Kalman filter, storing the predicted and filtered ``x``, ``P`` and ``F`` of every
+step, then the backward RTS pass: ``C_k = P_k|k F_k+1^T P_k+1|k^-1``, ``x_k|N = x_k|k + C_k (x_k+1|N -
+x_k+1|k)``, ``P_k|N = P_k|k + C_k (P_k+1|N - P_k+1|k) C_k^T``. The log is cut into the segments of its clock
 (:mod:`slope_daemon.pipeline.segments`: a step back, or forward or a silence beyond the model's ``gap_s``),
-each smoothed on its own, on grids as long as the segment; a hole longer than ``gap_s`` inside one splits
-it into intervals smoothed separately too. A segment too short to smooth keeps the causal rows; a log with
-no segment to smooth (all timestamps equal, a single frame) is refused (LogError). Output rows are those
-of ``replay`` (same times, status and inputs), with the smoothed
-slope and its sigma.
+each smoothed on its own, on grids as long as the segment; a hole longer than ``gap_s`` inside one splits it
+into intervals smoothed separately too. A segment too short to smooth keeps the causal rows; a log with no
+segment to smooth (all timestamps equal, a single frame) is refused (LogError). Output rows are those of
+``replay`` (same times, status and inputs), with the smoothed slope and its sigma.
 """
 
 from __future__ import annotations
@@ -60,6 +60,7 @@ from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import CalibrationConfig, Config
 from slope_daemon.errors import LogError
 from slope_daemon.estimation.base import SIGMA_LIMIT_RAD, SLOPE_LIMIT_SIN
+from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import CSV_COLUMNS, Estimate, Status, csv_row
@@ -182,12 +183,12 @@ def _interval(model: DefaultModel, h_v: FloatArray, ts: FloatArray, kinds: NDArr
     h_still_a = np.eye(DIM_X)[A]  # standstill: a = 0 ...
     h_still_c = np.eye(DIM_X)[C]  # ... and c = 0
     first_a = next((k for k in range(n) if kinds[k] == 1), None)
-    x = np.zeros(DIM_X)
-    x[S] = (zs[first_a] / G_MPS2) if first_a is not None else 0.0
     first_v = next((k for k in range(n) if kinds[k] == 0), None)
-    x[V] = zs[first_v] if first_v is not None else 0.0
-    P = model.p0()
-    Q = np.zeros((DIM_X, DIM_X))
+    kf = KalmanFilter(DIM_X, 1)  # the filter the causal estimator runs, here storing every step for RTS
+    kf.x[S] = (zs[first_a] / G_MPS2) if first_a is not None else 0.0
+    kf.x[V] = zs[first_v] if first_v is not None else 0.0
+    kf.P = model.p0()
+    kf.Q[:] = 0.0  # the model writes its two blocks, the rest stays 0 (F: identity but its dt entries)
     t_prev = ts[0]
     t_zero = math.nan
     dropout = model.dropout_mps
@@ -195,12 +196,9 @@ def _interval(model: DefaultModel, h_v: FloatArray, ts: FloatArray, kinds: NDArr
     for k in range(n):
         dt = max(float(ts[k] - t_prev), 0.0)
         t_prev = float(ts[k])
-        F = Fs[k]
-        F[:] = np.eye(DIM_X)
-        model.fill(F, Q, dt, float(x[V]))
-        x = F @ x  # x = F x
-        P = F @ P @ F.T + Q  # P = F P F^T + Q
-        xp[k], Pp[k] = x, P
+        model.fill(kf.F, kf.Q, dt, kf.x.item(V))  # the model's F and Q for dt at the speed v
+        kf.predict()  # x = F x, P = F P F^T + Q
+        Fs[k], xp[k], Pp[k] = kf.F, kf.x, kf.P
         rows: list[tuple[FloatArray, float, float, float]] = []  # (h, z, r, gate)
         if kinds[k] == 0:
             if zs[k] < model.v_zero_mps:  # below the wheel-speed threshold
@@ -216,17 +214,11 @@ def _interval(model: DefaultModel, h_v: FloatArray, ts: FloatArray, kinds: NDArr
         else:
             rows.append((h_a, float(zs[k]), float(rs[k]), model.gate))
         for h, z, r, gate in rows:
-            PHt = P @ h  # P H^T
-            S_ = float(h @ PHt) + r  # S = H P H^T + R
-            y = z - float(h @ x)  # y = z - H x
-            if y * y > gate * S_:
+            if kf.update_row(h, z, r, 0, gate):  # y = z - H x, S = H P H^T + R, K = P H^T / S, gated
+                used += kinds[k] == 1
+            else:
                 rejected += 1
-                continue
-            K = PHt / S_  # K = P H^T S^-1
-            x = x + K * y  # x = x + K y
-            P = P - np.outer(K, PHt)  # P = (I - K H) P
-            used += kinds[k] == 1
-        xf[k], Pf[k] = x, P
+        xf[k], Pf[k] = kf.x, kf.P
     xs = xf.copy()
     Ps = Pf.copy()
     for k in range(n - 2, -1, -1):
