@@ -214,12 +214,27 @@ def _coverage(ok: NDArray[np.bool_], settled: NDArray[np.bool_], known: NDArray[
     return 0.0 if math.isinf(settle_t) and known.any() else math.nan  # never valid: nothing covered
 
 
-def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray[np.generic]], *,
-             min_step_deg: float = 2.0, standstill_delay_s: float = 2.0, max_lag_s: float = 3.0,
-             max_age_s: float = 0.1) -> Metrics:
-    """Metrics of estimates (``t, slope_deg, status`` and optionally ``sigma_deg``) against a truth
-    (``t, slope_deg`` and optionally ``speed_mps``; NaN = unknown), dicts of arrays in one time base (s),
-    the truth's ``t`` increasing (:func:`.reference.load_reference` makes it so). See the module docstring."""
+@dataclass(frozen=True)
+class Aligned:
+    """Estimates on the truth's time grid (see the module docstring, "Alignment" and "Settling")."""
+
+    t_s: FloatArray  # the truth's times
+    truth_deg: FloatArray  # NaN = unknown
+    est_deg: FloatArray  # the estimate interpolated at t_s; NaN where the sample is not counted
+    sigma_deg: FloatArray  # its sigma, likewise (NaN without a sigma column)
+    counted: NDArray[np.bool_]  # known truth, settled, both neighbouring rows usable and young enough
+    settle_t_s: float  # the first VALID row's time (inf: never valid)
+
+    @property
+    def err_deg(self) -> FloatArray:
+        """estimate - truth (NaN where not counted)."""
+        return self.est_deg - self.truth_deg
+
+
+def align(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray[np.generic]],
+          max_age_s: float = 0.1) -> Aligned:
+    """Estimates (``t, slope_deg, status`` and optionally ``sigma_deg``) on the truth's grid (``t,
+    slope_deg``), the truth's ``t`` increasing; the counted samples are those every metric uses."""
     order = np.argsort(_float(est, "t"), kind="stable")  # replay writes them in order; be safe anyway
     te, ye = _float(est, "t")[order], _float(est, "slope_deg")[order]
     se = _float(est, "sigma_deg")[order] if "sigma_deg" in est else np.full(len(te), np.nan)
@@ -244,9 +259,19 @@ def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray
         ok &= np.isfinite(y_all)
     else:
         y_all = s_all = np.zeros_like(tt)
-    y = np.where(ok, y_all, np.nan)
-    sig = np.where(ok, s_all, np.nan)
-    err = y - yt
+    return Aligned(tt, yt, np.where(ok, y_all, np.nan), np.where(ok, s_all, np.nan), ok, settle_t)
+
+
+def evaluate(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray[np.generic]], *,
+             min_step_deg: float = 2.0, standstill_delay_s: float = 2.0, max_lag_s: float = 3.0,
+             max_age_s: float = 0.1) -> Metrics:
+    """Metrics of estimates (``t, slope_deg, status`` and optionally ``sigma_deg``) against a truth
+    (``t, slope_deg`` and optionally ``speed_mps``; NaN = unknown), dicts of arrays in one time base (s),
+    the truth's ``t`` increasing (:func:`.reference.load_reference` makes it so). See the module docstring."""
+    a = align(est, truth, max_age_s)
+    tt, yt, y, sig, ok, settle_t = a.t_s, a.truth_deg, a.est_deg, a.sigma_deg, a.counted, a.settle_t_s
+    known = np.isfinite(yt)
+    err = a.err_deg
     e = err[ok]
     dt = float(np.median(np.diff(tt))) if len(tt) > 1 else 0.01
     settled = (tt >= settle_t) & known
