@@ -36,7 +36,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on 3.10 only
     import tomli as tomllib
 
-PROFILES = ("paper", "paper-fixed", "default")
+PROFILES = ("paper", "paper-fixed", "default", "plain-kf")  # plain-kf: a comparison baseline only
 MAX_TOML_DEPTH = 64  # tables and arrays nested deeper are refused (ours nest 3 deep)
 _BOM = b"\xef\xbb\xbf"
 # the physical range of an input message's period: a configured period_ms, and the DBC cycle times that
@@ -91,7 +91,7 @@ class OutputConfig:
 
 @dataclass(frozen=True)
 class FilterConfig:
-    profile: str = field(default="default", metadata={"choices": PROFILES})
+    profile: str = field(default="default", metadata={"choices": PROFILES})  # plain-kf: baseline only
     period_s: float = field(default=0.01, metadata={"min": 1e-4, "max": 1.0})  # the paper's fixed T
     alpha: float = field(default=0.2, metadata={"positive": True, "max": 1.0})  # paper eq. 5 low-pass
     window: int = field(default=100, metadata={"min": 2, "max": 100_000})  # paper eq. 8 N, samples

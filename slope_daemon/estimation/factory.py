@@ -13,6 +13,8 @@ Data flow (each profile in its own module, both built from the same parts)::
   by :class:`DefaultEstimator` and the RTS smoother :mod:`.smooth`;
 * :mod:`.paper`: :class:`PaperEstimator`, ``paper`` / ``paper-fixed`` (Guan et al. 2024);
 * :mod:`.default`: :class:`DefaultEstimator`, ``default``;
+* :mod:`.plain`: :class:`PlainKalmanEstimator`, ``plain-kf``, a textbook 3-state filter kept as the
+  real-drive benchmark's comparison baseline (not meant to be driven with);
 * here: :func:`make_estimator`, the profile by name.
 """
 
@@ -23,6 +25,7 @@ from typing import TYPE_CHECKING
 from slope_daemon.estimation.base import Estimator
 from slope_daemon.estimation.default import DefaultEstimator
 from slope_daemon.estimation.paper import PaperEstimator
+from slope_daemon.estimation.plain import PlainKalmanEstimator
 
 if TYPE_CHECKING:
     from slope_daemon.config import CalibrationConfig, FilterConfig
@@ -30,13 +33,16 @@ if TYPE_CHECKING:
 
 def make_estimator(cfg: FilterConfig, cal: CalibrationConfig,
                    accel_period_s: float | None = None) -> Estimator:
-    """The estimator of ``cfg.profile`` (``paper``, ``paper-fixed`` or ``default``). ``accel_period_s``: the
-    accelerometer's expected period (configured or from the DBC; None: not known), the ``default``
-    profile's starting point for its windows in seconds until it has measured the period itself."""
+    """The estimator of ``cfg.profile`` (``paper``, ``paper-fixed``, ``default`` or ``plain-kf``).
+    ``accel_period_s``: the accelerometer's expected period (configured or from the DBC; None: not known),
+    the ``default`` profile's starting point for its windows in seconds until it has measured the period
+    itself."""
     if cfg.profile == "paper":
         return PaperEstimator(cfg, adaptive=True)
     if cfg.profile == "paper-fixed":
         return PaperEstimator(cfg, adaptive=False)
     if cfg.profile == "default":
         return DefaultEstimator(cfg, cal, accel_period_s=accel_period_s)
+    if cfg.profile == "plain-kf":
+        return PlainKalmanEstimator()
     raise ValueError(f"unknown estimator profile {cfg.profile!r}")
