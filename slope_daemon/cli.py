@@ -163,7 +163,40 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_real_benchmark(args: argparse.Namespace) -> int:
+    from slope_daemon.tools.manifest import load_manifest
+    from slope_daemon.tools.realbench import PROFILES as REAL_PROFILES
+    from slope_daemon.tools.realbench import run_real_benchmark
+
+    for given, option in ((args.ablation, "--ablation"), (args.scenarios, "--scenarios"),
+                          (args.no_calibration, "--no-calibration")):
+        if given:
+            raise UsageError(f"{option}: not with --real (the real drives are uncalibrated, per manifest)")
+    profiles = tuple(args.profiles.split(",")) if args.profiles else REAL_PROFILES
+    _known("--profiles", "profile", profiles, PROFILES)
+    if args.plot:
+        from slope_daemon.tools.plot import require_matplotlib
+
+        require_matplotlib()
+        check_outputs([args.plot], [args.real])  # before the drives run, not after
+    manifest = load_manifest(args.real)
+    if args.drives:
+        manifest = manifest.select(tuple(args.drives.split(",")))
+    cliargs.print_result(run_real_benchmark(manifest, profiles, jobs=args.jobs))
+    if args.plot:
+        from slope_daemon.tools.plot import plot_real
+
+        drive = next((d for d in manifest.drives if d.plot), manifest.drives[0])
+        plot_real(drive, args.plot)
+        cliargs.print_result(f"plot: {args.plot} ({drive.name})")
+    return 0
+
+
 def _cmd_benchmark(args: argparse.Namespace) -> int:
+    if args.real is not None:
+        return _cmd_real_benchmark(args)
+    if args.drives:
+        raise UsageError("--drives: only with --real MANIFEST")
     from slope_daemon.sim import SCENARIOS
     from slope_daemon.tools.benchmark import PROFILES as BENCH_PROFILES
     from slope_daemon.tools.benchmark import SUITE, run_benchmark
@@ -265,16 +298,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="few iterations (a smoke run)")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table")
+    p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table; "
+                       "with --real MANIFEST: recorded real drives against their references",
+                       description="The simulated accuracy suite, or with --real MANIFEST the real drives a "
+                       "manifest lists (README 'Real drives'): per drive and pooled, for the profiles "
+                       "default, paper-fixed and plain-kf (a plain 3-state Kalman filter kept as a "
+                       "comparison baseline only): n, VALID, bias, RMSE, RMSE-bias (mean error removed), "
+                       "p95, max, max-bias, within 2 sigma, lag.")
+    p.add_argument("--real", type=cliargs.path, metavar="MANIFEST",
+                   help="benchmark the real drives of this manifest (TOML; e.g. tests/data/real/dev.toml)")
+    p.add_argument("--drives", type=cliargs.name,
+                   help="with --real: comma-separated drive names (default: every drive of the manifest)")
     p.add_argument("--seeds", type=cliargs.integer(1, cliargs.SEEDS_MAX), default=5,
                    help=f"seeds 1..N (default 5, at most {cliargs.SEEDS_MAX})")
     p.add_argument("--scenarios", type=cliargs.name,
                    help="comma-separated scenario names (default: the suite)")
     p.add_argument("--profiles", type=cliargs.name,
-                   help="comma-separated profiles (default: paper-fixed,paper,default)")
+                   help="comma-separated profiles (default: paper-fixed,paper,default; with --real: "
+                   "default,paper-fixed,plain-kf)")
     p.add_argument("--jobs", type=cliargs.integer(1, cliargs.JOBS_MAX), default=2,
                    help=f"worker processes (at most {cliargs.JOBS_MAX})")
-    p.add_argument("--plot", type=cliargs.path, help="also draw the garage-ramp run (seed 1) to this PNG")
+    p.add_argument("--plot", type=cliargs.path, help="also draw the garage-ramp run (seed 1) to this PNG "
+                   "(with --real: the manifest's drive marked plot = true, else its first)")
     p.add_argument("--ablation", action="store_true",
                    help="the default profile's features switched off one at a time (calibrated)")
     p.add_argument("--no-calibration", action="store_true",
