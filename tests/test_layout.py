@@ -157,7 +157,7 @@ def test_no_underscore_modules_as_grouping() -> None:
 
 def test_tests_mirror_the_packages() -> None:
     packages = {p.name for p in SRC.iterdir() if (p / "__init__.py").is_file()}
-    tiers = {"vcan", "systemd", "fuzz", "figures"}  # test tiers and data, not mirrors of a package
+    tiers = {"vcan", "systemd", "fuzz", "figures", "data"}  # test tiers and data, not mirrors of a package
     folders = {p.name for p in TESTS.iterdir() if p.is_dir() and not p.name.startswith((".", "__"))}
     stray = sorted(folders - tiers - packages)
     assert not stray, f"test folders that mirror no package: {stray}"
