@@ -4,6 +4,7 @@ over its window (checked against sums written out by hand), masks, the files and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -20,11 +21,10 @@ from slope_daemon.tools import signaltable as st
 from slope_daemon.tools.reference import load_reference
 from slope_daemon.tools.replay import estimates
 
+WriteOxts = Callable[..., Path]  # the write_oxts fixture of conftest.py
 KMH = 1 / 3.6
 SPEED_STEP_MPS = 0.01 * KMH  # VehicleSpeed: 0.01 km/h per raw step
 ACCEL_STEP_MPS2 = 0.01  # LongAccel: 0.01 m/s^2 per raw step
-OXTS_HEADER = ("frame,timestamp,t_s,lat,lon,alt,roll,pitch,yaw,vn,ve,vf,vl,vu,ax,ay,az,af,al,au,wx,wy,wz,"
-               "wf,wl,wu,pos_accuracy,vel_accuracy,navstat,numsats,posmode,velmode,orimode")
 
 
 def _table(n: int = 200, seed: int = 1) -> st.SignalTable:
@@ -107,23 +107,8 @@ def test_masks() -> None:
     assert np.isnan(out).tolist() == [False, False, True, True, False, False, False, False, True, False]
 
 
-def _write_oxts(path: Path, n: int = 120) -> None:
-    """A steady 5 % climb accelerating at 0.3 m/s^2 (ax = dv/dt + g sin(grade) + a little vibration, which
-    keeps the stuck-input detector quiet), OXTS columns."""
-    rows = [OXTS_HEADER]
-    vibration = np.random.default_rng(7).normal(0.0, 0.03, n)
-    for i in range(n):
-        vh = 10.0 + 0.03 * i  # horizontal speed, m/s
-        ax = 0.3 + 9.81 * math.sin(math.atan(0.05)) + vibration[i]
-        vals = {"vn": 0.8 * vh, "ve": 0.6 * vh, "vu": 0.05 * vh, "ax": ax}
-        fields = [str(i), f"2011-09-30 13:12:{i / 10:.3f}", f"{i / 10:.6f}"]
-        fields += [str(vals.get(k, 0.0)) for k in OXTS_HEADER.split(",")[3:]]
-        rows.append(",".join(fields))
-    path.write_text("\n".join(rows) + "\n")
-
-
-def test_read_kitti_oxts(tmp_path: Path) -> None:
-    _write_oxts(tmp_path / "d_oxts.csv")
+def test_read_kitti_oxts(tmp_path: Path, write_oxts: WriteOxts) -> None:
+    write_oxts(tmp_path / "d_oxts.csv")
     rec = st.read_kitti_oxts(tmp_path / "d_oxts.csv")
     assert rec.signals.speed_mps[[0, 10]] == pytest.approx(np.array([10.0, 10.3]) * math.sqrt(1.0025))
     assert rec.signals.accel_mps2.mean() == pytest.approx(0.3 + 9.81 * math.sin(math.atan(0.05)), abs=0.01)
@@ -132,8 +117,8 @@ def test_read_kitti_oxts(tmp_path: Path) -> None:
     assert ok.sum() == 110 and rec.reference_deg[ok] == pytest.approx(math.degrees(math.atan(0.05)))
 
 
-def test_export_writes_a_replayable_drive(tmp_path: Path) -> None:
-    _write_oxts(tmp_path / "DERIVED_d_oxts.csv")
+def test_export_writes_a_replayable_drive(tmp_path: Path, write_oxts: WriteOxts) -> None:
+    write_oxts(tmp_path / "DERIVED_d_oxts.csv")
     out = tmp_path / "out"
     out.mkdir()
     assert st.main([str(tmp_path / "DERIVED_d_oxts.csv"), "--out-dir", str(out), "--mask", "3:4.5"]) == 0
