@@ -168,6 +168,7 @@ def _cmd_real_benchmark(args: argparse.Namespace) -> int:
     from slope_daemon.tools.realbench import PROFILES as REAL_PROFILES
     from slope_daemon.tools.realbench import run_real_benchmark
 
+    manifest = load_manifest(args.real)  # its own errors first (exit 3, 4, 9), as for a config
     for given, option in ((args.ablation, "--ablation"), (args.scenarios, "--scenarios"),
                           (args.no_calibration, "--no-calibration")):
         if given:
@@ -179,7 +180,6 @@ def _cmd_real_benchmark(args: argparse.Namespace) -> int:
 
         require_matplotlib()
         check_outputs([args.plot], [args.real])  # before the drives run, not after
-    manifest = load_manifest(args.real)
     if args.drives:
         manifest = manifest.select(tuple(args.drives.split(",")))
     cliargs.print_result(run_real_benchmark(manifest, profiles, jobs=args.jobs))

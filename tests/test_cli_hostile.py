@@ -54,10 +54,12 @@ BASE: dict[str, tuple[list[str], int]] = {
                    "--no-calibration", "--jobs", "1"], 0),
 }
 SLOW = {"bench"}  # only command lines argparse refuses are run
-INPUT_CODES = {"log": 9, "config": 3, "dbc": 4, "truth": 9, "estimates": 9}  # what an unreadable one gives
+INPUT_CODES = {"log": 9, "config": 3, "dbc": 4, "truth": 9, "estimates": 9,
+               "real": 3}  # what an unreadable one gives (benchmark --real: the manifest, a config-like TOML)
 OUTPUTS = {("replay", "out"), ("calibrate", "out"), ("simulate", "log"), ("simulate", "truth"),
            ("benchmark", "plot")}
-NAME_CODES = {"preset": 3, "bustype": 8, "scenario": 2, "scenarios": 2, "profiles": 2}  # unknown names
+NAME_CODES = {"preset": 3, "bustype": 8, "scenario": 2, "scenarios": 2, "profiles": 2,
+              "drives": 2}  # unknown names (benchmark --drives without --real: a usage error)
 CHANNEL_CODES = {"replay": 9, "calibrate": 9, "tune": 9, "check": 0}  # no frame on that channel
 COUNTS = {"seeds", "jobs"}  # integers that must be >= 1 (a seed may be 0)
 
