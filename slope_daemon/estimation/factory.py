@@ -31,12 +31,10 @@ if TYPE_CHECKING:
 def make_estimator(cfg: FilterConfig, cal: CalibrationConfig,
                    accel_period_s: float | None = None) -> Estimator:
     """The estimator of ``cfg.profile`` (``paper``, ``paper-fixed`` or ``default``). ``accel_period_s``: the
-    accelerometer's expected period (configured or from the DBC; None: not known), the ``default``
-    profile's starting point for its windows in seconds until it has measured the period itself."""
-    if cfg.profile == "paper":
-        return PaperEstimator(cfg, adaptive=True)
-    if cfg.profile == "paper-fixed":
-        return PaperEstimator(cfg, adaptive=False)
+    accelerometer's expected period (configured or from the DBC; None: not known), every profile's starting
+    point for its sample period until it has measured the period itself."""
+    if cfg.profile in ("paper", "paper-fixed"):
+        return PaperEstimator(cfg, adaptive=cfg.profile == "paper", accel_period_s=accel_period_s)
     if cfg.profile == "default":
         return DefaultEstimator(cfg, cal, accel_period_s=accel_period_s)
     raise ValueError(f"unknown estimator profile {cfg.profile!r}")

@@ -6,8 +6,9 @@ and the longest run of one exact value (a stuck input). Then the acceleration ag
 a strongly negative correlation means the accelerometer reads the other way (``scale = -1``); a residual
 ``a - dv/dt`` near zero at every speed while the estimate shows no grade anywhere means the signal is
 probably dv/dt computed from the wheel speeds, with no gravity in it, and useless for a slope. Finally the
-estimate itself, replayed through the same pipeline as the daemon. The log is read twice, in constant memory
-apart from float arrays of the decoded samples.
+estimate itself, replayed through the same pipeline as the daemon; with a paper profile, the period its
+filter ran at, and a PERIOD warning when the accelerometer's measured period is not the paper's T. The log
+is read twice, in constant memory apart from float arrays of the decoded samples.
 
 Time: the log's clock is cut into segments (:mod:`slope_daemon.pipeline.segments`: steps back, steps
 forward and silences over 1 s); the checks that compare times (constant runs, the stuck tests, the
@@ -32,6 +33,7 @@ from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import Decoder, InputDecoder, build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import Config, InputConfig
+from slope_daemon.estimation.paper import PaperEstimator
 from slope_daemon.files import is_regular
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.pipeline.segments import MAX_GAP_S, ClockSegments
@@ -194,12 +196,30 @@ def _estimate(cfg: Config, frames: Iterable[can.Message],
         return ["estimate: no output"], None
     shares = ", ".join(f"{s.word} {100.0 * n / total:.0f} %" for s, n in sorted(status.items()))
     lines = [f"estimate ({cfg.filter.profile} profile): {total} rows: {shares}"]
+    if isinstance(pipeline.estimator, PaperEstimator):
+        lines += _paper_period(pipeline.estimator, warnings)
     if not slopes:
         warnings.append(f"NEVER VALID: none of the {total} estimates is valid ({shares})")
         return [*lines, "  never valid"], None
     arr = np.asarray(slopes)
     lines.append(f"  valid slope {arr.min():+.2f} .. {arr.max():+.2f} deg, median {np.median(arr):+.2f} deg")
     return lines, float(np.percentile(np.abs(arr), 95))
+
+
+def _paper_period(est: PaperEstimator, warnings: list[str]) -> list[str]:
+    """The period a paper profile's filter ran at (at the end of the log), and a PERIOD warning when it is not
+    the paper's T: the accelerometer's measured period disagrees with ``[filter] period_s``."""
+    step_ms, t_ms, measured_ms = 1000.0 * est.step_s, 1000.0 * est.T_s, 1000.0 * est.period.period_s
+    if est.step_s == est.T_s:
+        return [f"  step: the paper's T = {t_ms:g} ms ([filter] period_s), the accelerometer's measured "
+                f"period {measured_ms:.2f} ms: the paper's filter exactly"]
+    warnings.append(f"PERIOD: [accel] comes every {measured_ms:.1f} ms, not at the paper's T = {t_ms:g} ms "
+                    f"([filter] period_s): {est.profile} runs at the measured period with the paper's time "
+                    "constants (README \"Reproducing the paper\"), not its exact filter")
+    tune = est.tuning
+    return [f"  step: {step_ms:.2f} ms, the accelerometer's measured period (the paper's T = {t_ms:g} ms): "
+            f"N = {tune.window} samples ({tune.window * tune.step_s:.2f} s), alpha {tune.alpha:.3g}, "
+            f"Q x{tune.ratio:.3g}, R and p x{1.0 / tune.ratio:.3g}"]
 
 
 def run_check(cfg: Config, log_path: Path, channel: str | None = None) -> str:
