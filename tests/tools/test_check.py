@@ -209,3 +209,37 @@ def test_a_log_never_valid_is_a_problem(tmp_path: Path, uphill: object) -> None:
     frames = [(uphill.frames[0][0], fid, data) for _, fid, data in uphill.frames]  # type: ignore[attr-defined]
     report = run_check(load_config(), _log(tmp_path, frames, "frozen"), "can0")  # all timestamps equal
     assert "never valid" in report and report.splitlines()[-1].startswith("1 problem found: NEVER VALID")
+
+
+def _every(frames: list[Frame], n: int) -> list[Frame]:
+    """Every ``n``-th frame of each message: the same drive from ECUs ``n`` times slower."""
+    count: dict[int, int] = {}
+    out = []
+    for frame in frames:
+        count[frame[1]] = count.get(frame[1], 0) + 1
+        if count[frame[1]] % n == 0:
+            out.append(frame)
+    return out
+
+
+def test_the_paper_profiles_period_against_their_T(tmp_path: Path, uphill: object) -> None:
+    """A paper profile reports the period its filter ran at: the paper's T at 100 Hz (no warning), a PERIOD
+    warning (and the verdict naming it) at 10 Hz; ``default`` does not use T: no PERIOD warning."""
+    paper = {"filter": {"profile": "paper-fixed"}}
+    fast = _log(tmp_path, uphill.frames, "100hz")  # type: ignore[attr-defined]
+    report = run_check(load_config(None, overrides=paper), fast, "can0")
+    assert _warnings(report) == [] and report.endswith("no problems found"), report
+    assert "step: the paper's T = 10 ms ([filter] period_s), the accelerometer's measured period 10.0" \
+        in report
+    slow = _log(tmp_path, _every(uphill.frames, 10), "10hz")  # type: ignore[attr-defined]
+    periods = {"accel": {"period_ms": 100}, "speed": {"period_ms": 200}}  # what the DBC of such a car says
+    report = run_check(load_config(None, overrides={**paper, **periods}), slow, "can0")
+    (warning,) = _warnings(report)
+    assert warning.startswith("WARNING PERIOD: [accel] comes every 100.") and "T = 10 ms" in warning, report
+    assert "paper-fixed runs at the measured period" in warning
+    assert report.endswith("1 problem found: PERIOD (see the WARNING lines)")
+    assert "N = 10 samples (1.00 s)" in report
+    told = load_config(None, overrides={"filter": {"profile": "paper-fixed", "period_s": 0.1}, **periods})
+    assert _warnings(run_check(told, slow, "can0")) == []  # T = 100 ms: the paper's filter per 10 Hz sample
+    assert not any(w.startswith("WARNING PERIOD") for w in _warnings(run_check(load_config(
+        None, overrides=periods), slow, "can0")))
