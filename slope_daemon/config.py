@@ -106,22 +106,27 @@ class FilterConfig:
     dropout_handling: bool = True  # a speed reading of 0 bounds the speed to [0, dropout], not v = 0
     bump_rejection: bool = True  # chi-square gate on the accel innovation + de-weighting while the body rings
     standstill_mode: bool = True  # zero speed/acceleration pseudo-measurements while stopped and quiet
-    grade_change_detector: bool = True  # CUSUM on the speed innovations inflates P on a grade change
-    slope_rate_state: bool = True  # slope-rate state c = ds/dt (off: slope is a random walk per metre)
+    # off by default: measured on the real drives (see README "Real drives"), both hurt there
+    grade_change_detector: bool = False  # CUSUM on the speed innovations inflates P on a grade change
+    slope_rate_state: bool = False  # slope-rate state c = ds/dt (off: the slope is a random walk)
     vibration_noise: bool = True  # accelerometer R measured on line from the vibration (off: fixed R)
 
 
 @dataclass(frozen=True)
 class CalibrationConfig:
     accel_offset_mps2: float = field(default=0.0, metadata={"min": -5.0, "max": 5.0})  # mounting offset
-    pitch_gain_rad_per_mps2: float = field(default=0.0, metadata={"min": -0.1, "max": 0.1})
+    # body pitch per m/s^2 of acceleration (nose up when accelerating). Uncalibrated: a typical car's, 0.26
+    # deg per m/s^2 (a passenger car squats/dives 1.5-4 deg per g; the real KITTI car measured 0.21-0.43 on
+    # nine drives, the RAV4 is better with it too): closer to any car than 0, which is the extreme
+    pitch_gain_rad_per_mps2: float = field(default=0.0045, metadata={"min": -0.1, "max": 0.1})
     pitch_freq_hz: float = field(default=0.0, metadata={"min": 0.0, "max": 20.0})  # 0 = static pitch
     pitch_damping: float = field(default=0.0, metadata={"min": 0.0, "max": 5.0})
     accel_sign: float = field(default=1.0, metadata={"choices": (1.0, -1.0)})  # -1: sensor mounted reversed
     speed_scale: float = field(default=1.0, metadata={"min": 0.8, "max": 1.2})  # true/reported speed (tyres)
-    # 1-sigma uncertainty of accel_offset_mps2, m/s^2: enters the reported sigma (0.08 = uncalibrated car,
-    # offsets of 0.05-0.15 m/s^2; a calibration writes its own fit uncertainty)
-    accel_offset_sigma_mps2: float = field(default=0.08, metadata={"min": 0.0, "max": 5.0})
+    # 1-sigma uncertainty of accel_offset_mps2, m/s^2: enters the reported sigma (0.1 = uncalibrated car:
+    # mounting within +-1 deg, uniform, is 0.58 deg = 0.1 m/s^2; the real KITTI car's mean error was -0.4 to
+    # -1.0 deg from drive to drive, load and fuel included; a calibration writes its own fit uncertainty)
+    accel_offset_sigma_mps2: float = field(default=0.1, metadata={"min": 0.0, "max": 5.0})
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,8 @@ arrived:
 * process noise in physical units: white jerk ``q_jerk`` (m^2/s^5) integrated over ``dt`` (the discrete
   constant-acceleration ``Q``); the road's slope as a function of *distance* with white curvature
   (``q_curv``, 1/m^3, so ``|v|^3`` in time: the slope-rate state lets rolling hills be followed with a long
-  averaging time, which the vibration needs) plus a small random walk per metre (``q_slope_per_m * |v|``).
+  averaging time, which the vibration needs) plus a random walk while moving (``q_slope_per_s``, per second
+  above a crawl: see :mod:`.model`).
   The road cannot change under a car that stands still, which makes standstill averaging automatic;
 * the accelerometer noise variance (sensor + vibration, growing with speed) is measured on line from the
   sample-to-sample differences (:class:`.adaptive.VibrationNoise`);

@@ -10,9 +10,14 @@ State ``x = [v, a, s, c]``: speed (m/s), vehicle acceleration dv/dt (m/s^2), ``s
     F = [[1, dt, 0, 0 ], [0, 1, 0, 0], [0, 0, 1, dt], [0, 0, 0, 1]]
     Q[v, a] = q_jerk [[dt^3/3, dt^2/2], [dt^2/2, dt]]                  (white jerk)
     Q[s, c] = qc [[dt^3/3, dt^2/2], [dt^2/2, dt]] + diag(q_s dt, 0)    (white slope curvature per metre)
-    qc = q_curv |v|^3,   q_s = q_slope_per_m |v| + q_slope_floor
+    qc = q_curv |v|^3,   q_s = q_slope_per_s min(|v| / v_slope_mps, 1) + q_slope_floor
 
-(the road's slope is a function of distance, so it cannot change under a car that stands still).
+The road's slope is a function of distance, so it cannot change under a car that stands still, and at a
+crawl it changes per metre (``q_slope_per_s / v_slope_mps`` per metre: a garage ramp's grade changes within a
+few metres). Above ``v_slope_mps`` it changes at a rate per *second* that does not grow with speed: roads are
+built with vertical curves whose length grows with the design speed (about with its square), so a faster
+road's grade changes less per metre. Measured on the real drives (KITTI urban at 5-12 m/s, the RAV4 at
+15-20 m/s): a per-metre random walk that suits the one is 2-3x off for the other, one per second suits both.
 Measurements: speed ``z_v = v(t - delay) ~ v - delay * a`` (:meth:`DefaultModel.h_v`), accelerometer
 ``z_a = a + g s`` (:meth:`DefaultModel.h_a`).
 """
@@ -41,11 +46,12 @@ class DefaultModel:
     """The ``default`` model's constants (SI units) and its ``F``, ``Q``, ``H`` (module docstring)."""
 
     q_jerk: float = 4.0  # white jerk spectral density, (m/s^3)^2 * s = m^2/s^5
-    q_slope_per_m: float = 1e-7  # slope (sine) random-walk density per metre travelled, 1/m
-    # ... in the RTS smoother, which has no grade-change detector (the causal filter's CUSUM, which lets
-    # the causal filter be this stiff, did not carry over to the smoother): 10x larger (see smooth)
-    q_slope_per_m_smoother: float = 1e-6
-    q_curv: float = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3
+    # slope (sine) random-walk density while moving faster than v_slope_mps, 1/s (1e-4: the sine's std grows
+    # by 0.01 = 0.57 deg in 1 s; real roads, see the module docstring; the simulator's roads were smoother:
+    # 1e-7 per metre had been tuned on them and lagged every real hill)
+    q_slope_per_s: float = 1e-4
+    v_slope_mps: float = 5.0  # ... below this speed it shrinks with the speed (per metre: 2e-5 1/m)
+    q_curv: float = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3 (rate state only)
     q_slope_floor: float = 1e-9  # slope random-walk density per second (also at standstill), 1/s
     init_rate_var: float = 1e-6  # initial slope-rate variance, 1/s^2
     r_speed: float = 0.012**2  # speed noise variance (0.01 m/s noise + 0.01 km/h quantisation), m^2/s^2
@@ -63,10 +69,10 @@ class DefaultModel:
     # ... in the smoother, whose two-sided P is far smaller, so the errors it omits (pitch model, dropout)
     # dominate: with 0.05 deg only 78 % of garage-ramp's errors were within 2 sigma (see smooth)
     sigma_floor_smoother_rad: float = math.radians(0.1)
+
     def for_smoother(self) -> DefaultModel:
-        """The model of the offline smoother: the same, with the ``*_smoother`` values."""
-        return dataclasses.replace(self, q_slope_per_m=self.q_slope_per_m_smoother,
-                                   sigma_floor_rad=self.sigma_floor_smoother_rad)
+        """The model of the offline smoother: the same, with the ``*_smoother`` sigma floor."""
+        return dataclasses.replace(self, sigma_floor_rad=self.sigma_floor_smoother_rad)
 
     def h_a(self) -> FloatArray:
         """The accelerometer row: ``z_a = a + g s``."""
@@ -86,7 +92,8 @@ class DefaultModel:
         ``F`` must hold the identity elsewhere (only ``F[v, a]`` and ``F[s, c]`` depend on ``dt``) and ``Q``
         zeros outside the two 2x2 blocks written here."""
         av = v if v > 0.0 else -v
-        q_s = self.q_slope_per_m * av + self.q_slope_floor
+        moving = av / self.v_slope_mps
+        q_s = self.q_slope_per_s * (moving if moving < 1.0 else 1.0) + self.q_slope_floor
         qj = self.q_jerk
         dt2 = dt * dt
         F[_VA] = dt  # v(k) = v(k-1) + a(k-1) dt
