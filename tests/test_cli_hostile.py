@@ -458,29 +458,35 @@ _FEEDS = {"log": "tiny.log", "truth": "truth.csv", "estimates": "est.csv"}
 
 
 def test_fifos_never_hang(in_world: World, tmp_path: Path) -> None:
+    """A FIFO as every input file never hangs a command. The commands run a few at a time (as many as the
+    machine has cores): all twenty at once on a loaded 2-core machine took longer than the hang bound to
+    start (each interpreter imports numpy, cantools and python-can), and a slow start is not a hang."""
     failures = []
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    procs: list[tuple[Case, Path, Snapshot, subprocess.Popen[str], Callable[[], None]]] = []
-    for i, (case, feed) in enumerate(_fifo_cases()):
-        d = tmp_path / f"c{i}"
-        shutil.copytree(in_world.root, d, symlinks=True)
-        os.mkfifo(d / "in.fifo")
-        dest = case.label.split()[0]
-        before = snapshot(d)
-        proc = subprocess.Popen(["timeout", "-k", "3", "20", sys.executable, "-m", "slope_daemon.cli",
-                                 *case.argv], cwd=d, env=env, text=True,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        source = next((a for a in BASE[case.cmd][0] if a.endswith(".log")), "") if dest == "log" else ""
-        stop = _feeder(d / "in.fifo", d / (source or _FEEDS[dest])) if feed else _no_feeder()  # its own log
-        procs.append((case, d, before, proc, stop))
-    for case, d, before, proc, stop in procs:
-        _, err = proc.communicate()
-        stop()
-        code = proc.returncode
-        problem = ("hung (killed by timeout)" if code in (124, 137) else
-                   verdict(case, code, err, before, snapshot(d), d))
-        if problem is not None:
-            failures.append(f"{case} {list(case.argv)!r}: {problem}")
+    cases = list(enumerate(_fifo_cases()))
+    batch = max(2, os.cpu_count() or 2)
+    for first in range(0, len(cases), batch):
+        procs: list[tuple[Case, Path, Snapshot, subprocess.Popen[str], Callable[[], None]]] = []
+        for i, (case, feed) in cases[first:first + batch]:
+            d = tmp_path / f"c{i}"
+            shutil.copytree(in_world.root, d, symlinks=True)
+            os.mkfifo(d / "in.fifo")
+            dest = case.label.split()[0]
+            before = snapshot(d)
+            proc = subprocess.Popen(["timeout", "-k", "3", "60", sys.executable, "-m", "slope_daemon.cli",
+                                     *case.argv], cwd=d, env=env, text=True,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            source = next((a for a in BASE[case.cmd][0] if a.endswith(".log")), "") if dest == "log" else ""
+            stop = _feeder(d / "in.fifo", d / (source or _FEEDS[dest])) if feed else _no_feeder()  # its own
+            procs.append((case, d, before, proc, stop))
+        for case, d, before, proc, stop in procs:
+            _, err = proc.communicate()
+            stop()
+            code = proc.returncode
+            problem = ("hung (killed by timeout)" if code in (124, 137) else
+                       verdict(case, code, err, before, snapshot(d), d))
+            if problem is not None:
+                failures.append(f"{case} {list(case.argv)!r}: {problem}")
     assert not failures, "\n".join(failures)
 
 

@@ -76,8 +76,10 @@ if TYPE_CHECKING:
 
 BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
 A_STILL_MPS2 = 0.05  # standstill needs the estimated acceleration below this (a car pulling away: not)
-SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing"
-ACCEL_STALE_S = 0.05
+SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing" (or 2.5 accelerometer periods)
+ACCEL_STALE_S = 0.05  # ... accelerometer (or 1.5 of its periods: a 10 Hz input is 0.1 s old before each frame)
+SPEED_STALE_PERIODS = 2.5
+ACCEL_STALE_PERIODS = 1.5
 NOMINAL_PERIOD_S = 0.01  # the accelerometer's period until measured, when neither config nor DBC gives one, s
 PERIOD_BAND = 0.05  # the windows' sample counts are re-counted when the period moves more than this (5 %)
 PERIOD_BLOCK = 20  # the accelerometer period is measured over blocks of this many frame intervals ...
@@ -168,6 +170,8 @@ class DefaultEstimator(Estimator):
         self.noise_a.beta = 1.0 / _samples(self.vib_tau_s, period_s) if self.vib_on else 0.0
         self.max_rejects = _samples(self.reject_reopen_s, period_s)
         self.rejects_degraded = _samples(self.reject_degraded_s, period_s)
+        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * period_s)
+        self.accel_stale_s = max(ACCEL_STALE_S, ACCEL_STALE_PERIODS * period_s)
 
     def reset(self) -> None:
         kf = self.kf
@@ -394,9 +398,9 @@ class DefaultEstimator(Estimator):
         if status is Status.VALID:
             # a missing sample counts only if it is newer than the last good one and not in the future
             # (after a clock step back, a flag stamped in the old base must not hold DEGRADED for an hour)
-            if t_s - self.t_speed > SPEED_STALE_S or self.t_speed < self.missing[Kind.SPEED] <= t_s:
+            if t_s - self.t_speed > self.speed_stale_s or self.t_speed < self.missing[Kind.SPEED] <= t_s:
                 status, reason = Status.DEGRADED, "speed missing"
-            elif t_s - self.t_accel > ACCEL_STALE_S or self.t_accel < self.missing[Kind.ACCEL] <= t_s:
+            elif t_s - self.t_accel > self.accel_stale_s or self.t_accel < self.missing[Kind.ACCEL] <= t_s:
                 status, reason = Status.DEGRADED, "accel missing"
             elif self.rejects >= self.rejects_degraded or t_s - self.t_bump < self.bump_hold_s:
                 status, reason = Status.DEGRADED, "accel rejected"

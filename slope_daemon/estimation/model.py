@@ -51,6 +51,9 @@ class DefaultModel:
     # 1e-7 per metre had been tuned on them and lagged every real hill)
     q_slope_per_s: float = 1e-4
     v_slope_mps: float = 5.0  # ... below this speed it shrinks with the speed (per metre: 2e-5 1/m)
+    # ... in the RTS smoother: 10x smaller. Two-sided, it sees the grade change coming; with the causal value
+    # it followed the accelerometer's noise (simulated garage-ramp max error 1.39 deg against the causal 1.08)
+    q_slope_per_s_smoother: float = 1e-5
     q_curv: float = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3 (rate state only)
     q_slope_floor: float = 1e-9  # slope random-walk density per second (also at standstill), 1/s
     init_rate_var: float = 1e-6  # initial slope-rate variance, 1/s^2
@@ -71,8 +74,9 @@ class DefaultModel:
     sigma_floor_smoother_rad: float = math.radians(0.1)
 
     def for_smoother(self) -> DefaultModel:
-        """The model of the offline smoother: the same, with the ``*_smoother`` sigma floor."""
-        return dataclasses.replace(self, sigma_floor_rad=self.sigma_floor_smoother_rad)
+        """The model of the offline smoother: the same, with the ``*_smoother`` values."""
+        return dataclasses.replace(self, q_slope_per_s=self.q_slope_per_s_smoother,
+                                   sigma_floor_rad=self.sigma_floor_smoother_rad)
 
     def h_a(self) -> FloatArray:
         """The accelerometer row: ``z_a = a + g s``."""

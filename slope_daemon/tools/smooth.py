@@ -25,12 +25,10 @@ says so below. Measurements, each sample on its own time stamp:
 Two parameters differ, on purpose, and the model says so (:meth:`DefaultModel.for_smoother`). The sigma floor
 is 0.1 deg, not 0.05: the two-sided ``P`` is much smaller than the causal one, so the model errors it leaves
 out dominate (with 0.05 deg, 78 % of ``garage-ramp``'s errors were within 2 sigma, 87 % with 0.1). The slope's
-random walk per metre is 1e-6, not the causal 1e-7. The causal filter can afford the stiff 1e-7 because its
-grade-change detector (a CUSUM on the speed innovations) inflates the covariance when the grade changes; with
-1e-7 and no detector the smoother lags every grade change (test_smooth's drives, RMSE 0.14 -> 0.42 deg on
-``uphill``, 0.15 -> 0.46 on ``garage-ramp``). The detector's impulse does not carry over: put into ``Q`` at
-the trip (or at the CUSUM's onset estimate, re-filtering from there) it made ``garage-ramp`` and
-``urban-bumps`` worse (0.28-0.38 and 0.12 deg), so the smoother keeps the larger random walk instead.
+random walk (per second while moving, :mod:`slope_daemon.estimation.model`) is 10x smaller than the causal
+filter's: two-sided, the smoother sees a grade change coming from both ends, and with the causal value it
+followed the accelerometer's noise (simulated garage-ramp max error 1.39 deg against the causal 1.08). The
+smoother keeps the slope-rate state (the model's ``q_curv``), which the causal filter has off by default.
 
 The forward pass is that Kalman filter, storing the predicted and filtered ``x``, ``P`` and ``F`` of every
 step, then the backward RTS pass: ``C_k = P_k|k F_k+1^T P_k+1|k^-1``, ``x_k|N = x_k|k + C_k (x_k+1|N -

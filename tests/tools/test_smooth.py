@@ -61,8 +61,8 @@ def test_the_smoother_runs_the_default_model_with_its_two_named_differences() ->
     base = DefaultModel()
     ours = base.for_smoother()
     differ = {f.name for f in dataclasses.fields(base) if getattr(base, f.name) != getattr(ours, f.name)}
-    assert differ == {"q_slope_per_m", "sigma_floor_rad"}
-    assert (ours.q_slope_per_m, ours.sigma_floor_rad) == (base.q_slope_per_m_smoother,
+    assert differ == {"q_slope_per_s", "sigma_floor_rad"}
+    assert (ours.q_slope_per_s, ours.sigma_floor_rad) == (base.q_slope_per_s_smoother,
                                                           base.sigma_floor_smoother_rad)
     rng = np.random.default_rng(2)
     t_v = np.arange(0.0, 10.0, 0.02)
@@ -70,9 +70,10 @@ def test_the_smoother_runs_the_default_model_with_its_two_named_differences() ->
     v = 5.0 + 0.5 * t_v  # accelerating up a 2 deg slope
     a = 0.5 + G_MPS2 * math.sin(math.radians(2.0)) + 0.03 * rng.standard_normal(len(t_a))
     samples = Samples(t_v, v, t_a, a, 0, Counter())
-    sm = smooth_samples(samples, CalibrationConfig())
+    level = CalibrationConfig(pitch_gain_rad_per_mps2=0.0)  # the data have no body pitch
+    sm = smooth_samples(samples, level)
     assert sm.x.shape == (len(t_v) + len(t_a), DIM_X)
-    stiff = smooth_samples(samples, CalibrationConfig(), model=dataclasses.replace(ours, q_jerk=1e-6))
+    stiff = smooth_samples(samples, level, model=dataclasses.replace(ours, q_jerk=1e-6))
     assert not np.array_equal(stiff.x, sm.x)
     assert np.degrees(np.arcsin(sm.x[sm.t_s > 2.0, S])) == pytest.approx(2.0, abs=0.1)
 
