@@ -77,7 +77,7 @@ if TYPE_CHECKING:
 BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
 A_STILL_MPS2 = 0.05  # standstill needs the estimated acceleration below this (a car pulling away: not)
 SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing" (or 2.5 accelerometer periods)
-ACCEL_STALE_S = 0.05  # ... accelerometer (or 1.5 of its periods: a 10 Hz input is 0.1 s old before each frame)
+ACCEL_STALE_S = 0.05  # ... accelerometer (or 1.5 of its periods: a 10 Hz input is 0.1 s old at each frame)
 SPEED_STALE_PERIODS = 2.5
 ACCEL_STALE_PERIODS = 1.5
 NOMINAL_PERIOD_S = 0.01  # the accelerometer's period until measured, when neither config nor DBC gives one, s
@@ -110,7 +110,10 @@ class DefaultEstimator(Estimator):
     init_accel_var = 1.0  # vehicle acceleration variance at start-up (and after a gap), m^2/s^4
     gate_speed = 64.0  # chi-square gate of a speed sample, 1 dof (8 sigma)
     bump_hold_s = 1.5  # after a rejected accelerometer sample the pitch mode rings this long, s ...
-    bump_r_scale = 1e4  # ... and the accelerometer noise variance is multiplied by this meanwhile
+    # ... and the accelerometer noise variance is multiplied by this meanwhile (10: the ringing is
+    # de-weighted, not ignored; 1e4 froze the slope for 1.5 s after every kick, and real grades change
+    # within that: RAV4 0.47 -> 0.44 deg, the simulator's speed bumps still within their target)
+    bump_r_scale = 10.0
     reject_reopen_s = 0.3  # rejected accelerometer samples in a row for longer than this re-open the gate, s
     reject_degraded_s = 0.03  # ... and for this long make the status DEGRADED "accel rejected", s
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s

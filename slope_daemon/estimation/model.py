@@ -10,14 +10,17 @@ State ``x = [v, a, s, c]``: speed (m/s), vehicle acceleration dv/dt (m/s^2), ``s
     F = [[1, dt, 0, 0 ], [0, 1, 0, 0], [0, 0, 1, dt], [0, 0, 0, 1]]
     Q[v, a] = q_jerk [[dt^3/3, dt^2/2], [dt^2/2, dt]]                  (white jerk)
     Q[s, c] = qc [[dt^3/3, dt^2/2], [dt^2/2, dt]] + diag(q_s dt, 0)    (white slope curvature per metre)
-    qc = q_curv |v|^3,   q_s = q_slope_per_s min(|v| / v_slope_mps, 1) + q_slope_floor
+    qc = q_curv |v|^3,   q_s = q_slope_per_s * min(|v| / v_slope_mps, (v_slope_mps / |v|)^slope_speed_power)
+                                      + q_slope_floor
 
 The road's slope is a function of distance, so it cannot change under a car that stands still, and at a
 crawl it changes per metre (``q_slope_per_s / v_slope_mps`` per metre: a garage ramp's grade changes within a
-few metres). Above ``v_slope_mps`` it changes at a rate per *second* that does not grow with speed: roads are
-built with vertical curves whose length grows with the design speed (about with its square), so a faster
-road's grade changes less per metre. Measured on the real drives (KITTI urban at 5-12 m/s, the RAV4 at
-15-20 m/s): a per-metre random walk that suits the one is 2-3x off for the other, one per second suits both.
+few metres). Above ``v_slope_mps`` the rate per *second* falls with the speed: roads are built with vertical
+curves whose length grows with the design speed, about with its square, so the grade changes per second
+fall as 1/v; and the vibration, coloured, grows with the speed, which the measured R (white-equivalent)
+under-states. Measured on the real drives (KITTI urban at 5-12 m/s, the RAV4 at 15-20 m/s, see README "Real
+drives"): a per-metre random walk that suits the one is 2-3x off for the other; a per-second one falling as
+1/v^2 suits both (1/v: KITTI the same, the RAV4 0.56 instead of 0.47 deg).
 Measurements: speed ``z_v = v(t - delay) ~ v - delay * a`` (:meth:`DefaultModel.h_v`), accelerometer
 ``z_a = a + g s`` (:meth:`DefaultModel.h_a`).
 """
@@ -46,14 +49,15 @@ class DefaultModel:
     """The ``default`` model's constants (SI units) and its ``F``, ``Q``, ``H`` (module docstring)."""
 
     q_jerk: float = 4.0  # white jerk spectral density, (m/s^3)^2 * s = m^2/s^5
-    # slope (sine) random-walk density while moving faster than v_slope_mps, 1/s (1e-4: the sine's std grows
-    # by 0.01 = 0.57 deg in 1 s; real roads, see the module docstring; the simulator's roads were smoother:
-    # 1e-7 per metre had been tuned on them and lagged every real hill)
-    q_slope_per_s: float = 1e-4
-    v_slope_mps: float = 5.0  # ... below this speed it shrinks with the speed (per metre: 2e-5 1/m)
+    # slope (sine) random-walk density at v_slope_mps, 1/s (5e-4: the sine's std grows by 0.022 = 1.3 deg in
+    # 1 s; 1.3e-4 at 10 m/s, 3e-5 at 20 m/s; real roads, see the module docstring; the simulator's roads were
+    # smoother: 1e-7 per metre had been tuned on them and lagged every real hill)
+    q_slope_per_s: float = 5e-4
+    v_slope_mps: float = 5.0  # ... below this speed it shrinks with the speed (per metre: 1e-4 1/m) ...
+    slope_speed_power: float = 2.0  # ... above it, it falls as (v_slope_mps / |v|) ** this
     # ... in the RTS smoother: 10x smaller. Two-sided, it sees the grade change coming; with the causal value
     # it followed the accelerometer's noise (simulated garage-ramp max error 1.39 deg against the causal 1.08)
-    q_slope_per_s_smoother: float = 1e-5
+    q_slope_per_s_smoother: float = 5e-5
     q_curv: float = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3 (rate state only)
     q_slope_floor: float = 1e-9  # slope random-walk density per second (also at standstill), 1/s
     init_rate_var: float = 1e-6  # initial slope-rate variance, 1/s^2
@@ -97,7 +101,8 @@ class DefaultModel:
         zeros outside the two 2x2 blocks written here."""
         av = v if v > 0.0 else -v
         moving = av / self.v_slope_mps
-        q_s = self.q_slope_per_s * (moving if moving < 1.0 else 1.0) + self.q_slope_floor
+        shape = moving if moving < 1.0 else moving**-self.slope_speed_power  # per metre at a crawl, then less
+        q_s = self.q_slope_per_s * shape + self.q_slope_floor
         qj = self.q_jerk
         dt2 = dt * dt
         F[_VA] = dt  # v(k) = v(k-1) + a(k-1) dt

@@ -276,8 +276,9 @@ def test_default_pitch_compensation_helps_when_accelerating() -> None:
         return 10.0 + 4.0 * math.sin(t / 2.0)  # accelerations of +-2 m/s^2
 
     errs = {}
-    for label, cal in (("none", {"pitch_gain_rad_per_mps2": 0.0}), ("cal", {"pitch_gain_rad_per_mps2": k, "pitch_freq_hz": f,
-                                              "pitch_damping": zeta})):
+    no_pitch = {"pitch_gain_rad_per_mps2": 0.0}  # not the default's typical-car prior
+    calibrated = {"pitch_gain_rad_per_mps2": k, "pitch_freq_hz": f, "pitch_damping": zeta}
+    for label, cal in (("none", no_pitch), ("cal", calibrated)):
         e = make("default", **cal)
         truth = PitchTruth(k, f, zeta)
         err = []
