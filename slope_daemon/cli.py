@@ -169,10 +169,19 @@ def _cmd_real_benchmark(args: argparse.Namespace) -> int:
     from slope_daemon.tools.realbench import run_real_benchmark
 
     manifest = load_manifest(args.real)  # its own errors first (exit 3, 4, 9), as for a config
-    for given, option in ((args.ablation, "--ablation"), (args.scenarios, "--scenarios"),
-                          (args.no_calibration, "--no-calibration")):
+    for given, option in ((args.scenarios, "--scenarios"), (args.no_calibration, "--no-calibration")):
         if given:
             raise UsageError(f"{option}: not with --real (the real drives are uncalibrated, per manifest)")
+    if args.ablation:
+        for given, option in ((args.profiles, "--profiles"), (args.plot, "--plot")):
+            if given:
+                raise UsageError(f"{option}: not with --real --ablation (it runs default's variants)")
+        from slope_daemon.tools.realablation import run_real_ablation
+
+        if args.drives:
+            manifest = manifest.select(tuple(args.drives.split(",")))
+        cliargs.print_result(run_real_ablation(manifest, jobs=args.jobs))
+        return 0
     profiles = tuple(args.profiles.split(",")) if args.profiles else REAL_PROFILES
     _known("--profiles", "profile", profiles, PROFILES)
     if args.plot:

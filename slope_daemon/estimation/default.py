@@ -109,11 +109,13 @@ class DefaultEstimator(Estimator):
     vib_scale = 3.0  # R = this * measured variance + floor: vibration is coloured (see VibrationNoise)
     init_accel_var = 1.0  # vehicle acceleration variance at start-up (and after a gap), m^2/s^4
     gate_speed = 64.0  # chi-square gate of a speed sample, 1 dof (8 sigma)
-    bump_hold_s = 1.5  # after a rejected accelerometer sample the pitch mode rings this long, s ...
-    # ... and the accelerometer noise variance is multiplied by this meanwhile (10: the ringing is
-    # de-weighted, not ignored; 1e4 froze the slope for 1.5 s after every kick, and real grades change
-    # within that: RAV4 0.47 -> 0.44 deg, the simulator's speed bumps still within their target)
-    bump_r_scale = 10.0
+    bump_hold_s = 1.5  # after a rejected accelerometer sample the body rings at most this long, s ...
+    # ... with a variance that starts at the kick's (its squared innovation) and decays with this time
+    # constant, added to R meanwhile: a strong speed bump is ignored for a while, a mild kick less and less.
+    # Measured: the simulator's speed bumps need >= 1 s (urban-bumps max error 1.77 deg at 0.15 s, 1.35 at
+    # 1 s, 0.98 ignored for the whole 1.5 s); the real RAV4's three mild kicks move its RMSE by +-0.02 deg
+    # whichever; a fixed 1e4x de-weighting for 1.5 s (before) froze the slope after every real kick
+    ring_tau_s = 1.0
     reject_reopen_s = 0.3  # rejected accelerometer samples in a row for longer than this re-open the gate, s
     reject_degraded_s = 0.03  # ... and for this long make the status DEGRADED "accel rejected", s
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
@@ -203,7 +205,8 @@ class DefaultEstimator(Estimator):
         self.rejects = 0
         self.s_prev = 0.0
         self.s_rate = 0.0  # recent slope rate of the estimate, 1/s
-        self.t_bump = -math.inf  # last rejected accelerometer sample (a bump kick)
+        self.t_bump = -math.inf  # last rejected accelerometer sample (a bump kick) ...
+        self.kick_var = 0.0  # ... and the variance of its ringing then, m^2/s^4
         self.valid_once = False  # the convergence latch (set by the accelerometer updates)
         self.standstill = False
 
@@ -330,8 +333,8 @@ class DefaultEstimator(Estimator):
             kf.update_state(A, 0.0, model.r_zupt_a)  # ... and a = 0
         hold = t_s - self.t_bump < self.bump_hold_s
         r = self.noise_a.push(z, hold)  # R from the vibration level
-        if hold:  # the body still rings after a bump: lean on the speed
-            r *= self.bump_r_scale
+        if hold:  # the body still rings after a bump: its decaying variance on top (lean on the speed)
+            r += self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s)
         if kf.update_row(self.h_a, z, r, Z_A, self.gate_a):
             self.rejects = 0
             s_new = x.item(S)
@@ -343,6 +346,9 @@ class DefaultEstimator(Estimator):
             self.s_prev = s_new
         else:
             self.rejects += 1
+            ring = self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s) if hold else 0.0
+            kick = kf.y.item(Z_A) ** 2
+            self.kick_var = kick if kick > ring else ring  # a new kick, or the ringing of the last one
             self.t_bump = t_s
             if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
                 kf.P[A, A] += kf.y.item(Z_A) ** 2

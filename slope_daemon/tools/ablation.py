@@ -1,8 +1,10 @@
-"""Ablation of the ``default`` profile: each feature of issue 6 switched off one at a time.
+"""Ablation of the ``default`` profile: each feature of issue 6 switched one at a time (off, or on for the two
+that are off by default since the real drives showed they hurt there: the grade-change detector and the
+slope-rate state).
 
 The accuracy suite (:data:`.benchmark.SUITE`) over several seeds, ``default`` with the calibration fitted on
-the same car's ``flat-calibration`` drive (:func:`.calibrate.sim_calibrator`), once with every feature on
-and once per variant in :data:`VARIANTS`: a :class:`.config.FilterConfig` switch off, or the calibration's
+the same car's ``flat-calibration`` drive (:func:`.calibrate.sim_calibrator`), once as configured by default
+and once per variant in :data:`VARIANTS`: a :class:`.config.FilterConfig` switch flipped, or the calibration's
 mounting offset zeroed (everything else of the calibration kept), or no calibration at all (``default``
 uncalibrated: no offset, no pitch model). Every run goes through the daemon's own pipeline on the
 simulator's frames, like :mod:`.benchmark`, so the numbers are comparable with the benchmark's.
@@ -40,11 +42,11 @@ FITTED, NO_OFFSET, UNCALIBRATED = "fitted", "no offset", "none"
 @dataclass(frozen=True)
 class Variant:
     label: str
-    switches: Mapping[str, bool] = field(default_factory=dict)  # FilterConfig fields set (to False)
+    switches: Mapping[str, bool] = field(default_factory=dict)  # FilterConfig fields set (flipped)
     calibration: str = FITTED  # FITTED, NO_OFFSET (the fitted one with accel_offset_mps2 = 0), UNCALIBRATED
 
 
-BASELINE = Variant("all on")
+BASELINE = Variant("default")
 VARIANTS: tuple[Variant, ...] = (
     BASELINE,
     Variant("uncalibrated", calibration=UNCALIBRATED),
@@ -53,8 +55,8 @@ VARIANTS: tuple[Variant, ...] = (
     Variant("no dropout handling", {"dropout_handling": False}),
     Variant("no bump rejection", {"bump_rejection": False}),
     Variant("no standstill mode", {"standstill_mode": False}),
-    Variant("no grade-change detector", {"grade_change_detector": False}),
-    Variant("no slope-rate state", {"slope_rate_state": False}),
+    Variant("with grade-change detector", {"grade_change_detector": True}),
+    Variant("with slope-rate state", {"slope_rate_state": True}),
     Variant("no vibration noise (fixed R)", {"vibration_noise": False}),
 )
 
@@ -106,7 +108,7 @@ def markdown(summary: Mapping[tuple[str, str], Mapping[str, float]], scenarios: 
              variants: Sequence[Variant], seeds: int) -> str:
     labels = [v.label for v in variants]
     lines = [f"Ablation of `default +cal`, mean over {seeds} seed(s); errors after settling (deg). "
-             "Each row switches one feature off (\"uncalibrated\": no calibration at all).", "",
+             "Each row switches one feature (\"uncalibrated\": no calibration at all).", "",
              "RMSE / max error:", "",
              "| variant | " + " | ".join(scenarios) + " |", "|---" * (len(scenarios) + 1) + "|"]
     for label in labels:
@@ -123,7 +125,7 @@ def markdown(summary: Mapping[tuple[str, str], Mapping[str, float]], scenarios: 
                  for _, s, f, d in targets]
         cover = min(summary[(s, label)]["sigma2_fraction"] for s in scenarios)
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {_fmt(100 * cover, 0)} % |")
-    lines += ["", "Switched off vs all on (RMSE or max error changed by more than 5 %):", ""]
+    lines += ["", "Switched vs default (RMSE or max error changed by more than 5 %):", ""]
     base = labels[0]
     for label in labels[1:]:
         worse, better = [], []

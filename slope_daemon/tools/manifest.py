@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import re
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -69,9 +70,13 @@ class DriveSpec:
     plot: bool = False
     note: str = ""
 
-    def load_config(self, profile: str) -> Config:
-        """The drive's config with the estimator ``profile`` (and the manifest's DBC files, if any)."""
-        overrides: dict[str, dict[str, Any]] = {"filter": {"profile": profile}}
+    def load_config(self, profile: str, filter_overrides: Mapping[str, Any] | None = None,
+                    calibration_overrides: Mapping[str, Any] | None = None) -> Config:
+        """The drive's config with the estimator ``profile`` (and the manifest's DBC files, if any), and
+        other ``[filter]``/``[calibration]`` keys on the command line's layer (the real-drive ablation)."""
+        overrides: dict[str, dict[str, Any]] = {"filter": {"profile": profile, **(filter_overrides or {})}}
+        if calibration_overrides:
+            overrides["calibration"] = dict(calibration_overrides)
         if self.dbc:
             overrides["dbc"] = {"files": [str(p) for p in self.dbc]}
         return load_config(self.config, overrides=overrides)

@@ -32,9 +32,12 @@ def cal(sim_calibration: SimCalibration) -> CalibrationConfig:
     return sim_calibration(SEED)
 
 
-def test_switches_default_on() -> None:
+OFF_BY_DEFAULT = ("grade_change_detector", "slope_rate_state")  # they hurt on the real drives
+
+
+def test_switches_default() -> None:
     cfg = FilterConfig()
-    assert all(getattr(cfg, name) is True for name in SWITCHES)
+    assert all(getattr(cfg, name) is (name not in OFF_BY_DEFAULT) for name in SWITCHES)
     assert load_config().filter == cfg
     assert {n for v in VARIANTS for n in v.switches} == set(SWITCHES)  # the ablation covers every switch
 
@@ -54,9 +57,9 @@ def _columns(cfg_filter: dict[str, object], cal: CalibrationConfig, scenario: st
 
 
 @pytest.mark.parametrize("scenario", ["garage-ramp", "urban-bumps"])
-def test_all_on_is_bit_for_bit_the_default(cal: CalibrationConfig, scenario: str) -> None:
+def test_the_defaults_set_explicitly_are_bit_for_bit(cal: CalibrationConfig, scenario: str) -> None:
     default = _columns({}, cal, scenario)
-    explicit = _columns({name: True for name in SWITCHES}, cal, scenario)
+    explicit = _columns({name: name not in OFF_BY_DEFAULT for name in SWITCHES}, cal, scenario)
     for a, b in zip(default, explicit, strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b)
 
@@ -67,9 +70,7 @@ CASES = [
     ("standstill_mode", "standstill-slope", "standstill_err_deg", 0.05, 0.15),
     ("dropout_handling", "garage-ramp", "rmse_deg", 0.3, 0.7),
     ("dropout_handling", "garage-ramp", "max_abs_deg", 1.5, 4.0),
-    ("grade_change_detector", "grade-step", "t90_s", 0.4, 1.0),
     ("pitch_compensation", "standstill-slope", "rmse_deg", 0.05, 0.12),
-    ("slope_rate_state", "highway-hills", "rmse_deg", 0.15, 0.18),
     ("vibration_noise", "highway-hills", "max_abs_deg", 0.6, 1.0),
 ]
 
@@ -83,6 +84,15 @@ def test_switching_a_feature_off_makes_its_target_worse(cal: CalibrationConfig,
     off = getattr(variant_metrics(scenario, SEED, ((switch, False),), cal), metric)
     assert on <= on_max
     assert off >= off_min
+
+
+def test_the_grade_change_detector_still_speeds_up_a_simulated_step(cal: CalibrationConfig,
+                                                                   variant_metrics: VariantMetrics) -> None:
+    """Off by default (it trips on real, processed wheel speeds), it is kept as an option for what it does
+    on the simulator's clean step: a shorter t90."""
+    default = variant_metrics("grade-step", SEED, (), cal).t90_s
+    on = variant_metrics("grade-step", SEED, (("grade_change_detector", True),), cal).t90_s
+    assert on < 0.8 * default
 
 
 def test_the_offset_matters_at_standstill(cal: CalibrationConfig, variant_metrics: VariantMetrics) -> None:
