@@ -64,14 +64,16 @@ def test_the_defaults_set_explicitly_are_bit_for_bit(cal: CalibrationConfig, sce
         assert a.dtype == b.dtype and np.array_equal(a, b)
 
 
-# (switch, scenario, metric, all-on bound, switched-off bound): seed 1 is 1.24 -> 6.44 deg etc.
+# (switch, scenario, metric, default bound, switched-off bound), seed 1 after the retune on real drives:
+# bump max 1.24 -> 1.89 deg, standstill error 0.018 -> 0.100, garage-ramp 0.21 -> 0.83 (max 1.11 -> 4.65),
+# urban RMSE 0.19 -> 0.49. The measured vibration R no longer shows on the simulator (highway max 0.52 ->
+# 0.56); it is pinned on the real RAV4 instead (test_realablation)
 CASES = [
-    ("bump_rejection", "urban-bumps", "max_abs_deg", 1.5, 4.0),
-    ("standstill_mode", "standstill-slope", "standstill_err_deg", 0.05, 0.15),
+    ("bump_rejection", "urban-bumps", "max_abs_deg", 1.5, 1.7),
+    ("standstill_mode", "standstill-slope", "standstill_err_deg", 0.05, 0.08),
     ("dropout_handling", "garage-ramp", "rmse_deg", 0.3, 0.7),
     ("dropout_handling", "garage-ramp", "max_abs_deg", 1.5, 4.0),
-    ("pitch_compensation", "standstill-slope", "rmse_deg", 0.05, 0.12),
-    ("vibration_noise", "highway-hills", "max_abs_deg", 0.6, 1.0),
+    ("pitch_compensation", "urban-bumps", "rmse_deg", 0.25, 0.4),
 ]
 
 
