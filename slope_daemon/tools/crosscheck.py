@@ -24,7 +24,9 @@ MIN_DVDT_STD = 0.2  # m/s^2: less than this much acceleration/braking cannot tel
 SIGN_CORR = 0.5  # |correlation| beyond this is a verdict
 NO_GRAVITY_MPS2 = 0.05  # |median residual| below this in every speed band ...
 NO_GRAVITY_STD = 0.1  # ... with this little scatter ...
-FLAT_DEG = 0.5  # ... while the estimate never leaves +-0.5 deg: probably no gravity in the signal
+# ... while the estimate never leaves +-1 deg: probably no gravity in the signal (1, not 0.5: the typical
+# body pitch an uncalibrated default assumes, 0.26 deg per m/s^2, reads as a slope in a dv/dt signal)
+FLAT_DEG = 1.0
 SPEED_BANDS = ((RESIDUAL_MPS, 5.0), (5.0, 15.0), (15.0, 25.0), (25.0, math.inf))  # m/s
 
 

@@ -127,6 +127,6 @@ def test_through_the_command_line(folder: Path, capsys: pytest.CaptureFixture[st
     good = _write(folder, GOOD)
     assert main(["benchmark", "--real", str(good), "--drives", "nope"]) == 3
     assert main(["benchmark", "--real", str(good), "--profiles", "bogus"]) == 2
-    assert main(["benchmark", "--real", str(good), "--ablation"]) == 2
+    assert main(["benchmark", "--real", str(good), "--ablation", "--profiles", "default"]) == 2
     assert main(["benchmark", "--drives", "a-log"]) == 2
     assert "--drives" in capsys.readouterr().err

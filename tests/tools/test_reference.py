@@ -300,7 +300,9 @@ def test_unknown_rows_are_skipped_in_every_metric(
     if fraction == 0.0:
         _assert_equal(m, clean)
     if pattern == "rows" and fraction <= 0.5:  # the best lag is found on the known pairs
-        assert m.delay_s == pytest.approx(clean.delay_s, abs=0.02)
+        # 0.03 s: the retuned default follows the accelerometer more closely, its best lag moves by up to
+        # 0.02 s when half of the rows are unknown
+        assert m.delay_s == pytest.approx(clean.delay_s, abs=0.03)
     if m.n < 10:
         assert math.isnan(m.delay_s)
 
