@@ -158,7 +158,7 @@ def test_default_start_on_a_ramp_with_wheel_speed_dropout() -> None:
     speed = lambda t: 0.0 if t < 5.0 else min(1.0 * (t - 5.0), 5.0)  # noqa: E731
     out = drive(make("default"), 12.0, speed, lambda t: ramp, dropout_mps=2.0 / 3.6)
     err = [abs(o.slope_rad - ramp) for o in out if o.t > 2.0]
-    assert math.degrees(max(err)) < 0.7  # 0.62: the slope noise is sized for real roads (per metre at a crawl)
+    assert math.degrees(max(err)) < 0.7  # 0.62: slope noise sized for real roads (per metre at a crawl)
 
 
 @pytest.mark.parametrize("profile", PROFILES)
