@@ -168,10 +168,24 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     from slope_daemon.tools.benchmark import PROFILES as BENCH_PROFILES
     from slope_daemon.tools.benchmark import SUITE, run_benchmark
 
-    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else SUITE
-    profiles = tuple(args.profiles.split(",")) if args.profiles else BENCH_PROFILES
+    suite: tuple[str, ...] = SUITE
+    suite_profiles: tuple[str, ...] = BENCH_PROFILES
+    if args.fleet is not None:
+        from slope_daemon.tools.fleet import FLEET_PROFILES, FLEET_SCENARIOS
+
+        suite, suite_profiles = FLEET_SCENARIOS, FLEET_PROFILES
+        if args.ablation or args.plot:
+            raise UsageError("--fleet: not with --ablation or --plot")
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else suite
+    profiles = tuple(args.profiles.split(",")) if args.profiles else suite_profiles
     _known("--scenarios", "scenario", scenarios, tuple(SCENARIOS))
     _known("--profiles", "profile", profiles, PROFILES)
+    if args.fleet is not None:
+        from slope_daemon.tools.fleet import run_fleet
+
+        cliargs.print_result(run_fleet(args.fleet, scenarios, profiles, jobs=args.jobs,
+                                       calibrated=not args.no_calibration, fleet_seed=args.fleet_seed))
+        return 0
     if args.plot:
         check_outputs([args.plot])  # before the suite runs, not after
     if args.ablation:
@@ -279,7 +293,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the default profile's features switched off one at a time (calibrated)")
     p.add_argument("--no-calibration", action="store_true",
                    help="skip the 'default +cal' rows (default calibrated on each simulated car's "
-                   "flat-calibration drive)")
+                   "flat-calibration drive); with --fleet: drive the fleet uncalibrated")
+    p.add_argument("--fleet", type=cliargs.integer(1, cliargs.FLEET_MAX),
+                   help="a randomised fleet of N vehicles instead of the seeds, each calibrated on its own "
+                   "flat drive: median and worst decile per scenario (--seeds does not apply)")
+    p.add_argument("--fleet-seed", type=cliargs.SEED, default=1, help="which fleet (default 1)")
     p.set_defaults(func=_cmd_benchmark)
     return parser
 

@@ -35,6 +35,7 @@ def integer(low: int, high: int) -> Callable[[str], int]:
 
 SEED = integer(0, 2**32 - 1)  # numpy's generators refuse negative seeds
 SEEDS_MAX = 1000  # benchmark --seeds: 1..N
+FLEET_MAX = 1000  # benchmark --fleet: 1..N vehicles
 JOBS_MAX = 256  # worker processes
 
 

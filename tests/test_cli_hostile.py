@@ -59,7 +59,7 @@ OUTPUTS = {("replay", "out"), ("calibrate", "out"), ("simulate", "log"), ("simul
            ("benchmark", "plot")}
 NAME_CODES = {"preset": 3, "bustype": 8, "scenario": 2, "scenarios": 2, "profiles": 2}  # unknown names
 CHANNEL_CODES = {"replay": 9, "calibrate": 9, "tune": 9, "check": 0}  # no frame on that channel
-COUNTS = {"seeds", "jobs"}  # integers that must be >= 1 (a seed may be 0)
+COUNTS = {"seeds", "jobs", "fleet"}  # integers that must be >= 1 (a seed may be 0)
 
 
 # -- what the values are made of --------------------------------------------------------------------------

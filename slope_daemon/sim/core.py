@@ -11,8 +11,8 @@ from numpy.typing import NDArray
 
 from slope_daemon.outputs import atomic_output, check_outputs
 from slope_daemon.sim import scenarios, sensors
-from slope_daemon.sim.params import CLEAN_SENSORS, CarParams, SensorParams, clean_car, draw_car
-from slope_daemon.sim.road import bump_heights
+from slope_daemon.sim.params import CLEAN_SENSORS, G_MPS2, CarParams, SensorParams, clean_car, draw_car
+from slope_daemon.sim.road import BumpStyle, bump_heights
 from slope_daemon.sim.suspension import pitch
 from slope_daemon.sim.vehicle import DT_S
 from slope_daemon.sim.writer import Frame, check_channel, dump_candump, dump_truth, to_frames
@@ -60,12 +60,12 @@ class SimResult:
 
 def simulate(name: str, seed: int, *, channel: str = "can0", clean: bool = False,
              car: CarParams | None = None, sensor_params: SensorParams | None = None,
-             start_time_s: float = START_TIME_S) -> SimResult:
+             start_time_s: float = START_TIME_S, bump_style: BumpStyle | None = None) -> SimResult:
     """Simulate scenario ``name`` with ``seed`` (same seed, same car and same frames, bit for bit).
 
     ``clean`` switches off every imperfection but quantisation (no offset, pitch, noise, jitter, loss, SNA,
     dropout, tyre error or bumps); ``car``/``sensor_params``, when given, replace the seed's (or the clean)
-    car and the default (or the clean) sensors.
+    car and the default (or the clean) sensors; ``bump_style`` reshapes the scenario's bumps.
     Raises ConfigError for an unknown scenario or a missing drive cycle, ValueError for a ``channel`` that is
     no candump channel token (:func:`~slope_daemon.sim.writer.channel_problem`).
     """
@@ -75,11 +75,11 @@ def simulate(name: str, seed: int, *, channel: str = "can0", clean: bool = False
     the_car = car if car is not None else default_car
     sens = sensor_params if sensor_params is not None else CLEAN_SENSORS if clean else SensorParams()
     d, road = plan.drive, plan.road
-    bumps = () if clean else road.bumps
+    bumps = () if clean else road.bumps if bump_style is None else bump_style.apply(road.bumps)
     half = 0.5 * the_car.wheelbase_m
     slope = road.chassis_slope_rad(d.dist_m, the_car.wheelbase_m)
     z_front, z_rear = bump_heights(bumps, d.dist_m + half), bump_heights(bumps, d.dist_m - half)
-    tyre_force_mps2 = d.accel_mps2 + the_car.grade_load_factor * sensors.G_MPS2 * np.sin(slope)
+    tyre_force_mps2 = d.accel_mps2 + the_car.grade_load_factor * G_MPS2 * np.sin(slope)
     u = the_car.pitch_gain_rad_per_mps2 * tyre_force_mps2 + (z_front - z_rear) / the_car.wheelbase_m
     phi = pitch(u, the_car.pitch_freq_hz, the_car.pitch_damping, DT_S)
     hits = sensors.axle_hits(d, bumps, the_car, sens)
@@ -94,7 +94,7 @@ def simulate(name: str, seed: int, *, channel: str = "can0", clean: bool = False
         "pitch_deg": np.degrees(phi),
         "moving": (d.speed_mps > 1e-3).astype(np.float64),
         "dist_m": d.dist_m,
-        "specific_force_mps2": d.accel_mps2 * np.cos(phi) + sensors.G_MPS2 * np.sin(slope + phi),
+        "specific_force_mps2": d.accel_mps2 * np.cos(phi) + G_MPS2 * np.sin(slope + phi),
         "bump": ((z_front > 0) | (z_rear > 0)).astype(np.float64),
     }
     t_at = d.time_at_distance

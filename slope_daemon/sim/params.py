@@ -14,6 +14,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+G_MPS2 = 9.80665  # standard gravity, m/s^2: the simulator keeps its own constants (independent of our code)
+
 
 @dataclass(frozen=True)
 class CarParams:
@@ -28,11 +30,13 @@ class CarParams:
     wheelbase_m: float = 2.7  # axle distance: the body rests on both axles, m
     accel_sign: float = 1.0  # -1: the sensor is mounted backwards and reports -(f_x + offset)
     grade_load_factor: float = 0.0  # 1: slope load transfer pitches the body too, u = K (a + g sin slope)
+    mount_pitch_rad: float = 0.0  # the sensor's x axis tilted nose-up by this against the body, rad
 
     def calibration(self) -> dict[str, float]:
-        """The values a perfect calibration would find, keyed like ``config.CalibrationConfig``."""
+        """The values a perfect calibration would find, keyed like ``config.CalibrationConfig`` (a tilted
+        mounting reads like an offset of ``g sin(tilt)`` on a flat road)."""
         return {
-            "accel_offset_mps2": self.accel_offset_mps2,
+            "accel_offset_mps2": self.accel_offset_mps2 + G_MPS2 * math.sin(self.mount_pitch_rad),
             "pitch_gain_rad_per_mps2": self.pitch_gain_rad_per_mps2,
             "pitch_freq_hz": self.pitch_freq_hz,
             "pitch_damping": self.pitch_damping,
@@ -62,6 +66,13 @@ class SensorParams:
     bump_kick_per_mps_m: float = 10.0  # bump kick peak, (m/s^2) per (m/s speed * m bump height)
     bump_kick_freq_hz: float = 12.0  # ringing frequency of the bump kick, Hz
     bump_kick_tau_s: float = 0.06  # decay time constant of the bump kick, s
+    accel_period_s: float = 0.01  # the accelerometer message's cycle time, s
+    speed_period_s: float = 0.02  # the wheel-speed message's cycle time, s
+    speed_smoothing_s: float = 0.0  # the ESC's first-order speed low-pass, time constant (0: none), s
+    accel_quantum_mps2: float = 0.0  # the sensor's own resolution before the DBC's (0: the DBC's only)
+    speed_quantum_mps: float = 0.0  # the ESC's own speed resolution before the DBC's (0: the DBC's only)
+    vib_low_share: float = 0.0  # share of the vibration's variance in a slow (body/road) component, 0..1
+    vib_low_corr_s: float = 0.3  # ... its correlation time (first-order, in time), s
 
 
 CLEAN_SENSORS = SensorParams(

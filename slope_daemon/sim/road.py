@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,13 +30,45 @@ class Hill:
     phase_rad: float = 0.0
 
 
+BUMP_SHAPES = ("sine", "table", "triangle")
+TABLE_RAMP = 0.25  # a speed table's ramps each take this share of its length (flat top between them)
+
+
 @dataclass(frozen=True)
 class Bump:
-    """A speed bump (half-sine hump) starting at ``s_m`` along the road; a negative height is a pothole."""
+    """A speed bump starting at ``s_m`` along the road; a negative height is a pothole. ``shape``: ``sine``
+    (half-sine hump), ``table`` (speed table: straight ramps of :data:`TABLE_RAMP` of the length, a flat
+    top) or ``triangle`` (a sharp ridge)."""
 
     s_m: float
     height_m: float = 0.07
     length_m: float = 0.5
+    shape: str = "sine"
+
+    def profile(self, u: FloatArray) -> FloatArray:
+        """Height as a share of ``height_m`` at the fractions ``u`` in [0, 1] of the length."""
+        if self.shape == "sine":
+            return np.asarray(np.sin(math.pi * u), dtype=np.float64)
+        if self.shape == "table":
+            return np.asarray(np.minimum(np.minimum(u, 1.0 - u) / TABLE_RAMP, 1.0), dtype=np.float64)
+        if self.shape == "triangle":
+            return np.asarray(1.0 - np.abs(2.0 * u - 1.0), dtype=np.float64)
+        raise ValueError(f"bump shape {self.shape!r}: expected one of {', '.join(BUMP_SHAPES)}")
+
+
+@dataclass(frozen=True)
+class BumpStyle:
+    """How one fleet's roads build their bumps: every bump of a scenario takes ``shape`` (None: its own)
+    and has its length and height scaled (the scenario's place of each bump is kept)."""
+
+    shape: str | None = None
+    length_scale: float = 1.0
+    height_scale: float = 1.0
+
+    def apply(self, bumps: Sequence[Bump]) -> tuple[Bump, ...]:
+        return tuple(replace(b, shape=b.shape if self.shape is None else self.shape,
+                             length_m=b.length_m * self.length_scale, height_m=b.height_m * self.height_scale)
+                     for b in bumps)
 
 
 @dataclass(frozen=True)
@@ -106,5 +138,5 @@ def bump_heights(bumps: Sequence[Bump], s_m: FloatArray) -> FloatArray:
     for b in bumps:
         u = (s_m - b.s_m) / b.length_m
         on = (u >= 0.0) & (u <= 1.0)
-        z[on] += b.height_m * np.sin(math.pi * u[on])
+        z[on] += b.height_m * b.profile(u[on])
     return z

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.sim.road import Bump, Hill, Road, bump_heights, grade_table, ramps
+from slope_daemon.sim.road import Bump, BumpStyle, Hill, Road, bump_heights, grade_table, ramps
 
 
 def test_sharp_step_reaches_the_chassis_over_one_wheelbase() -> None:
@@ -40,3 +40,21 @@ def test_grade_table_and_bumps() -> None:
     assert float(road.slope_rad(np.array([50.0]))[0]) == pytest.approx(math.atan(0.05))
     z = bump_heights((Bump(10.0, 0.08, 0.5),), np.array([9.9, 10.25, 10.6]))
     assert z == pytest.approx([0.0, 0.08, 0.0])
+
+
+@pytest.mark.parametrize(("shape", "quarter"), [("sine", math.sin(math.pi / 4)), ("table", 1.0),
+                                                 ("triangle", 0.5)])
+def test_bump_shapes(shape: str, quarter: float) -> None:
+    b = Bump(10.0, 0.1, 2.0, shape)
+    z = bump_heights((b,), np.array([9.9, 10.25, 10.5, 11.0, 12.1]))
+    assert z == pytest.approx([0.0, 0.1 * b.profile(np.array([0.125]))[0], 0.1 * quarter, 0.1, 0.0])
+    with pytest.raises(ValueError, match="bump shape 'wave'"):
+        Bump(0.0, shape="wave").profile(np.array([0.5]))
+
+
+def test_bump_style_reshapes_every_bump_in_place() -> None:
+    bumps = (Bump(10.0, 0.08, 0.5), Bump(50.0, -0.04, 0.4, "table"))
+    out = BumpStyle("triangle", 2.0, 0.5).apply(bumps)
+    assert [(b.s_m, b.height_m, b.length_m, b.shape) for b in out] == [
+        (10.0, 0.04, 1.0, "triangle"), (50.0, -0.02, 0.8, "triangle")]
+    assert BumpStyle().apply(bumps) == bumps
