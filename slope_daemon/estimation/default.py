@@ -32,7 +32,8 @@ arrived:
   burst of rejections re-opens the gate;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
-  speed and acceleration are pseudo-measurements and the slope is the averaged gravity component;
+  speed, acceleration and slope rate are pseudo-measurements and the slope is the averaged gravity
+  component;
 * every feature above can be switched off (``FilterConfig.pitch_compensation`` ... ``vibration_noise``, for
   the ablation benchmark :mod:`.ablation`): the switch is applied once in ``__init__`` by choosing
   constants (an infinite gate or threshold, a zero gain or variance), so the per-sample code is the same;
@@ -319,7 +320,10 @@ class DefaultEstimator(Estimator):
             return True
         if self.standstill:
             kf.update_state(V, 0.0, model.r_zupt_v)  # standing: v = 0 ...
-            kf.update_state(A, 0.0, model.r_zupt_a)  # ... and a = 0
+            kf.update_state(A, 0.0, model.r_zupt_a)  # ... and a = 0 ...
+            # ... and the slope rate 0: the road stands still under the car, but c is a rate in time that F
+            # (s += c dt) would carry through the stop and ramp the slope with (as the smoother does)
+            kf.update_state(C, 0.0, model.r_zupt_c)
         hold = t_s - self.t_bump < self.bump_hold_s
         r = self.noise_a.push(z, hold)  # R from the vibration level
         if hold:  # the body still rings after a bump: lean on the speed

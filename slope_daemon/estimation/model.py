@@ -50,7 +50,8 @@ class DefaultModel:
     init_rate_var: float = 1e-6  # initial slope-rate variance, 1/s^2
     r_speed: float = 0.012**2  # speed noise variance (0.01 m/s noise + 0.01 km/h quantisation), m^2/s^2
     r_zupt_v: float = 0.01**2  # standstill pseudo-measurements: speed 0, m^2/s^2 ...
-    r_zupt_a: float = 0.01**2  # ... and acceleration 0, m^2/s^4
+    r_zupt_a: float = 0.01**2  # ... and acceleration 0, m^2/s^4 ...
+    r_zupt_c: float = 1e-4**2  # ... and slope rate 0 (the road stands still under the car), 1/s^2
     r_accel_floor: float = 0.01**2  # accelerometer sensor noise and quantisation, m^2/s^4
     gate: float = 16.0  # chi-square gate of an accelerometer sample, 1 dof (4 sigma)
     v_zero_mps: float = 0.05  # a speed reading below this is "0": below the wheel-speed sensors' threshold

@@ -18,9 +18,10 @@ says so below. Measurements, each sample on its own time stamp:
   Its noise variance is the smoother's own (the causal filter measures it on line, the smoother can look
   ahead): the local variance of the accelerometer's high-pass residual (vibration grows with speed); samples
   beyond the model's gate (4 sigma) of the prediction (bumps) are not used.
-* standstill: besides ``v = 0`` and ``a = 0``, the slope rate is 0 (``R_ZUPT_C``): the rate state is a time
-  derivative the model holds constant through a stop, and the two-sided pass would otherwise extrapolate the
-  rate of the drive before (or after) the stop into a ramp over it.
+* standstill: besides ``v = 0`` and ``a = 0``, the slope rate is 0 (``DefaultModel.r_zupt_c``, as in the
+  causal filter): the rate state is a time derivative the model holds constant through a stop, and the
+  two-sided pass would otherwise extrapolate the rate of the drive before (or after) the stop into a ramp
+  over it.
 
 Two parameters differ, on purpose, and the model says so (:meth:`DefaultModel.for_smoother`). The sigma floor
 is 0.1 deg, not 0.05: the two-sided ``P`` is much smaller than the causal one, so the model errors it leaves
@@ -75,7 +76,6 @@ HP_SIGMA_S = 0.1  # the accelerometer's high-pass residual: minus its Gaussian a
 NOISE_WINDOW_S = 1.0  # its local variance over this window, s ...
 NOISE_SCALE = 2.0  # ... times this (the residual's low-frequency share of the vibration)
 R_ACCEL_SHORT = 0.05**2  # the accelerometer noise variance when the log is too short to measure it, m^2/s^4
-R_ZUPT_C = 1e-4**2  # standstill pseudo-measurement: the slope rate is 0 (the road stands still), 1/s^2
 VAR_UNKNOWN = 0.04  # the slope-sine variance of rows no interval covers
 
 
@@ -205,7 +205,7 @@ def _interval(model: DefaultModel, h_v: FloatArray, ts: FloatArray, kinds: NDArr
                 t_zero = t_zero if t_zero == t_zero else float(ts[k])
                 if ts[k] - t_zero >= model.standstill_s and quiet[k]:
                     rows += [(h_v, 0.0, model.r_zupt_v, math.inf), (h_still_a, 0.0, model.r_zupt_a, math.inf),
-                             (h_still_c, 0.0, R_ZUPT_C, math.inf)]
+                             (h_still_c, 0.0, model.r_zupt_c, math.inf)]
                 else:
                     rows.append((h_v, 0.5 * dropout, dropout**2 / 12.0, math.inf))
             else:

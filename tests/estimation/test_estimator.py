@@ -14,7 +14,7 @@ from slope_daemon.estimation.base import SLOPE_LIMIT_RAD, SLOPE_LIMIT_SIN, Estim
 from slope_daemon.estimation.default import DefaultEstimator
 from slope_daemon.estimation.factory import make_estimator
 from slope_daemon.estimation.kalman import paper_F, paper_H
-from slope_daemon.estimation.model import DefaultModel, S
+from slope_daemon.estimation.model import C, DefaultModel, S
 from slope_daemon.estimation.paper import PaperEstimator
 from slope_daemon.estimation.prefilter import LowPass
 from slope_daemon.records import Estimate, Kind, Status
@@ -225,6 +225,36 @@ def test_default_rejects_a_bump_kick() -> None:
         statuses.append(e.estimate(5.005 + 0.01 * k).reason)
     assert "accel rejected" in statuses
     assert abs(e.estimate(5.08).slope_deg - before) < 0.3
+
+
+def test_default_slope_rate_does_not_ramp_the_slope_at_a_standstill() -> None:
+    """Braking gently to a stop at the end of a vertical curve that climbs by 1 deg per second at 10 m/s,
+    then standing with the accelerometer missing for 5 s: at the stop the filter's slope rate still held
+    some of the climb, and s += c dt carried it through the standstill, so the slope climbed on under a
+    car that stood, as far as nothing pinned it (0.4 deg in these 5 s; in the fleet's divergence the
+    accelerometer was de-weighted and it climbed by 40 deg). Standing, the slope rate is 0."""
+    per_m = math.radians(0.1)  # the curve: 0.1 deg more per metre, from 100 m
+    brake_s = 4.0  # 10 m/s to 0 in 4 s, smoothly (raised cosine), over 20 m, from t = 20 s
+
+    def speed(t: float) -> float:
+        tau = min(max(t - 20.0, 0.0), brake_s)
+        return 5.0 * (1.0 + math.cos(math.pi * tau / brake_s))
+
+    def slope(t: float) -> float:
+        tau = min(max(t - 20.0, 0.0), brake_s)
+        x = 10.0 * min(t, 20.0) + 5.0 * tau + 5.0 * brake_s / math.pi * math.sin(math.pi * tau / brake_s)
+        return per_m * max(x - 100.0, 0.0)
+
+    e = make("default")
+    drive(e, 25.0, speed, slope, seed=5)
+    assert isinstance(e, DefaultEstimator) and e.standstill
+    for k in range(250):  # standing on, the speed reading 0, the accelerometer not available
+        e.on_speed(25.0 + 0.02 * k, 0.0)
+        e.on_accel(25.005 + 0.02 * k, math.nan)
+    est = e.estimate(30.0)
+    assert est.reason == "accel missing"
+    assert abs(est.slope_rad - slope(30.0)) < math.radians(0.05)
+    assert abs(e.kf.x[C]) < 1e-5
 
 
 def test_deterministic() -> None:
