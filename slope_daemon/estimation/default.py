@@ -29,7 +29,7 @@ arrived:
 * chi-square gating (1 dof) of both inputs; a rejected accelerometer sample is a bump kick, and for the
   next 1.5 s (the body's pitch ringing) the accelerometer is de-weighted 1e4x, so the slope coasts on the
   prediction and the speed while its covariance grows honestly (status DEGRADED "accel rejected"); a long
-  burst of rejections re-opens the gate;
+  burst of outliers (judged by the sensor's own noise, also while de-weighted) re-opens the gate;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
   speed, acceleration and slope rate are pseudo-measurements and the slope is the averaged gravity
@@ -326,10 +326,20 @@ class DefaultEstimator(Estimator):
             kf.update_state(C, 0.0, model.r_zupt_c)
         hold = t_s - self.t_bump < self.bump_hold_s
         r = self.noise_a.push(z, hold)  # R from the vibration level
-        if hold:  # the body still rings after a bump: lean on the speed
-            r *= self.bump_r_scale
-        if kf.update_row(self.h_a, z, r, Z_A, self.gate_a):
-            self.rejects = 0
+        r_used, outlier = r, False
+        if hold:  # the body still rings after a bump: lean on the speed ...
+            r_used = r * self.bump_r_scale
+            # ... but judge the sample by the sensor's own noise: one that passes only because the hold
+            # inflated R is still an outlier and counts towards re-opening the gate. Before, every sample
+            # of a hold passed and reset the count, the one rejection after the hold started the next, and
+            # a disagreement that lasts (the slope wrong, not a bump) never re-opened the gate: the slope
+            # stayed wrong and DEGRADED for as long as it lasted (12 s for a 12 deg error in the tests)
+            P = kf.P
+            hph = P.item(A, A) + 2.0 * G_MPS2 * P.item(A, S) + G_MPS2 * G_MPS2 * P.item(S, S)  # h P h^T
+            y = z - x.item(A) - G_MPS2 * x.item(S)  # the innovation update_row will see
+            outlier = not y * y <= self.gate_a * (hph + r)
+        if kf.update_row(self.h_a, z, r_used, Z_A, self.gate_a):
+            self.rejects = self.rejects + 1 if outlier else 0
             s_new = x.item(S)
             # an average in time, not per sample: frames stamped in pairs (USB adapters)
             if 0.0 < dt_a < RATE_MAX_DT_S:
@@ -340,10 +350,10 @@ class DefaultEstimator(Estimator):
         else:
             self.rejects += 1
             self.t_bump = t_s
-            if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
-                kf.P[A, A] += kf.y.item(Z_A) ** 2
-                kf.update_row(self.h_a, z, r, Z_A)
-                self.rejects = 0
+        if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
+            kf.P[A, A] += kf.y.item(Z_A) ** 2
+            kf.update_row(self.h_a, z, r, Z_A)  # with the sensor's own noise, also within a hold
+            self.rejects = 0
         p_ss = kf.P.item(S, S)
         if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):
             # numerically lost: a slope variance that is not positive (rounding in a nearly singular P,

@@ -227,6 +227,19 @@ def test_default_rejects_a_bump_kick() -> None:
     assert abs(e.estimate(5.08).slope_deg - before) < 0.3
 
 
+def test_default_reopens_the_gate_on_a_disagreement_that_lasts_through_the_bump_hold() -> None:
+    """The accelerometer jumps by 12 deg of slope at constant speed: a model that is off (here the slope,
+    however it got there), not a bump. The first outliers are rejected and start the bump hold; the hold's
+    de-weighting must not hide that the outliers go on. Before, every de-weighted sample passed the gate,
+    reset the count of rejections, the one rejection after each hold started the next, and the estimate
+    stayed at 0 deg, DEGRADED "accel rejected", for 12 s."""
+    step = math.radians(12.0)
+    out = drive(make("default"), 16.0, lambda t: 10.0, lambda t: step if t >= 10.0 else 0.0, seed=4)
+    after = [o for o in out if o.t >= 12.5]
+    assert max(abs(o.slope_rad - step) for o in after) < math.radians(1.0)
+    assert all(o.status is Status.VALID for o in after if o.t >= 13.0)
+
+
 def test_default_slope_rate_does_not_ramp_the_slope_at_a_standstill() -> None:
     """Braking gently to a stop at the end of a vertical curve that climbs by 1 deg per second at 10 m/s,
     then standing with the accelerometer missing for 5 s: at the stop the filter's slope rate still held
