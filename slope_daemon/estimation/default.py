@@ -30,6 +30,9 @@ arrived:
   next 1.5 s (the body's pitch ringing) the accelerometer is de-weighted 1e4x, so the slope coasts on the
   prediction and the speed while its covariance grows honestly (status DEGRADED "accel rejected"); a long
   burst of outliers (judged by the sensor's own noise, also while de-weighted) re-opens the gate;
+* the speed's noise variance is the model's plus the signal's quantisation, ``step^2 / 12`` with the step
+  measured on line (:class:`.prefilter.Resolution`): a coarse speed signal (a cluster's 0.5 km/h) is not
+  read as a run of jumps and grade changes;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
   speed, acceleration and slope rate are pseudo-measurements and the slope is the averaged gravity
@@ -67,7 +70,7 @@ from slope_daemon.estimation.base import (
 )
 from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
-from slope_daemon.estimation.prefilter import PitchModel, RollingVariance, SamplePeriod
+from slope_daemon.estimation.prefilter import PitchModel, Resolution, RollingVariance, SamplePeriod
 from slope_daemon.records import Estimate, Kind, Status
 from slope_daemon.units import G_MPS2
 
@@ -152,6 +155,7 @@ class DefaultEstimator(Estimator):
         self.h_a = model.h_a()
         self.noise_a = VibrationNoise(self.r_accel0, 0.0, self.vib_scale, model.r_accel_floor)
         self.quiet = RollingVariance(1)
+        self.speed_res = Resolution()  # the speed signal's, kept through resets (a property of the input)
         threshold = self.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
         self.cusum = ManeuverDetector(self.cusum_drift, threshold)
         # the expected period (configured or the DBC's) until measured; without one the example vehicle's
@@ -247,6 +251,9 @@ class DefaultEstimator(Estimator):
             return
         v = speed_mps * self.speed_scale
         self.v_in = speed_mps
+        # the speed's noise includes its measured resolution: a 0.5 km/h signal steps by 12 sigma of the
+        # fine one, and each step then read as a jump and a grade change (the slope rate wound up)
+        r_v = self.model.r_speed + self.speed_res.push(v)
         if not self._advance(t_s):
             return
         self.t_speed = t_s
@@ -273,8 +280,8 @@ class DefaultEstimator(Estimator):
             self.t_zero = math.nan
         if not self.have_speed:
             kf.x[V] = v
-            kf.P[V, V] = model.r_speed
-        elif kf.update_row(self.h_v, v, model.r_speed, Z_V, self.gate_speed):
+            kf.P[V, V] = r_v
+        elif kf.update_row(self.h_v, v, r_v, Z_V, self.gate_speed):
             fast = v - self.cusum_drift_from_mps
             self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * (fast if fast > 0.0 else 0.0)
             if self.cusum.push(kf.y.item(Z_V) / math.sqrt(kf.S.item(Z_V))):
@@ -285,7 +292,7 @@ class DefaultEstimator(Estimator):
                 kf.P[V, V] += self.step_speed_gain * kf.y.item(Z_V) ** 2
         else:
             kf.P[V, V] += kf.y.item(Z_V) ** 2  # a jump the model did not expect: trust the sensor
-            kf.update_row(self.h_v, v, model.r_speed, Z_V)
+            kf.update_row(self.h_v, v, r_v, Z_V)
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:

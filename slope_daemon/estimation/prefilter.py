@@ -1,5 +1,6 @@
 """Input pre-processing: the paper's first-order low-pass (eq. 5), an O(1) rolling variance (eq. 8), the
-measured sample period of an input (:class:`SamplePeriod`) and the body-pitch mode (:class:`PitchModel`).
+measured sample period of an input (:class:`SamplePeriod`), the measured resolution of a quantised input
+(:class:`Resolution`) and the body-pitch mode (:class:`PitchModel`).
 
 Both are plain-Python scalar recursions (one float in, one float out): on 3-element state a numpy call costs
 more than the arithmetic, and these run once per sample.
@@ -162,6 +163,33 @@ class SamplePeriod:
     def reset(self) -> None:
         self._blocks = 0
         self.period_s = self.nominal_s
+
+
+class Resolution:
+    """The resolution of a quantised signal, measured on line: the smallest step between two consecutive
+    readings (steps under ``tol`` are equal readings). Every reading of a quantised signal lies on its grid,
+    so every difference is a whole number of steps, and the smallest one seen is the step once the signal
+    has moved by one. :meth:`push` returns the quantisation's variance ``step^2 / 12`` (0 until a step is
+    seen, and for a fine or continuous signal about nothing).
+    """
+
+    __slots__ = ("_prev", "step", "tol", "var")
+
+    def __init__(self, tol: float = 1e-9) -> None:
+        self.tol = tol
+        self.step = math.inf
+        self.var = 0.0
+        self._prev = math.nan
+
+    def push(self, x: float) -> float:
+        """Add one (finite) reading; return the quantisation variance."""
+        d = x - self._prev
+        d = d if d >= 0.0 else -d  # a NaN previous reading (the first one) gives NaN: no step
+        self._prev = x
+        if self.tol < d < self.step:
+            self.step = d
+            self.var = d * d / 12.0
+        return self.var
 
 
 PITCH_MAX_DT_S = 0.05  # a longer step is cut to this: a gap cannot make the pitch integration unstable

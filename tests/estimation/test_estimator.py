@@ -30,8 +30,9 @@ def make(profile: Profile, **cal: float) -> Estimator:
 
 def drive(est: Estimator, duration_s: float, speed: Callable[[float], float], slope: Callable[[float], float],
           seed: int = 0, accel_noise: float = 0.03, speed_noise: float = 0.01, dropout_mps: float = 0.0,
-          t0: float = 0.0) -> list[Estimate]:
-    """Speed at 20 ms, accelerometer at 10 ms (5 ms phase), with jitter and noise; one estimate per accel."""
+          t0: float = 0.0, speed_step_kmh: float = 0.01) -> list[Estimate]:
+    """Speed at 20 ms (resolution ``speed_step_kmh``), accelerometer at 10 ms (5 ms phase), with jitter and
+    noise; one estimate per accel."""
     rng = np.random.default_rng(seed)
     out = []
     n = int(duration_s / 0.01)
@@ -40,7 +41,8 @@ def drive(est: Estimator, duration_s: float, speed: Callable[[float], float], sl
         if k % 2 == 0:
             ts = t + float(rng.normal(0.0, 3e-4))
             v = speed(ts - t0) + speed_noise * float(rng.standard_normal())
-            est.on_speed(ts, 0.0 if v < dropout_mps else round(v * 360.0) / 360.0)  # 0.01 km/h resolution
+            per_mps = 3.6 / speed_step_kmh  # steps per m/s (360 at 0.01 km/h)
+            est.on_speed(ts, 0.0 if v < dropout_mps else round(v * per_mps) / per_mps)
         ta = t + 0.005 + float(rng.normal(0.0, 3e-4))
         h = 1e-3
         a = (speed(ta - t0 + h) - speed(ta - t0 - h)) / (2 * h)
@@ -268,6 +270,20 @@ def test_default_slope_rate_does_not_ramp_the_slope_at_a_standstill() -> None:
     assert est.reason == "accel missing"
     assert abs(est.slope_rad - slope(30.0)) < math.radians(0.05)
     assert abs(e.kf.x[C]) < 1e-5
+
+
+def test_default_with_a_coarse_speed_signal() -> None:
+    """A 0.5 km/h speed signal (a cluster's display speed), braking at 1 m/s^2 on a 6.84 deg ramp: with
+    the fine speed's noise each 0.5 km/h step was a 12 sigma jump, the acceleration stayed at 0 and the
+    slope wrong by 6 deg; the speed's noise includes its measured resolution."""
+    ramp = math.atan(0.12)
+
+    def speed(t: float) -> float:
+        return 8.0 if t < 10.0 else max(8.0 - (t - 10.0), 3.0)
+
+    out = drive(make("default"), 20.0, speed, lambda t: ramp, seed=6, speed_step_kmh=0.5, speed_noise=0.0)
+    err = [abs(o.slope_rad - ramp) for o in out if o.t > 5.0]
+    assert math.degrees(max(err)) < 1.5
 
 
 def test_deterministic() -> None:

@@ -1,4 +1,5 @@
-"""prefilter: eq. 5 low-pass, the O(1) rolling variance against np.var, the pitch model."""
+"""prefilter: eq. 5 low-pass, the O(1) rolling variance against np.var, the pitch model, the measured
+resolution of a quantised input."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.estimation.prefilter import LowPass, PitchModel, RollingVariance, SamplePeriod
+from slope_daemon.estimation.prefilter import LowPass, PitchModel, Resolution, RollingVariance, SamplePeriod
 
 
 def test_lowpass_is_eq5() -> None:
@@ -130,3 +131,26 @@ def test_sample_period_is_the_blocks_mean_interval_and_odd_blocks_move_it_little
     assert sp.period_s == pytest.approx(0.02, rel=1e-6)
     sp.reset()
     assert sp.period_s == 0.01
+
+
+@pytest.mark.parametrize("step_kmh", [0.01, 1.0 / 32.0, 0.5])
+def test_resolution_is_the_smallest_step_of_a_quantised_signal(step_kmh: float) -> None:
+    step = step_kmh / 3.6
+    rng = np.random.default_rng(2)
+    v = np.round((10.0 + np.cumsum(rng.normal(0.0, 0.02, 2000))) / step) * step  # a wandering speed, m/s
+    res = Resolution()
+    assert res.push(float(v[0])) == 0.0  # nothing seen yet: no quantisation known
+    for x in v[1:]:
+        var = res.push(float(x))
+    assert res.step == pytest.approx(step, rel=1e-6)
+    assert var == pytest.approx(step**2 / 12.0, rel=1e-5)
+
+
+def test_resolution_of_a_continuous_signal_is_about_nothing_and_equal_readings_are_no_step() -> None:
+    res = Resolution()
+    for x in (5.0, 5.0, 5.0, 5.3, 5.3):
+        res.push(x)
+    assert res.step == pytest.approx(0.3)
+    for x in np.linspace(5.0, 6.0, 1001) + 1e-7 * np.sin(np.arange(1001)):
+        var = res.push(float(x))
+    assert var < 1e-6 / 12.0

@@ -58,3 +58,18 @@ def test_one_vehicle_calibrated_and_driven() -> None:
     assert refused == ""  # vehicle 2's flat drive calibrates
     assert set(metrics) == {("grade-step", "default +cal"), ("grade-step", "paper-fixed")}
     assert metrics[("grade-step", "default +cal")].rmse_deg < 1.0
+
+
+def test_the_fleet_vehicle_that_diverged_stays_near_the_truth() -> None:
+    """Vehicle 7 of fleet 1 (a 0.5 km/h speed signal at 26 Hz; its other values in the fleet's normal
+    range), calibrated on its own flat drive, on garage-ramp: each time it stopped on a ramp the estimate
+    climbed away, up to +34 deg on the -6.8 deg descent, DEGRADED and wrong by more than 5 deg for about
+    12 s each time (RMSE 12 deg, max 41 deg). Each 0.5 km/h step of the speed was a 12 sigma jump to the
+    filter (its speed noise was the fine signal's), so braking read as grade changes that wound up the
+    slope rate; the slope rate carried the slope on through the stop; and the accelerometer, de-weighted
+    after its first outlier, never got the gate re-opened."""
+    metrics, refused = run_vehicle((1, 7, ("garage-ramp",), ("default",), True))
+    m = metrics[("garage-ramp", "default +cal")]
+    assert refused == "" and draw_vehicle(1, 7).sensors.speed_quantum_mps == pytest.approx(0.5 / 3.6)
+    assert m.max_abs_deg < 4.0 and m.rmse_deg < 1.0
+    assert m.sigma2_fraction > 0.6
