@@ -7,8 +7,9 @@ spread of the standard car:
 
 * the speed signal: delay 0-150 ms, a first-order smoothing of 0-100 ms, its own resolution (up to 0.5 km/h),
   10-100 Hz;
-* the accelerometer: 10-100 Hz, its own resolution, vibration of 0.5-2x the standard level with up to 60 %
-  of its power slow (coloured), mounting tilt +-1 deg plus a sensor offset of +-0.05 m/s^2;
+* the accelerometer: 10-100 Hz, its own resolution, vibration of 0.5-2x the standard level with up to half
+  of its power slow (coloured: correlated over 50-500 ms, the body's and the road's), mounting tilt +-1 deg
+  plus a sensor offset of +-0.05 m/s^2;
 * the body: pitch gain 0-0.6 deg per m/s^2, pitch mode 1-2.5 Hz, damping 0.2-0.5, wheelbase 2.4-3.1 m;
 * tyre scale +-3 %; bumps: shape (half-sine, speed table, ridge), length 0.5-2x, height 0.7-1.3x, and the
   kick's ring 8-16 Hz over 40-100 ms.
@@ -34,8 +35,8 @@ RANGES: dict[str, tuple[float, float]] = {
     "accel_rate_hz": (10.0, 100.0),
     "speed_rate_hz": (10.0, 100.0),
     "vib_scale": (0.5, 2.0),
-    "vib_low_share": (0.0, 0.6),
-    "vib_low_corr_s": (0.1, 1.0),
+    "vib_low_share": (0.0, 0.5),
+    "vib_low_corr_s": (0.05, 0.5),
     "pitch_gain_deg_per_mps2": (0.0, 0.6),
     "pitch_freq_hz": (1.0, 2.5),
     "pitch_damping": (0.2, 0.5),
