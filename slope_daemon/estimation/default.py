@@ -30,10 +30,14 @@ arrived:
 * chi-square gating (1 dof) of both inputs; a rejected accelerometer sample is a bump kick, and for the
   next 1.5 s (the body's pitch ringing) the accelerometer is de-weighted 1e4x, so the slope coasts on the
   prediction and the speed while its covariance grows honestly (status DEGRADED "accel rejected"); a long
-  burst of rejections re-opens the gate;
+  burst of outliers (judged by the sensor's own noise, also while de-weighted) re-opens the gate;
+* the speed's noise variance is the model's plus the signal's quantisation, ``step^2 / 12`` with the step
+  measured on line (:class:`.prefilter.Resolution`): a coarse speed signal (a cluster's 0.5 km/h) is not
+  read as a run of jumps and grade changes;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
-  speed and acceleration are pseudo-measurements and the slope is the averaged gravity component;
+  speed, acceleration and slope rate are pseudo-measurements and the slope is the averaged gravity
+  component;
 * every feature above can be switched off (``FilterConfig.pitch_compensation`` ... ``vibration_noise``, for
   the ablation benchmark :mod:`.ablation`): the switch is applied once in ``__init__`` by choosing
   constants (an infinite gate or threshold, a zero gain or variance), so the per-sample code is the same;
@@ -67,7 +71,7 @@ from slope_daemon.estimation.base import (
 )
 from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
-from slope_daemon.estimation.prefilter import PitchModel, RollingVariance, SamplePeriod
+from slope_daemon.estimation.prefilter import PitchModel, Resolution, RollingVariance, SamplePeriod
 from slope_daemon.records import Estimate, Kind, Status
 from slope_daemon.units import G_MPS2
 
@@ -159,6 +163,7 @@ class DefaultEstimator(Estimator):
         self.h_a = model.h_a()
         self.noise_a = VibrationNoise(self.r_accel0, 0.0, self.vib_scale, model.r_accel_floor)
         self.quiet = RollingVariance(1)
+        self.speed_res = Resolution()  # the speed signal's, kept through resets (a property of the input)
         threshold = self.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
         self.cusum = ManeuverDetector(self.cusum_drift, threshold)
         # the expected period (configured or the DBC's) until measured; without one the example vehicle's
@@ -257,6 +262,9 @@ class DefaultEstimator(Estimator):
             return
         v = speed_mps * self.speed_scale
         self.v_in = speed_mps
+        # the speed's noise includes its measured resolution: a 0.5 km/h signal steps by 12 sigma of the
+        # fine one, and each step then read as a jump and a grade change (the slope rate wound up)
+        r_v = self.model.r_speed + self.speed_res.push(v)
         if not self._advance(t_s):
             return
         self.t_speed = t_s
@@ -283,8 +291,8 @@ class DefaultEstimator(Estimator):
             self.t_zero = math.nan
         if not self.have_speed:
             kf.x[V] = v
-            kf.P[V, V] = model.r_speed
-        elif kf.update_row(self.h_v, v, model.r_speed, Z_V, self.gate_speed):
+            kf.P[V, V] = r_v
+        elif kf.update_row(self.h_v, v, r_v, Z_V, self.gate_speed):
             fast = v - self.cusum_drift_from_mps
             self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * (fast if fast > 0.0 else 0.0)
             if self.cusum.push(kf.y.item(Z_V) / math.sqrt(kf.S.item(Z_V))):
@@ -295,7 +303,7 @@ class DefaultEstimator(Estimator):
                 kf.P[V, V] += self.step_speed_gain * kf.y.item(Z_V) ** 2
         else:
             kf.P[V, V] += kf.y.item(Z_V) ** 2  # a jump the model did not expect: trust the sensor
-            kf.update_row(self.h_v, v, model.r_speed, Z_V)
+            kf.update_row(self.h_v, v, r_v, Z_V)
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
@@ -330,13 +338,26 @@ class DefaultEstimator(Estimator):
             return True
         if self.standstill:
             kf.update_state(V, 0.0, model.r_zupt_v)  # standing: v = 0 ...
-            kf.update_state(A, 0.0, model.r_zupt_a)  # ... and a = 0
+            kf.update_state(A, 0.0, model.r_zupt_a)  # ... and a = 0 ...
+            # ... and the slope rate 0: the road stands still under the car, but c is a rate in time that F
+            # (s += c dt) would carry through the stop and ramp the slope with (as the smoother does)
+            kf.update_state(C, 0.0, model.r_zupt_c)
         hold = t_s - self.t_bump < self.bump_hold_s
         r = self.noise_a.push(z, hold)  # R from the vibration level
-        if hold:  # the body still rings after a bump: its decaying variance on top (lean on the speed)
-            r += self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s)
-        if kf.update_row(self.h_a, z, r, Z_A, self.gate_a):
-            self.rejects = 0
+        r_used, outlier = r, False
+        if hold:  # the body still rings after a bump: its decaying variance on top (lean on the speed) ...
+            r_used = r + self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s)
+            # ... but judge the sample by the sensor's own noise: one that passes only because the hold
+            # inflated R is still an outlier and counts towards re-opening the gate. Before, every sample
+            # of a hold passed and reset the count, the one rejection after the hold started the next, and
+            # a disagreement that lasts (the slope wrong, not a bump) never re-opened the gate: the slope
+            # stayed wrong and DEGRADED for as long as it lasted (12 s for a 12 deg error in the tests)
+            P = kf.P
+            hph = P.item(A, A) + 2.0 * G_MPS2 * P.item(A, S) + G_MPS2 * G_MPS2 * P.item(S, S)  # h P h^T
+            y = z - x.item(A) - G_MPS2 * x.item(S)  # the innovation update_row will see
+            outlier = not y * y <= self.gate_a * (hph + r)
+        if kf.update_row(self.h_a, z, r_used, Z_A, self.gate_a):
+            self.rejects = self.rejects + 1 if outlier else 0
             s_new = x.item(S)
             # an average in time, not per sample: frames stamped in pairs (USB adapters)
             if 0.0 < dt_a < RATE_MAX_DT_S:
@@ -350,10 +371,10 @@ class DefaultEstimator(Estimator):
             kick = kf.y.item(Z_A) ** 2
             self.kick_var = kick if kick > ring else ring  # a new kick, or the ringing of the last one
             self.t_bump = t_s
-            if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
-                kf.P[A, A] += kf.y.item(Z_A) ** 2
-                kf.update_row(self.h_a, z, r, Z_A)
-                self.rejects = 0
+        if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
+            kf.P[A, A] += kf.y.item(Z_A) ** 2
+            kf.update_row(self.h_a, z, r, Z_A)  # with the sensor's own noise, also within a hold
+            self.rejects = 0
         p_ss = kf.P.item(S, S)
         if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):
             # numerically lost: a slope variance that is not positive (rounding in a nearly singular P,

@@ -14,7 +14,7 @@ from slope_daemon.estimation.base import SLOPE_LIMIT_RAD, SLOPE_LIMIT_SIN, Estim
 from slope_daemon.estimation.default import DefaultEstimator
 from slope_daemon.estimation.factory import make_estimator
 from slope_daemon.estimation.kalman import paper_F, paper_H
-from slope_daemon.estimation.model import DefaultModel, S
+from slope_daemon.estimation.model import C, DefaultModel, S
 from slope_daemon.estimation.paper import PaperEstimator
 from slope_daemon.estimation.prefilter import LowPass
 from slope_daemon.records import Estimate, Kind, Status
@@ -30,8 +30,9 @@ def make(profile: Profile, **cal: float) -> Estimator:
 
 def drive(est: Estimator, duration_s: float, speed: Callable[[float], float], slope: Callable[[float], float],
           seed: int = 0, accel_noise: float = 0.03, speed_noise: float = 0.01, dropout_mps: float = 0.0,
-          t0: float = 0.0) -> list[Estimate]:
-    """Speed at 20 ms, accelerometer at 10 ms (5 ms phase), with jitter and noise; one estimate per accel."""
+          t0: float = 0.0, speed_step_kmh: float = 0.01) -> list[Estimate]:
+    """Speed at 20 ms (resolution ``speed_step_kmh``), accelerometer at 10 ms (5 ms phase), with jitter and
+    noise; one estimate per accel."""
     rng = np.random.default_rng(seed)
     out = []
     n = int(duration_s / 0.01)
@@ -40,7 +41,8 @@ def drive(est: Estimator, duration_s: float, speed: Callable[[float], float], sl
         if k % 2 == 0:
             ts = t + float(rng.normal(0.0, 3e-4))
             v = speed(ts - t0) + speed_noise * float(rng.standard_normal())
-            est.on_speed(ts, 0.0 if v < dropout_mps else round(v * 360.0) / 360.0)  # 0.01 km/h resolution
+            per_mps = 3.6 / speed_step_kmh  # steps per m/s (360 at 0.01 km/h)
+            est.on_speed(ts, 0.0 if v < dropout_mps else round(v * per_mps) / per_mps)
         ta = t + 0.005 + float(rng.normal(0.0, 3e-4))
         h = 1e-3
         a = (speed(ta - t0 + h) - speed(ta - t0 - h)) / (2 * h)
@@ -227,6 +229,63 @@ def test_default_rejects_a_bump_kick() -> None:
         statuses.append(e.estimate(5.005 + 0.01 * k).reason)
     assert "accel rejected" in statuses
     assert abs(e.estimate(5.08).slope_deg - before) < 0.3
+
+
+def test_default_reopens_the_gate_on_a_disagreement_that_lasts_through_the_bump_hold() -> None:
+    """The accelerometer jumps by 12 deg of slope at constant speed: a model that is off (here the slope,
+    however it got there), not a bump. The first outliers are rejected and start the bump hold; the hold's
+    de-weighting must not hide that the outliers go on. Before, every de-weighted sample passed the gate,
+    reset the count of rejections, the one rejection after each hold started the next, and the estimate
+    stayed at 0 deg, DEGRADED "accel rejected", for 12 s."""
+    step = math.radians(12.0)
+    out = drive(make("default"), 16.0, lambda t: 10.0, lambda t: step if t >= 10.0 else 0.0, seed=4)
+    after = [o for o in out if o.t >= 12.5]
+    assert max(abs(o.slope_rad - step) for o in after) < math.radians(1.0)
+    assert all(o.status is Status.VALID for o in after if o.t >= 13.0)
+
+
+def test_default_slope_rate_does_not_ramp_the_slope_at_a_standstill() -> None:
+    """Braking gently to a stop at the end of a vertical curve that climbs by 1 deg per second at 10 m/s,
+    then standing with the accelerometer missing for 5 s: at the stop the filter's slope rate still held
+    some of the climb, and s += c dt carried it through the standstill, so the slope climbed on under a
+    car that stood, as far as nothing pinned it (0.4 deg in these 5 s; in the fleet's divergence the
+    accelerometer was de-weighted and it climbed by 40 deg). Standing, the slope rate is 0."""
+    per_m = math.radians(0.1)  # the curve: 0.1 deg more per metre, from 100 m
+    brake_s = 4.0  # 10 m/s to 0 in 4 s, smoothly (raised cosine), over 20 m, from t = 20 s
+
+    def speed(t: float) -> float:
+        tau = min(max(t - 20.0, 0.0), brake_s)
+        return 5.0 * (1.0 + math.cos(math.pi * tau / brake_s))
+
+    def slope(t: float) -> float:
+        tau = min(max(t - 20.0, 0.0), brake_s)
+        x = 10.0 * min(t, 20.0) + 5.0 * tau + 5.0 * brake_s / math.pi * math.sin(math.pi * tau / brake_s)
+        return per_m * max(x - 100.0, 0.0)
+
+    e = make("default")
+    drive(e, 25.0, speed, slope, seed=5)
+    assert isinstance(e, DefaultEstimator) and e.standstill
+    for k in range(250):  # standing on, the speed reading 0, the accelerometer not available
+        e.on_speed(25.0 + 0.02 * k, 0.0)
+        e.on_accel(25.005 + 0.02 * k, math.nan)
+    est = e.estimate(30.0)
+    assert est.reason == "accel missing"
+    assert abs(est.slope_rad - slope(30.0)) < math.radians(0.05)
+    assert abs(e.kf.x[C]) < 1e-5
+
+
+def test_default_with_a_coarse_speed_signal() -> None:
+    """A 0.5 km/h speed signal (a cluster's display speed), braking at 1 m/s^2 on a 6.84 deg ramp: with
+    the fine speed's noise each 0.5 km/h step was a 12 sigma jump, the acceleration stayed at 0 and the
+    slope wrong by 6 deg; the speed's noise includes its measured resolution."""
+    ramp = math.atan(0.12)
+
+    def speed(t: float) -> float:
+        return 8.0 if t < 10.0 else max(8.0 - (t - 10.0), 3.0)
+
+    out = drive(make("default"), 20.0, speed, lambda t: ramp, seed=6, speed_step_kmh=0.5, speed_noise=0.0)
+    err = [abs(o.slope_rad - ramp) for o in out if o.t > 5.0]
+    assert math.degrees(max(err)) < 1.5
 
 
 def test_deterministic() -> None:
