@@ -128,6 +128,7 @@ class PaperEstimator(Estimator):
         self._use(self.period.period_s)
         self.t_block = math.nan  # start of the current block of accelerometer frames (NaN: none yet) ...
         self.n_frames = PERIOD_BLOCK - 1  # ... and its frames since (the first frame starts a block)
+        self.t_last = -math.inf  # the latest accelerometer frame counted
         self._restart()
 
     def _restart(self) -> None:
@@ -146,7 +147,13 @@ class PaperEstimator(Estimator):
 
     def _frame(self, t_s: float) -> None:
         """One more accelerometer frame (good or not): at the end of a block, measure the period over it (not
-        at the first frame: that only starts a block); a change of the period in use restarts the filter."""
+        at the first frame: that only starts a block); a change of the period in use restarts the filter. A
+        frame not later than the one before (the same stamp twice, or time going back) is no new sample
+        period and is not counted: duplicated traffic would otherwise halve the period and restart it."""
+        if not t_s > self.t_last:
+            self.t_last = t_s if t_s < self.t_last else self.t_last  # a step back: count on from there
+            return
+        self.t_last = t_s
         self.n_frames += 1
         if self.n_frames < PERIOD_BLOCK:
             return

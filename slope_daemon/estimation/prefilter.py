@@ -132,15 +132,21 @@ class SamplePeriod:
     then); later ones are averaged over about ``memory`` blocks, each moving it by at most
     ``1/memory`` of half the period, so a block with a hole (lost frames) cannot throw it. A block whose
     span is not positive (time went back) or whose mean interval exceeds ``max_interval_s`` is ignored.
+    ``FAR_BLOCKS`` blocks in a row that all differ from it by more than ``FAR`` (the same side) are a new
+    rate (another ECU, a replay at another speed, a clock that runs differently): the period starts over
+    from the latest block, instead of creeping there by 2 % a block.
     """
 
-    __slots__ = ("_blocks", "max_interval_s", "memory", "nominal_s", "period_s")
+    FAR = 0.25
+    FAR_BLOCKS = 3
+    __slots__ = ("_blocks", "_far", "max_interval_s", "memory", "nominal_s", "period_s")
 
     def __init__(self, nominal_s: float, max_interval_s: float, memory: int = 25) -> None:
         self.nominal_s = nominal_s
         self.max_interval_s = max_interval_s
         self.memory = memory
         self._blocks = 0
+        self._far = 0  # blocks in a row beyond FAR of the period (signed: + longer, - shorter)
         self.period_s = nominal_s
 
     def push_block(self, span_s: float, intervals: int) -> float:
@@ -149,11 +155,17 @@ class SamplePeriod:
         if not 0.0 < mean <= self.max_interval_s:
             return self.period_s
         n = self._blocks + 1
+        p = self.period_s
+        if n > 1:  # a new rate? FAR_BLOCKS blocks in a row beyond FAR, on the same side
+            side = 1 if mean > p * (1.0 + self.FAR) else (-1 if mean < p * (1.0 - self.FAR) else 0)
+            far = self._far
+            self._far = far + side if side and (far == 0 or (far > 0) == (side > 0)) else side
+            if abs(self._far) >= self.FAR_BLOCKS:
+                n, self._far = 1, 0
         self._blocks = n
         if n == 1:
             self.period_s = mean
         else:
-            p = self.period_s
             d = mean - p
             lim = 0.5 * p
             d = lim if d > lim else (-lim if d < -lim else d)  # one odd block moves it little
@@ -162,6 +174,7 @@ class SamplePeriod:
 
     def reset(self) -> None:
         self._blocks = 0
+        self._far = 0
         self.period_s = self.nominal_s
 
 

@@ -151,6 +151,14 @@ def test_a_change_of_rate_is_followed_with_restarts_and_back_at_T_it_is_exact_ag
     assert e.step_s == 0.01 and e.tuning == paper_tuning(e.cfg, False, 0.01)
 
 
+def test_duplicated_frames_do_not_halve_the_period() -> None:
+    """Every frame twice with the same stamp (a duplicated stream, a logger's echo): the same samples."""
+    e = PaperEstimator(FilterConfig(profile="paper-fixed"), adaptive=False)
+    doubled = [s for s in _stream(0.01, 600, seed=10) for _ in (0, 1)]
+    _feed(e, doubled)
+    assert e.step_s == 0.01 and e.k > 500  # never restarted: at T all along
+
+
 def test_flagged_frames_count_for_the_period() -> None:
     """Every other frame flagged (on_missing): the period is that of the frames, not of the good samples."""
     e = PaperEstimator(FilterConfig(profile="paper"))

@@ -133,6 +133,25 @@ def test_sample_period_is_the_blocks_mean_interval_and_odd_blocks_move_it_little
     assert sp.period_s == 0.01
 
 
+def test_sample_period_starts_over_at_a_new_rate_after_three_far_blocks() -> None:
+    sp = SamplePeriod(0.01, 1.0)
+    for _ in range(30):
+        sp.push_block(0.2, 20)  # 100 Hz, well established
+    sp.push_block(1.0, 20)
+    sp.push_block(1.0, 20)  # two blocks at 20 Hz: odd blocks, moved a little ...
+    assert 0.01 < sp.period_s < 0.012
+    sp.push_block(0.2, 20)  # ... and one back at the rate: the count starts again
+    sp.push_block(1.0, 20)
+    sp.push_block(1.0, 20)
+    assert sp.period_s < 0.012
+    sp.push_block(1.0, 20)  # the third in a row: a new rate, taken at once
+    assert sp.period_s == pytest.approx(0.05)
+    sp.push_block(0.1, 20)
+    sp.push_block(10.0, 20)  # far on both sides: no new rate (the young estimate moves, but not to 5 ms)
+    sp.push_block(0.1, 20)
+    assert sp.period_s > 0.03
+
+
 @pytest.mark.parametrize("step_kmh", [0.01, 1.0 / 32.0, 0.5])
 def test_resolution_is_the_smallest_step_of_a_quantised_signal(step_kmh: float) -> None:
     step = step_kmh / 3.6
