@@ -262,7 +262,10 @@ def test_default_slope_rate_does_not_ramp_the_slope_at_a_standstill() -> None:
         x = 10.0 * min(t, 20.0) + 5.0 * tau + 5.0 * brake_s / math.pi * math.sin(math.pi * tau / brake_s)
         return per_m * max(x - 100.0, 0.0)
 
-    e = make("default")
+    # the slope-rate state is off by default (real drives); this is about it, so on, and no body pitch in
+    # these synthetic data
+    e = make_estimator(FilterConfig(profile="default", slope_rate_state=True),
+                       CalibrationConfig(pitch_gain_rad_per_mps2=0.0))
     drive(e, 25.0, speed, slope, seed=5)
     assert isinstance(e, DefaultEstimator) and e.standstill
     for k in range(250):  # standing on, the speed reading 0, the accelerometer not available
