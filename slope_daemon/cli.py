@@ -58,11 +58,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def inputs_of(args: argparse.Namespace, cfg: Config | None = None) -> list[Path]:
-    """Every file a command reads (log, --config, the DBC files, --truth, the preset): what its outputs
-    must not be (:func:`~slope_daemon.outputs.check_outputs`)."""
+    """Every file a command reads (log, --config, the DBC files, --truth, --reference, the preset): what its
+    outputs must not be (:func:`~slope_daemon.outputs.check_outputs`)."""
     from slope_daemon import resources
 
-    paths = [getattr(args, name, None) for name in ("log", "config", "truth")]
+    paths = [getattr(args, name, None) for name in ("log", "config", "truth", "reference")]
     if cfg is not None:
         paths += list(cfg.dbc_files)
         if cfg.preset:
@@ -144,7 +144,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
     cliargs.stdout()  # where the report goes: known before the config is written
     cfg = load(args)
-    report = run_calibrate(cfg, args.log, args.out, channel=args.channel, inputs=inputs_of(args, cfg))
+    report = run_calibrate(cfg, args.log, args.out, channel=args.channel, inputs=inputs_of(args, cfg),
+                           reference=args.reference)
     cliargs.print_result(report)
     return 0
 
@@ -246,10 +247,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
     p.set_defaults(func=_cmd_check)
 
-    p = sub.add_parser("calibrate", help="fit accelerometer offset, sign and body pitch on a flat drive")
+    p = sub.add_parser("calibrate", help="fit accelerometer offset, sign, body pitch and speed lag on a "
+                                         "drive (flat, there-and-back, or against a reference grade)")
     p.add_argument("log", type=cliargs.path)
     _config_args(p)
     p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
+    p.add_argument("--reference", type=cliargs.path,
+                   help="reference grade CSV (t on the log's clock, slope_deg, NaN where unknown): the road "
+                        "need not be flat")
     p.add_argument("--out", type=cliargs.path, required=True, help="calibrated config TOML to write")
     p.set_defaults(func=_cmd_calibrate)
 

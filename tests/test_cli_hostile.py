@@ -54,7 +54,8 @@ BASE: dict[str, tuple[list[str], int]] = {
                    "--no-calibration", "--jobs", "1"], 0),
 }
 SLOW = {"bench"}  # only command lines argparse refuses are run
-INPUT_CODES = {"log": 9, "config": 3, "dbc": 4, "truth": 9, "estimates": 9}  # what an unreadable one gives
+# what an unreadable one gives
+INPUT_CODES = {"log": 9, "config": 3, "dbc": 4, "truth": 9, "reference": 9, "estimates": 9}
 OUTPUTS = {("replay", "out"), ("calibrate", "out"), ("simulate", "log"), ("simulate", "truth"),
            ("benchmark", "plot")}
 NAME_CODES = {"preset": 3, "bustype": 8, "scenario": 2, "scenarios": 2, "profiles": 2}  # unknown names

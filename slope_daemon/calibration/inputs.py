@@ -1,6 +1,7 @@
 """The calibration's inputs: CAN frames decoded as the daemon decodes them (:class:`Samples`), then put on
 the fit grid, integrated, smoothed and masked (:class:`FitData`, :func:`prepare`), optionally with a
-there-and-back drive's road profile as extra unknowns (:func:`with_road`)."""
+reference grade (the road term known, :class:`Grade`) or a there-and-back drive's road profile as extra
+unknowns (:func:`with_road`)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from slope_daemon.config import Config
 from slope_daemon.errors import CalibrationError
 from slope_daemon.pipeline.segments import ClockSegments
 from slope_daemon.records import Kind
+from slope_daemon.units import G_MPS2
 
 GRID_DT_S = 0.01  # fit grid, s
 SMOOTH_SIGMA_S = 0.06  # Gaussian smoothing of both sides, s
@@ -37,6 +39,27 @@ HP_SETTLE_S = 6.0
 ROAD_KNOT_M = 25.0  # there-and-back: the road profile's resolution, m
 TURN_MARGIN_M = 30.0  # ... and the part around the turn left out, m
 MIN_KNOT_SAMPLES = 50  # a road knot needs this many fitted samples near it
+REF_GAP_S = 1.0  # a reference grade is interpolated between known rows at most this far apart
+
+
+@dataclass(frozen=True)
+class Grade:
+    """A reference road grade on the log's clock: times (s, ascending) and slope (rad, NaN where unknown)."""
+
+    t_s: FloatArray
+    slope_rad: FloatArray
+
+    def on(self, t: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """The slope at times ``t`` (linear between known rows, 0 elsewhere) and where it is known: between
+        two known rows at most :data:`REF_GAP_S` apart (the unknown rows of the reference split it)."""
+        rows = np.flatnonzero(np.isfinite(self.slope_rad))
+        if rows.size < 2:
+            return np.zeros(len(t)), np.zeros(len(t), dtype=bool)
+        tk, sk = self.t_s[rows], self.slope_rad[rows]
+        j = np.clip(np.searchsorted(tk, t), 1, tk.size - 1) - 1  # the interval tk[j] .. tk[j + 1]
+        adjacent = np.diff(rows) == 1  # no unknown row inside the interval
+        ok = adjacent[j] & (tk[j + 1] - tk[j] <= REF_GAP_S) & (t >= tk[0]) & (t <= tk[-1])
+        return np.where(ok, np.interp(t, tk, sk), 0.0), ok
 
 
 @dataclass(frozen=True)
@@ -153,15 +176,23 @@ class FitData:
     use: NDArray[np.bool_]  # samples in the fit
     still: NDArray[np.bool_]  # ... of which standstill
     dist: FloatArray  # distance travelled (reported speed integrated), m
+    ref_int: FloatArray | None = None  # reference grade: integral of g sin(slope), high-passed like Y ...
+    ref_acc: FloatArray | None = None  # ... and g sin(slope) smoothed like y (0 where unknown), m/s^2
+    extra: FloatArray | None = None  # more fitted columns (all rows), each with a coefficient of its own
     road: FloatArray | None = None  # there-and-back: road columns (integrated, high-passed; fitted rows)
     road_q: FloatArray | None = None  # ... their orthonormal basis (projected out of every solve)
     road_acc: FloatArray | None = None  # ... and in the acceleration domain (sign * hat basis, all rows)
 
 
-def prepare(samples: Samples) -> FitData:
+def prepare(samples: Samples, grade: Grade | None = None) -> FitData:
     """Resample both inputs to the fit grid, integrate and smooth them, and choose the samples to fit: of a
     log whose clock steps or pauses, the longest segment (:meth:`Samples.longest`), so the grid is as long
-    as that stretch of driving, never the span of the timestamps."""
+    as that stretch of driving, never the span of the timestamps. With a reference ``grade``, only where it
+    is known, and its road term as ``ref_int``/``ref_acc``.
+
+    The grid is cut into pieces (``seg``) at the start of every stretch without holes (of the accelerometer
+    or the reference): the integral and the high-pass restart there, and the first :data:`HP_SETTLE_S` of
+    each piece is not fitted."""
     where = (f" in the longest of its {samples.segment_count} clock segments" if samples.segment_count > 1
              else "")
     samples = samples.longest()
@@ -175,16 +206,23 @@ def prepare(samples: Samples) -> FitData:
     t = t0 + np.arange(int((t1 - t0) / GRID_DT_S) + 1) * GRID_DT_S
     a, ok_a = resample(t, samples.t_accel_s, samples.accel_mps2)
     v, ok_v = resample(t, samples.t_speed_s, samples.speed_mps)
-    seg = np.cumsum(np.concatenate(([0], (~ok_a[1:] & ok_a[:-1]).astype(np.int64))))
-    Y = np.empty_like(a)
-    for k in np.unique(seg):
-        sel = seg == k
-        Y[sel] = np.cumsum(np.where(ok_a[sel], a[sel], 0.0)) * GRID_DT_S  # Y = integral of a_meas dt
+    slope, ok_r = grade.on(t) if grade is not None else (np.zeros(len(t)), np.ones(len(t), dtype=bool))
+    whole = ok_a & ok_r
+    seg = np.cumsum(np.concatenate(([0], (whole[1:] & ~whole[:-1]).astype(np.int64))))
     g, dg = gaussian(SMOOTH_SIGMA_S, GRID_DT_S), gaussian(SMOOTH_SIGMA_S, GRID_DT_S, derivative=True)
+
+    def integral(x: FloatArray, ok: NDArray[np.bool_]) -> FloatArray:  # per piece, holes counted as 0
+        out = np.empty_like(x)
+        for k in np.unique(seg):
+            sel = seg == k
+            out[sel] = np.cumsum(np.where(ok[sel], x[sel], 0.0)) * GRID_DT_S
+        return out
+
+    Y = integral(a, ok_a)  # Y = integral of a_meas dt
     y = np.convolve(a, g, mode="same")  # G * a_meas
     u = np.convolve(v, dg, mode="same")  # G' * v = G * dv/dt
     half = len(g) // 2
-    ok = erode(ok_a & ok_v, half)
+    ok = erode(ok_a & ok_v & ok_r, half)
     ok[:half] = ok[len(ok) - half:] = False
     moving = erode(v >= V_MIN_MPS, round(DROPOUT_MARGIN_S / GRID_DT_S))
     still = erode(v <= 0.0, round(STANDSTILL_MARGIN_S / GRID_DT_S))
@@ -194,7 +232,12 @@ def prepare(samples: Samples) -> FitData:
         settled[first: first + round(HP_SETTLE_S / GRID_DT_S)] = False
     hp = functools.partial(highpass, seg=seg, corner_hz=HP_CORNER_HZ, dt_s=GRID_DT_S)
     dist = np.cumsum(np.maximum(v, 0.0)) * GRID_DT_S
-    return FitData(t, hp(v), hp(Y), seg, hp(t - t0), y, u, ok & settled & (moving | still), ok & still, dist)
+    ref_int = ref_acc = None
+    if grade is not None:
+        road = G_MPS2 * np.sin(slope)
+        ref_int, ref_acc = hp(integral(road, ok_r)), np.convolve(road, g, mode="same")
+    return FitData(t, hp(v), hp(Y), seg, hp(t - t0), y, u, ok & settled & (moving | still), ok & still, dist,
+                   ref_int, ref_acc)
 
 
 def with_road(data: FitData) -> FitData:

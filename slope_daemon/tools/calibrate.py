@@ -50,32 +50,67 @@ determined (the residual changes by 0.1 % over 1.2-2 Hz); the speed lag is fitte
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import stat
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
+
 from slope_daemon.calibration.fit import fit
-from slope_daemon.calibration.inputs import decode_frames, decode_log, looks_there_and_back, prepare
+from slope_daemon.calibration.inputs import (
+    Grade,
+    Samples,
+    decode_frames,
+    decode_log,
+    looks_there_and_back,
+    prepare,
+)
+from slope_daemon.calibration.result import FLAT_LIMIT_MPS2
 from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, Config, load_config
-from slope_daemon.errors import CalibrationError, ConfigError
+from slope_daemon.errors import CalibrationError, ConfigError, LogError
 from slope_daemon.outputs import atomic_output, check_outputs
+from slope_daemon.tools.reference import load_reference, require_overlap
+
+
+def load_grade(path: Path) -> Grade:
+    """The reference grade of ``path``, read by the one reference reader (:func:`.reference.load_reference`):
+    a LogError (exit 9) for a file that cannot be read or has no row with a known slope."""
+    ref = load_reference(path)
+    slope = np.radians(np.asarray(ref.columns["slope_deg"], dtype=np.float64))
+    if not np.isfinite(slope).any():
+        raise LogError(f"{path}: no row with a known slope")
+    return Grade(ref.t_s, slope)
+
+
+def require_grade_overlap(grade: Grade, samples: Samples, path: Path, log_path: Path) -> None:
+    """A LogError unless the reference's known rows overlap the log's samples in time (another drive, or
+    another clock)."""
+    log_t = np.concatenate((samples.t_speed_s, samples.t_accel_s))
+    if log_t.size:
+        require_overlap(log_t, grade.t_s[np.isfinite(grade.slope_rad)], str(log_path), str(path))
 
 
 def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None,
-                  inputs: Iterable[Path] = ()) -> str:
-    """``slope-daemon calibrate LOG --out CALIBRATED.toml``: fit, check, write; the report text.
+                  inputs: Iterable[Path] = (), reference: Path | None = None) -> str:
+    """``slope-daemon calibrate LOG --out CALIBRATED.toml [--reference REF.csv]``: fit, check, write; the
+    report text.
 
     Raises OutputError (before reading anything) when ``out_path`` is the log or one of ``inputs`` or
-    cannot be written, LogError when the log has no readable frame, CalibrationError (nothing written)
-    when the drive cannot support a calibration."""
-    inputs = [log_path, *inputs]
+    cannot be written, LogError when the log has no readable frame or the reference cannot be read or
+    used, CalibrationError (nothing written) when the drive cannot support a calibration."""
+    inputs = [log_path, *inputs, *([reference] if reference is not None else [])]
     check_outputs([out_path], inputs)
+    grade = load_grade(reference) if reference is not None else None  # refused before the log is read
     samples = decode_log(cfg, log_path, channel)
-    result = fit(samples, speed_scale=cfg.calibration.speed_scale)
-    if any(p.startswith("not flat") for p in result.problems) and looks_there_and_back(prepare(samples)):
+    if grade is not None and reference is not None:
+        require_grade_overlap(grade, samples, reference, log_path)
+    result = fit(samples, speed_scale=cfg.calibration.speed_scale, grade=grade)
+    if (grade is None and result.flat_rms_mps2 > FLAT_LIMIT_MPS2
+            and looks_there_and_back(prepare(samples))):
         back = fit(samples, speed_scale=cfg.calibration.speed_scale, there_and_back=True)
         if not back.problems:
             result = back
@@ -83,12 +118,17 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     if result.problems:
         raise CalibrationError(f"{log_path}: cannot calibrate: {'; '.join(result.problems)}")
     cal = result.calibration()  # relative to the decoded samples, which is what the estimator corrects
-    header = (f"slope-daemon calibrate: {log_path.name} ({cfg.source})\n"
+    delay_s = max(round(result.speed_delay_s, 4), 0.0)  # the estimator's speed row models a lag only
+    written = dataclasses.replace(
+        cfg, filter=dataclasses.replace(cfg.filter, speed_delay_s=delay_s),
+        accel=dataclasses.replace(cfg.accel, scale=round(cfg.accel.scale * result.accel_scale_factor, 6)))
+    against = f" against {reference.name}" if reference is not None else ""
+    header = (f"slope-daemon calibrate: {log_path.name}{against} ({cfg.source})\n"
               f"residual RMS {result.residual_rms_mps2:.4f} m/s^2, R^2 {result.r2:.5f}, "
               f"excitation {result.excitation_mps2[0]:+.2f} .. {result.excitation_mps2[1]:+.2f} m/s^2, "
               f"{result.samples} samples")
     with atomic_output(out_path, inputs) as out:
-        out.write(config_toml(cfg, cal, header))
+        out.write(config_toml(written, cal, header))
         out.flush()
         if stat.S_ISREG(os.fstat(out.fileno()).st_mode):  # it must load back before it replaces anything
             try:

@@ -16,9 +16,11 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from slope_daemon.calibration.fit import OFFSET_SIGMA_FLOOR_MPS2, _autocorr_time, fit
+from slope_daemon.calibration.fit import OFFSET_SIGMA_FLOOR_MPS2, fit
 from slope_daemon.calibration.inputs import GRID_DT_S, MIN_FIT_S, decode_frames, prepare
+from slope_daemon.calibration.result import FLAT_LIMIT_MPS2, USELESS_OFFSET_SIGMA_MPS2
 from slope_daemon.calibration.signal import gaussian, pitch_mode
+from slope_daemon.calibration.uncertainty import autocorr_time
 from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, load_config
 from slope_daemon.errors import CalibrationError, LogError
@@ -73,14 +75,14 @@ def test_offset_sigma_covers_the_true_offset(seed: int) -> None:
 def test_autocorr_time_counts_effective_samples() -> None:
     rng = np.random.default_rng(7)
     white = rng.standard_normal(20_000)
-    assert _autocorr_time(white) == pytest.approx(1.0, abs=0.15)
+    assert autocorr_time(white) == pytest.approx(1.0, abs=0.15)
     ar = np.empty_like(white)  # AR(1), phi = 0.9: tau = (1 + phi) / (1 - phi) = 19
     acc = 0.0
     for k, e in enumerate(white.tolist()):
         acc = 0.9 * acc + e
         ar[k] = acc
-    assert _autocorr_time(ar) == pytest.approx(19.0, rel=0.2)
-    assert _autocorr_time(np.zeros(10)) == 1.0
+    assert autocorr_time(ar) == pytest.approx(19.0, rel=0.2)
+    assert autocorr_time(np.zeros(10)) == 1.0
 
 
 def test_reversed_sensor_is_detected_and_offset_kept_in_the_sensor_frame() -> None:
@@ -132,16 +134,22 @@ def test_written_config_loads_back_with_the_fit_and_is_used(tmp_path: Path) -> N
     assert not list(out.parent.glob("*.tmp"))
 
 
-@pytest.mark.parametrize("scenario", ["uphill", "highway-hills"])
-def test_hilly_drive_is_refused_as_not_flat(tmp_path: Path, scenario: str) -> None:
+@pytest.mark.parametrize("scenario", ["uphill", "downhill"])
+def test_hilly_drive_is_refused_as_not_flat_enough(tmp_path: Path, scenario: str) -> None:
+    """A 5-8 deg climb: the offset would take its mean slope, and what the road leaves in it is more than an
+    uncalibrated car's sigma, so the calibration would be useless."""
     sim = simulate(scenario, 1)
     log = tmp_path / "hills.log"
     write_candump(sim.frames, log, "can0")
     out = tmp_path / "cal.toml"
-    with pytest.raises(CalibrationError, match="not flat") as exc:
+    with pytest.raises(CalibrationError, match="not flat enough") as exc:
         run_calibrate(load_config(), log, out, None)
+    assert f"no better than an uncalibrated car (+-{USELESS_OFFSET_SIGMA_MPS2})" in str(exc.value)
     assert "\n" not in str(exc.value)
     assert not out.exists()
+    result = fit(decode_frames(load_config(), messages(sim.frames)))
+    assert result.accel_offset_sigma_mps2 >= max(USELESS_OFFSET_SIGMA_MPS2, result.fit_offset_sigma_mps2)
+    assert result.slow is not None and result.slow.road_mps2 > 0.3  # 2-5 deg of road in the residual
 
 
 def test_steady_drive_is_refused_for_too_little_excitation() -> None:
@@ -260,7 +268,8 @@ def test_there_and_back_over_a_hilly_road_cancels_the_road(tmp_path: Path, there
                                                           seed: int) -> None:
     sim = simulate(there_and_back, seed)
     samples = decode_frames(load_config(), messages(sim.frames))
-    assert any(p.startswith("not flat") for p in fit(samples).problems)  # as a flat drive: refused
+    one_way = fit(samples)  # as a one-way drive: the road seen, and its offset far less certain
+    assert one_way.flat_rms_mps2 > FLAT_LIMIT_MPS2
     log = tmp_path / "tab.log"
     write_candump(sim.frames, log, "can0")
     report = run_calibrate(load_config(), log, tmp_path / "cal.toml", None)
@@ -272,6 +281,7 @@ def test_there_and_back_over_a_hilly_road_cancels_the_road(tmp_path: Path, there
         math.degrees(effective_gain(seed)), abs=0.04)
     result = fit(samples, there_and_back=True)
     assert result.road_max_deg == pytest.approx(2.0, abs=0.3)
+    assert result.accel_offset_sigma_mps2 < 0.5 * one_way.accel_offset_sigma_mps2
 
 
 def test_one_way_hilly_drive_fails_the_there_and_back_model_too() -> None:
