@@ -359,7 +359,9 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
     drive = simulate("demo", 1)
     write_candump(drive.frames[:1200], root / "tiny.log", "can0")  # 8 s: long enough for tune (5 s)
     write_truth(drive.truth, root / "truth.csv")
-    write_candump(simulate("flat-calibration", 1).frames, root / "flat.log", "can0")
+    flat = simulate("flat-calibration", 1)
+    write_candump(flat.frames, root / "flat.log", "can0")
+    write_truth(flat.truth, root / "flat.csv")  # its reference grade (calibrate --reference)
     shutil.copy(dbc_path(EXAMPLE_DBC), root / "vehicle.dbc")
     (root / "car.toml").write_text("[output]\nperiod_ms = 10\n", encoding="utf-8")
     (root / "adir").mkdir()
@@ -448,14 +450,14 @@ def _fifo_cases() -> list[tuple[Case, bool]]:
         for action in options(p):
             if family(cmd, action) != "input":
                 continue
-            feed = action.dest in ("log", "truth", "estimates")
+            feed = action.dest in _FEEDS
             code = base_code if feed else INPUT_CODES[action.dest]
             argv = _with(base, action, ["in.fifo"])
             out.append((Case(cmd, f"{action.dest} fifo", tuple(argv), frozenset({code})), feed))
     return out
 
 
-_FEEDS = {"log": "tiny.log", "truth": "truth.csv", "estimates": "est.csv"}
+_FEEDS = {"log": "tiny.log", "truth": "truth.csv", "estimates": "est.csv", "reference": "flat.csv"}
 
 
 def test_fifos_never_hang(in_world: World, tmp_path: Path) -> None:

@@ -121,33 +121,28 @@ def referenced(data: FitData, sign: float) -> FitData:
     return dataclasses.replace(data, Y=data.Y - sign * data.ref_int, y=data.y - sign * data.ref_acc)
 
 
-def _residual(data: FitData, coef: FloatArray, p: dict[str, float], sign: float,
-              scale: float) -> FloatArray:
-    """The velocity-domain residual for the linear coefficients ``coef`` at ``p`` = {d, fp, zp}."""
-    X, z = design(data, mode_per_segment(data, data.Y, p["fp"], p["zp"]), p["d"], sign, scale)
-    return np.asarray(z - X @ coef, dtype=np.float64)
-
-
 def _jacobian(data: FitData, theta: FloatArray, sign: float, scale: float, free: tuple[str, ...],
               fixed: dict[str, float]) -> tuple[FloatArray, FloatArray]:
     """Residual and Jacobian of the velocity-domain problem at ``theta`` = the linear coefficients, then
     the nonlinear parameters named in ``free`` (of ``d``, ``fp``, ``zp``; the others from ``fixed``)."""
     n_lin = len(theta) - len(free)
+    p = {**fixed, **dict(zip(free, theta[n_lin:].tolist(), strict=True))}
+    modes = {(p["fp"], p["zp"]): mode_per_segment(data, data.Y, p["fp"], p["zp"])}
 
-    def params(th: FloatArray) -> dict[str, float]:
-        return {**fixed, **dict(zip(free, th[n_lin:].tolist(), strict=True))}
+    def resid(**change: float) -> FloatArray:
+        q = {**p, **change}
+        key = (q["fp"], q["zp"])
+        if key not in modes:
+            modes[key] = mode_per_segment(data, data.Y, *key)
+        X, z = design(data, modes[key], q["d"], sign, scale)
+        return np.asarray(z - X @ theta[:n_lin], dtype=np.float64)
 
-    p = params(theta)
-    X, z = design(data, mode_per_segment(data, data.Y, p["fp"], p["zp"]), p["d"], sign, scale)
+    X, _ = design(data, modes[(p["fp"], p["zp"])], p["d"], sign, scale)
     cols = [-X]  # d r / d coef
-    for j, key in enumerate(free):
+    for key in free:
         h = NUMERIC_STEPS[key]
-        hi, lo = theta.copy(), theta.copy()
-        hi[n_lin + j] += h
-        lo[n_lin + j] -= h
-        cols.append(((_residual(data, hi[:n_lin], params(hi), sign, scale)
-                      - _residual(data, lo[:n_lin], params(lo), sign, scale)) / (2.0 * h))[:, None])
-    return np.asarray(z - X @ theta[:n_lin], dtype=np.float64), np.hstack(cols)
+        cols.append(((resid(**{key: p[key] + h}) - resid(**{key: p[key] - h})) / (2.0 * h))[:, None])
+    return resid(), np.hstack(cols)
 
 
 def _derived(sign: float, free: tuple[str, ...], fixed: dict[str, float],

@@ -17,19 +17,20 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from slope_daemon.calibration.fit import OFFSET_SIGMA_FLOOR_MPS2, fit
-from slope_daemon.calibration.inputs import GRID_DT_S, MIN_FIT_S, decode_frames, prepare
+from slope_daemon.calibration.inputs import GRID_DT_S, MIN_FIT_S, Grade, decode_frames, prepare
 from slope_daemon.calibration.result import FLAT_LIMIT_MPS2, USELESS_OFFSET_SIGMA_MPS2
 from slope_daemon.calibration.signal import gaussian, pitch_mode
-from slope_daemon.calibration.uncertainty import autocorr_time
 from slope_daemon.calibration.write import config_toml
-from slope_daemon.config import CalibrationConfig, load_config
+from slope_daemon.cli import main
+from slope_daemon.config import CalibrationConfig, Config, load_config
 from slope_daemon.errors import CalibrationError, LogError
 from slope_daemon.estimation.prefilter import PitchModel
-from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump
+from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump, write_truth
 from slope_daemon.sim import road as rd
 from slope_daemon.sim import vehicle as vh
 from slope_daemon.sim.scenarios import Plan
 from slope_daemon.tools.calibrate import run_calibrate, sim_calibrator
+from slope_daemon.tools.evaluate import evaluate, load_estimates, load_truth
 from slope_daemon.units import G_MPS2
 
 
@@ -70,19 +71,6 @@ def test_offset_sigma_covers_the_true_offset(seed: int) -> None:
     assert OFFSET_SIGMA_FLOOR_MPS2 <= result.accel_offset_sigma_mps2 < 0.02
     assert abs(result.accel_offset_mps2 - sim.car.accel_offset_mps2) <= 3.0 * result.accel_offset_sigma_mps2
     assert result.calibration().accel_offset_sigma_mps2 == round(result.accel_offset_sigma_mps2, 5)
-
-
-def test_autocorr_time_counts_effective_samples() -> None:
-    rng = np.random.default_rng(7)
-    white = rng.standard_normal(20_000)
-    assert autocorr_time(white) == pytest.approx(1.0, abs=0.15)
-    ar = np.empty_like(white)  # AR(1), phi = 0.9: tau = (1 + phi) / (1 - phi) = 19
-    acc = 0.0
-    for k, e in enumerate(white.tolist()):
-        acc = 0.9 * acc + e
-        ar[k] = acc
-    assert autocorr_time(ar) == pytest.approx(19.0, rel=0.2)
-    assert autocorr_time(np.zeros(10)) == 1.0
 
 
 def test_reversed_sensor_is_detected_and_offset_kept_in_the_sensor_frame() -> None:
@@ -322,3 +310,97 @@ def test_decoded_samples_are_cut_at_clock_steps_and_ordered_in_each(seed: int) -
 def _replace_time(msg: can.Message, t: float) -> can.Message:
     return can.Message(timestamp=t, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
                        data=msg.data, channel=msg.channel, check=False)
+
+
+def test_grade_is_known_only_between_known_rows_close_together() -> None:
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 2.0, 2.1])
+    slope = np.array([0.0, 0.01, math.nan, 0.03, 0.04, 0.05, 0.06])
+    value, known = Grade(t, slope).on(np.array([0.05, 0.15, 0.25, 0.35, 1.0, 2.05, 3.0, -1.0]))
+    assert known.tolist() == [True, False, False, True, False, True, False, False]  # a NaN row, a 1.6 s gap
+    assert value[0] == pytest.approx(0.005) and value[3] == pytest.approx(0.035)
+    assert value[1] == value[4] == 0.0
+    assert not Grade(t[:1], slope[:1]).on(np.array([0.0]))[1].any()
+
+
+@pytest.fixture(scope="module")
+def bumps_drive(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """urban-bumps seed 2 (grades of +-2 deg, accelerations and stops) as a log and its truth as the
+    reference grade."""
+    folder = tmp_path_factory.mktemp("bumps")
+    sim = simulate("urban-bumps", 2)
+    write_candump(sim.frames, folder / "bumps.log", "can0")
+    write_truth(sim.truth, folder / "bumps.csv")
+    return folder / "bumps.log", folder / "bumps.csv"
+
+
+def test_calibrate_against_a_reference_writes_the_fit_and_the_speed_lag(
+        tmp_path: Path, bumps_drive: tuple[Path, Path]) -> None:
+    log, ref = bumps_drive
+    out = tmp_path / "cal.toml"
+    report = run_calibrate(load_config(), log, out, None, reference=ref)
+    assert "a reference grade" in report and "road gain" in report
+    car = simulate("urban-bumps", 2).car
+    cfg = load_config(out)
+    assert cfg.calibration.accel_offset_mps2 == pytest.approx(car.accel_offset_mps2, abs=0.005)
+    assert OFFSET_SIGMA_FLOOR_MPS2 <= cfg.calibration.accel_offset_sigma_mps2 < 0.02
+    assert 0.015 <= cfg.filter.speed_delay_s <= 0.035  # the simulated ECU's 20 ms, written
+    assert f"against {ref.name}" in out.read_text(encoding="utf-8").splitlines()[0]
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("t,speed\n1,2\n", "missing column slope_deg"),
+    ("t,slope_deg\n1,flat\n", "line 2: column 'slope_deg': 'flat' is not a number"),
+    ("t,slope_deg\n1,nan\n2,\n", "no row with a known slope"),
+    ("t,slope_deg\n1,0.5\n2,0.5\n", "do not overlap in time"),
+    ("", "missing column(s) t"),
+])
+def test_a_bad_reference_is_one_line_and_exit_9(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                  bumps_drive: tuple[Path, Path], content: str,
+                                                  message: str) -> None:
+    log, _ = bumps_drive
+    ref = tmp_path / "ref.csv"
+    ref.write_text(content, encoding="utf-8")
+    out = tmp_path / "cal.toml"
+    assert main(["calibrate", str(log), "--reference", str(ref), "--out", str(out)]) == 9
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("slope-daemon: ") and message in err and "\n" not in err
+    assert not out.exists()
+    assert main(["calibrate", str(log), "--reference", str(tmp_path / "none.csv"), "--out", str(out)]) == 9
+    assert main(["calibrate", str(log), "--reference", str(ref), "--out", str(ref)]) == 11  # an input
+
+
+def _rav4(data_dir: Path, dbc_dir: Path, tmp_path: Path) -> tuple[Config, Path, Path]:
+    folder = data_dir / "real" / "comma2k19_rav4"
+    src = tmp_path / "rav4.toml"
+    src.write_text('preset = "toyota"\n[accel]\nscale = -1.0\n', encoding="utf-8")
+    cfg = load_config(src, overrides={"dbc": {"files": [str(dbc_dir / "toyota_new_mc_pt_generated.dbc")]}})
+    return (cfg, folder / "DERIVED_comma2k19_rav4_seg40.candump.log",
+            folder / "DERIVED_comma2k19_rav4_seg40_reference_10hz.csv")
+
+
+def test_real_rav4_against_its_ins_grade(data_dir: Path, dbc_dir: Path, tmp_path: Path) -> None:
+    """The real Toyota RAV4 drive (README "Calibration" has these numbers): the configured scale -1 already
+    turns ACCEL_X forward, so the fitted sign is +1; the offset is -0.43 deg of slope with the road gain
+    +0.08 applied; the speed reads 25 ms *ahead* of the accelerometer, written as no lag. Without the
+    reference its 2 deg hills leave the offset no better known than an uncalibrated car's: refused."""
+    cfg, log, ref = _rav4(data_dir, dbc_dir, tmp_path)
+    out = tmp_path / "cal.toml"
+    report = run_calibrate(cfg, log, out, "can0", reference=ref)
+    assert "as configured (+1)" in report
+    cal = load_config(out)
+    assert cal.calibration.accel_sign == 1.0
+    assert cal.calibration.accel_offset_mps2 == pytest.approx(-0.069, abs=0.01)
+    assert cal.calibration.accel_offset_sigma_mps2 < 0.01
+    assert math.degrees(cal.calibration.pitch_gain_rad_per_mps2) == pytest.approx(0.37, abs=0.1)
+    assert cal.calibration.pitch_freq_hz == 0.0  # the data do not determine a pitch mode
+    assert cal.filter.speed_delay_s == 0.0
+    assert cal.accel.scale == pytest.approx(-1.0 / 1.083, abs=0.01)  # the road gain, applied
+    assert cal.calibration.speed_scale == pytest.approx(-cal.accel.scale, abs=1e-5)
+    with pytest.raises(CalibrationError, match="not flat enough"):
+        run_calibrate(cfg, log, tmp_path / "flat.toml", "can0")
+    # what the calibration is worth, on this drive, through the offline smoother (0.46 deg uncalibrated)
+    est = tmp_path / "est.csv"
+    assert main(["replay", str(log), "--config", str(out), "--channel", "can0", "--smooth",
+                 "--out", str(est)]) == 0
+    metrics = evaluate(load_estimates(est), load_truth(ref))
+    assert abs(metrics.bias_deg) < 0.1 and metrics.rmse_deg < 0.3  # measured -0.02 and 0.22
