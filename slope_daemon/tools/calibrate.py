@@ -1,51 +1,56 @@
-"""``slope-daemon calibrate``: the accelerometer's mounting offset and sign, the body pitch and the tyre scale
-fitted on a drive over flat ground, written into a config the daemon then uses.
+"""``slope-daemon calibrate``: the accelerometer's mounting offset and sign, the body pitch and the speed
+signal's lag fitted on a drive (nearly flat, there and back, or on any road against a reference grade),
+each with its 1-sigma, written into a config the daemon then uses.
 
-Model. On a flat road the longitudinal accelerometer reads (``sensors`` of the simulator, the estimator's
-inverse)::
+Model. The longitudinal accelerometer reads (``sensors`` of the simulator, the estimator's inverse)::
 
-    a_meas(t) = s * (a(t) + g * theta(t) + b),      a = c * dv_m/dt(t + d),
-    theta'' + 2 zeta w theta' + w^2 theta = w^2 K a                    (w = 2 pi f)
+    a_meas(t) = s * (a(t) + g * theta(t) + b + (1 + gamma) g sin(grade(t))),   a = c * dv_m/dt(t + d),
+    theta'' + 2 zeta w theta' + w^2 theta = w^2 K a                              (w = 2 pi f)
 
 with ``s`` the sign (+1, or -1 for a sensor mounted backwards), ``b`` the offset (m/s^2), ``v_m`` the CAN
 speed, ``c`` the speed scale (true / reported, tyres), ``d`` the speed signal's lag (s), ``K`` the steady
-pitch gain (rad per m/s^2), ``f``, ``zeta`` the pitch mode. With ``u = dv_m/dt`` and ``p = H_{f,zeta} u`` (the
-unit-gain pitch mode driven by ``u``) it is linear in three unknowns::
-
-    a_meas(t) = alpha * u(t + d) + beta * p(t + d) + gamma,   alpha = s c,  beta = s c g K,  gamma = s b
-
-so for each ``(f, zeta, d)`` a least-squares fit gives ``alpha, beta, gamma`` and the residual; ``(f, zeta,
-d)`` are found by a grid search refined by a pattern search. The steady gain ``c (1 + g K)`` is what the
-data pins best; ``c`` and ``K`` separate only through the pitch mode's dynamics (its lag and ringing after
-each change of acceleration), so a drive with brisk changes of acceleration is needed for both.
+pitch gain (rad per m/s^2), ``f``, ``zeta`` the pitch mode, ``gamma`` the accelerometer's extra gain on the
+road (the body pitching under a climb's drive force). On a road assumed flat the grade term is 0; with a
+reference grade it is known, and ``gamma`` is fitted. The fit is in the velocity domain
+(:func:`.fit.fit`, :mod:`.solver`): linear in the offset, the gain and ``gamma`` for each ``(f, zeta,
+d)``, which a grid and pattern search finds. The steady gain ``c (1 + g K)`` is what the data pins best;
+``c`` and ``K`` separate only through the pitch mode's dynamics, so a drive with brisk changes of
+acceleration is needed for both. The pitch mode is kept only where the data determine it (else static).
 
 Both sides are smoothed by the same zero-phase Gaussian (the derivative of the Gaussian applied to the
 speed gives ``u``), which leaves the linear model exact. Samples near the wheel-speed dropout (speed under
 1 m/s, where 0 is read while the car creeps) are left out, except the inside of a standstill, which pins
-the offset. Refusals (:class:`CalibrationError`): too short, too little excitation (accelerations not
-spanning +-1 m/s^2), or not flat (the residual's slow part, a 4 s average, is larger than a flat road and
-the noise explain: a slope signal).
+the offset; so are those where a reference is unknown. Refusals (:class:`CalibrationError`, nothing
+written): too short, too little excitation (accelerations not spanning +-1 m/s^2), or an offset no better
+known than an uncalibrated car's (:data:`.result.USELESS_OFFSET_SIGMA_MPS2`).
 
 Time. A log whose clock steps or pauses (:mod:`slope_daemon.pipeline.segments`) is fitted on its longest
-segment (:meth:`.inputs.Samples.longest`), on a grid as long as that segment.
+segment (:meth:`.inputs.Samples.longest`), on a grid as long as that segment. A reference's ``t`` is the
+log's clock.
 
-Offset uncertainty. The offset's 1-sigma comes from the least-squares covariance, inflated by the
-residual's integrated autocorrelation time (``n / tau`` effective samples) and carried through the delta
-method, with a floor of 0.005 m/s^2 (0.03 deg: on the simulated cars the inflated covariance alone says
-about 0.001, which does not always cover the fit's actual error, e.g. 0.0028 on car 1). It is written as
+Uncertainty. Every 1-sigma comes from the least-squares Jacobian, the residual's variance inflated by its
+integrated autocorrelation time (``n / tau`` effective samples), carried to each parameter by the delta
+method (:mod:`.uncertainty`); the offset's has a floor of 0.005 m/s^2 (0.03 deg). Without a reference, the
+residual's slow part (a 4 s mean) that the noise does not explain is the road: the offset takes the drive's
+mean slope, which one-way data cannot see, so its sigma is at least the road's RMS over the square root of
+(its independent stretches - 1) (:class:`.uncertainty.SlowResidual`). It is written as
 ``accel_offset_sigma_mps2``, which the ``default`` estimator adds to its published sigma.
 
+Written. The fitted ``[calibration]``, and ``[filter] speed_delay_s`` = the lag (at least 0: the estimator's
+speed row models a lag only). A reference's road gain, when determined and within a body's pitch, is
+written by dividing ``[accel] scale``, ``speed_scale`` and the offset by ``1 + gamma``
+(:attr:`.result.CalibrationFit.accel_scale_factor`), which keeps the estimator's model exact.
+
 There and back. A drive out and back over the same road, turning (with a stop) at half the distance, sees
-each slope once as ``+slope`` and once as ``-slope``, while offset and pitch keep their sign: when the flat
-fit is refused as not flat and the drive has a stop at half its distance, the road's slope profile (every
-25 m of position) is fitted as well (:func:`with_road`), and the calibration is accepted if the residual
-is then flat.
+each slope once as ``+slope`` and once as ``-slope``, while offset and pitch keep their sign: when the
+one-way fit shows a road (a slow residual above :data:`.result.FLAT_LIMIT_MPS2`) and the drive has a stop
+at half its distance, the road's slope profile (every 25 m of position) is fitted as well
+(:func:`with_road`), and that calibration is taken if the residual is then flat.
 
 The speed scale and the pitch gain cannot be told apart without a distance reference (both scale the
 accelerometer's response to dv/dt; only the pitch mode's lag differs, by a few ms, which the speed signal's
-own lag and the ECU clocks' drift swamp): the speed scale stays the configured one and the fitted gain is
-the effective one, ``(c (1 + g K) / c_cfg - 1) / g``. The pitch mode's frequency and damping are weakly
-determined (the residual changes by 0.1 % over 1.2-2 Hz); the speed lag is fitted and reported.
+own lag and the ECU clocks' drift swamp): the speed scale stays the configured one (unless a road gain is
+written) and the fitted gain is the effective one, ``(c (1 + g K) / c_cfg - 1) / g``.
 """
 
 from __future__ import annotations
