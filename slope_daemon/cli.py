@@ -145,7 +145,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     cliargs.stdout()  # where the report goes: known before the config is written
     cfg = load(args)
     report = run_calibrate(cfg, args.log, args.out, channel=args.channel, inputs=inputs_of(args, cfg),
-                           reference=args.reference)
+                           reference=args.reference, write_delay=not args.keep_speed_delay)
     cliargs.print_result(report)
     return 0
 
@@ -255,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", type=cliargs.path,
                    help="reference grade CSV (t on the log's clock, slope_deg, NaN where unknown): the road "
                         "need not be flat")
+    p.add_argument("--keep-speed-delay", action="store_true",
+                   help="keep the config's [filter] speed_delay_s (default: the fitted speed lag is written)")
     p.add_argument("--out", type=cliargs.path, required=True, help="calibrated config TOML to write")
     p.set_defaults(func=_cmd_calibrate)
 

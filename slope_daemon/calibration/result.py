@@ -117,8 +117,8 @@ class CalibrationFit:
              if self.road_gain_applied else
              f"{self.speed_scale:.4f} (kept: not separable from the pitch gain without a distance reference; "
              "the gain includes the tyre error)"),
-            ("speed lag", f"{1000 * self.speed_delay_s:.0f} +- {1000 * self.speed_delay_sigma_s:.0f} ms "
-                          "behind the accelerometer (written as [filter] speed_delay_s, at least 0)"),
+            ("speed lag", f"{1000 * self.speed_delay_s:+.0f} +- {1000 * self.speed_delay_sigma_s:.0f} ms "
+                          "behind the accelerometer"),
             ("residual RMS", f"{self.residual_rms_mps2:.4f} m/s^2"),
             ("R^2", f"{self.r2:.5f}"),
             ("excitation", f"{lo:+.2f} .. {hi:+.2f} m/s^2 (1st..99th percentile)"),

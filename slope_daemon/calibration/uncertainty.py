@@ -16,25 +16,26 @@ from slope_daemon.calibration.signal import FloatArray, moving_mean
 TAU_WINDOW_C = 5.0  # integrated autocorrelation time summed up to the first lag M >= this * tau(M) (Sokal)
 
 
-def _autocov(r: FloatArray) -> FloatArray:
-    """The linear (not circular) autocovariance of ``r`` about its mean, lags 0 .. n-1 (sums, not means)."""
+def _autocorrelation(r: FloatArray) -> FloatArray | None:
+    """The linear (not circular) autocorrelation of ``r`` about its mean at lags 1 .. n-1 (None: fewer than
+    4 samples, or no variance)."""
     n = len(r)
+    if n < 4:
+        return None
     x = r - r.mean()
     f = np.fft.rfft(x, 2 * n)  # zero-padded
-    return np.asarray(np.fft.irfft(f * np.conj(f))[:n], dtype=np.float64)
+    acov = np.fft.irfft(f * np.conj(f))[:n]
+    return np.asarray(acov[1:] / acov[0], dtype=np.float64) if acov[0] > 0.0 else None
 
 
 def autocorr_time(r: FloatArray) -> float:
     """Integrated autocorrelation time of ``r`` in samples, ``tau = 1 + 2 sum_k rho_k`` (>= 1), summed up to
     the first lag ``M >= TAU_WINDOW_C * tau(M)``: ``n / tau`` samples are as good as independent ones."""
-    n = len(r)
-    if n < 4:
+    rho = _autocorrelation(r)
+    if rho is None:
         return 1.0
-    acov = _autocov(r)
-    if not acov[0] > 0.0:
-        return 1.0
-    taus = 1.0 + 2.0 * np.cumsum(acov[1:] / acov[0])  # tau(M) for M = 1 .. n-1
-    ok = np.flatnonzero(np.arange(1, n) >= TAU_WINDOW_C * taus)
+    taus = 1.0 + 2.0 * np.cumsum(rho)  # tau(M) for M = 1 .. n-1
+    ok = np.flatnonzero(np.arange(1, len(r)) >= TAU_WINDOW_C * taus)
     tau = float(taus[ok[0]]) if ok.size else float(taus[-1])
     return max(tau, 1.0)
 
@@ -45,15 +46,11 @@ def correlation_time(r: FloatArray) -> float:
     For a slow signal whose mean was removed (a road's slope after the offset took its mean) the Sokal
     window of :func:`autocorr_time` stops too early or nowhere (the full sum of such a series' sample
     autocorrelation is 0); its first zero crossing is the length of one of its independent stretches."""
-    n = len(r)
-    if n < 4:
+    rho = _autocorrelation(r)
+    if rho is None:
         return 1.0
-    acov = _autocov(r)
-    if not acov[0] > 0.0:
-        return 1.0
-    rho = acov[1:] / acov[0]
     stop = np.flatnonzero(rho <= 0.0)
-    return max(1.0 + 2.0 * float(np.sum(rho[: stop[0] if stop.size else n - 1])), 1.0)
+    return max(1.0 + 2.0 * float(np.sum(rho[: stop[0] if stop.size else len(rho)])), 1.0)
 
 
 def covariance(jac: FloatArray, resid: FloatArray, removed: int = 0) -> FloatArray:

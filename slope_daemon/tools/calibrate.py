@@ -36,9 +36,12 @@ mean slope, which one-way data cannot see, so its sigma is at least the road's R
 (its independent stretches - 1) (:class:`.uncertainty.SlowResidual`). It is written as
 ``accel_offset_sigma_mps2``, which the ``default`` estimator adds to its published sigma.
 
-Written. The fitted ``[calibration]``, and ``[filter] speed_delay_s`` = the lag (at least 0: the estimator's
-speed row models a lag only). A reference's road gain, when determined and within a body's pitch, is
-written by dividing ``[accel] scale``, ``speed_scale`` and the offset by ``1 + gamma``
+Written. The fitted ``[calibration]`` and ``[filter] speed_delay_s`` = the lag (at least 0: the estimator's
+speed row models a lag only; ``--keep-speed-delay`` keeps the config's). Real drives decide: replayed with
+their fitted 7-13 ms the calibrated KITTI drives do better than with 0 (README "Calibration"), although on
+the simulator the ``default`` estimator, tuned with 0, does worse with the simulated cars' 25 ms on four
+of five scenarios. A reference's road gain, when determined and within a body's pitch, is written by
+dividing ``[accel] scale``, ``speed_scale`` and the offset by ``1 + gamma``
 (:attr:`.result.CalibrationFit.accel_scale_factor`), which keeps the estimator's model exact.
 
 There and back. A drive out and back over the same road, turning (with a stop) at half the distance, sees
@@ -100,9 +103,11 @@ def require_grade_overlap(grade: Grade, samples: Samples, path: Path, log_path: 
 
 
 def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None,
-                  inputs: Iterable[Path] = (), reference: Path | None = None) -> str:
-    """``slope-daemon calibrate LOG --out CALIBRATED.toml [--reference REF.csv]``: fit, check, write; the
-    report text.
+                  inputs: Iterable[Path] = (), reference: Path | None = None,
+                  write_delay: bool = True) -> str:
+    """``slope-daemon calibrate LOG --out CALIBRATED.toml [--reference REF.csv] [--keep-speed-delay]``: fit,
+    check, write; the report text. The fitted speed lag is written as ``[filter] speed_delay_s`` (at least
+    0: the estimator's speed row models a lag only) unless ``write_delay`` is false (the config's stays).
 
     Raises OutputError (before reading anything) when ``out_path`` is the log or one of ``inputs`` or
     cannot be written, LogError when the log has no readable frame or the reference cannot be read or
@@ -123,7 +128,9 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     if result.problems:
         raise CalibrationError(f"{log_path}: cannot calibrate: {'; '.join(result.problems)}")
     cal = result.calibration()  # relative to the decoded samples, which is what the estimator corrects
-    delay_s = max(round(result.speed_delay_s, 4), 0.0)  # the estimator's speed row models a lag only
+    delay_s = max(round(result.speed_delay_s, 4), 0.0) if write_delay else cfg.filter.speed_delay_s
+    delay_note = (f"[filter] speed_delay_s = {delay_s} written (the lag, at least 0)" if write_delay else
+                  f"[filter] speed_delay_s kept at {delay_s} (--keep-speed-delay)")
     written = dataclasses.replace(
         cfg, filter=dataclasses.replace(cfg.filter, speed_delay_s=delay_s),
         accel=dataclasses.replace(cfg.accel, scale=round(cfg.accel.scale * result.accel_scale_factor, 6)))
@@ -131,7 +138,9 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     header = (f"slope-daemon calibrate: {log_path.name}{against} ({cfg.source})\n"
               f"residual RMS {result.residual_rms_mps2:.4f} m/s^2, R^2 {result.r2:.5f}, "
               f"excitation {result.excitation_mps2[0]:+.2f} .. {result.excitation_mps2[1]:+.2f} m/s^2, "
-              f"{result.samples} samples")
+              f"{result.samples} samples\n"
+              f"speed lag {1000 * result.speed_delay_s:+.0f} +- {1000 * result.speed_delay_sigma_s:.0f} ms; "
+              f"{delay_note}")
     with atomic_output(out_path, inputs) as out:
         out.write(config_toml(written, cal, header))
         out.flush()
@@ -140,7 +149,7 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
                 load_config(Path(out.name))
             except ConfigError as exc:  # pragma: no cover - a bug in config_toml, not the user's: exit 1
                 raise RuntimeError(f"{out_path}: the written config does not load back: {exc}") from exc
-    return f"{report}\nwrote {out_path}"
+    return f"{report}\n{delay_note}\nwrote {out_path}"
 
 
 @functools.cache

@@ -339,12 +339,17 @@ def test_calibrate_against_a_reference_writes_the_fit_and_the_speed_lag(
     out = tmp_path / "cal.toml"
     report = run_calibrate(load_config(), log, out, None, reference=ref)
     assert "a reference grade" in report and "road gain" in report
+    assert "speed_delay_s = " in report and "written (the lag, at least 0)" in report
     car = simulate("urban-bumps", 2).car
     cfg = load_config(out)
     assert cfg.calibration.accel_offset_mps2 == pytest.approx(car.accel_offset_mps2, abs=0.005)
     assert OFFSET_SIGMA_FLOOR_MPS2 <= cfg.calibration.accel_offset_sigma_mps2 < 0.02
-    assert 0.015 <= cfg.filter.speed_delay_s <= 0.035  # the simulated ECU's 20 ms, written
+    assert 0.015 <= cfg.filter.speed_delay_s <= 0.035  # the simulated ECU's 20 ms, written ...
     assert f"against {ref.name}" in out.read_text(encoding="utf-8").splitlines()[0]
+    kept = tmp_path / "kept.toml"
+    assert main(["calibrate", str(log), "--reference", str(ref), "--keep-speed-delay", "--out",
+                 str(kept)]) == 0
+    assert load_config(kept).filter.speed_delay_s == 0.0  # ... unless the config's is kept
 
 
 @pytest.mark.parametrize(("content", "message"), [
@@ -394,6 +399,7 @@ def test_real_rav4_against_its_ins_grade(data_dir: Path, dbc_dir: Path, tmp_path
     assert math.degrees(cal.calibration.pitch_gain_rad_per_mps2) == pytest.approx(0.37, abs=0.1)
     assert cal.calibration.pitch_freq_hz == 0.0  # the data do not determine a pitch mode
     assert cal.filter.speed_delay_s == 0.0
+    assert "speed lag           -25 +- 1 ms" in report
     assert cal.accel.scale == pytest.approx(-1.0 / 1.083, abs=0.01)  # the road gain, applied
     assert cal.calibration.speed_scale == pytest.approx(-cal.accel.scale, abs=1e-5)
     with pytest.raises(CalibrationError, match="not flat enough"):
