@@ -1,81 +1,126 @@
-"""``slope-daemon calibrate``: the accelerometer's mounting offset and sign, the body pitch and the tyre scale
-fitted on a drive over flat ground, written into a config the daemon then uses.
+"""``slope-daemon calibrate``: the accelerometer's mounting offset and sign, the body pitch and the speed
+signal's lag fitted on a drive (nearly flat, there and back, or on any road against a reference grade),
+each with its 1-sigma, written into a config the daemon then uses.
 
-Model. On a flat road the longitudinal accelerometer reads (``sensors`` of the simulator, the estimator's
-inverse)::
+Model. The longitudinal accelerometer reads (``sensors`` of the simulator, the estimator's inverse)::
 
-    a_meas(t) = s * (a(t) + g * theta(t) + b),      a = c * dv_m/dt(t + d),
-    theta'' + 2 zeta w theta' + w^2 theta = w^2 K a                    (w = 2 pi f)
+    a_meas(t) = s * (a(t) + g * theta(t) + b + (1 + gamma) g sin(grade(t))),   a = c * dv_m/dt(t + d),
+    theta'' + 2 zeta w theta' + w^2 theta = w^2 K a                              (w = 2 pi f)
 
 with ``s`` the sign (+1, or -1 for a sensor mounted backwards), ``b`` the offset (m/s^2), ``v_m`` the CAN
 speed, ``c`` the speed scale (true / reported, tyres), ``d`` the speed signal's lag (s), ``K`` the steady
-pitch gain (rad per m/s^2), ``f``, ``zeta`` the pitch mode. With ``u = dv_m/dt`` and ``p = H_{f,zeta} u`` (the
-unit-gain pitch mode driven by ``u``) it is linear in three unknowns::
-
-    a_meas(t) = alpha * u(t + d) + beta * p(t + d) + gamma,   alpha = s c,  beta = s c g K,  gamma = s b
-
-so for each ``(f, zeta, d)`` a least-squares fit gives ``alpha, beta, gamma`` and the residual; ``(f, zeta,
-d)`` are found by a grid search refined by a pattern search. The steady gain ``c (1 + g K)`` is what the
-data pins best; ``c`` and ``K`` separate only through the pitch mode's dynamics (its lag and ringing after
-each change of acceleration), so a drive with brisk changes of acceleration is needed for both.
+pitch gain (rad per m/s^2), ``f``, ``zeta`` the pitch mode, ``gamma`` the accelerometer's extra gain on the
+road (the body pitching under a climb's drive force). On a road assumed flat the grade term is 0; with a
+reference grade it is known, and ``gamma`` is fitted. The fit is in the velocity domain
+(:func:`.fit.fit`, :mod:`.solver`): linear in the offset, the gain and ``gamma`` for each ``(f, zeta,
+d)``, which a grid and pattern search finds. The steady gain ``c (1 + g K)`` is what the data pins best;
+``c`` and ``K`` separate only through the pitch mode's dynamics, so a drive with brisk changes of
+acceleration is needed for both. The pitch mode is kept only where the data determine it (else static).
 
 Both sides are smoothed by the same zero-phase Gaussian (the derivative of the Gaussian applied to the
 speed gives ``u``), which leaves the linear model exact. Samples near the wheel-speed dropout (speed under
 1 m/s, where 0 is read while the car creeps) are left out, except the inside of a standstill, which pins
-the offset. Refusals (:class:`CalibrationError`): too short, too little excitation (accelerations not
-spanning +-1 m/s^2), or not flat (the residual's slow part, a 4 s average, is larger than a flat road and
-the noise explain: a slope signal).
+the offset; so are those where a reference is unknown. Refusals (:class:`CalibrationError`, nothing
+written): too short, too little excitation (accelerations not spanning +-1 m/s^2), or an offset no better
+known than an uncalibrated car's (:data:`.result.USELESS_OFFSET_SIGMA_MPS2`).
 
 Time. A log whose clock steps or pauses (:mod:`slope_daemon.pipeline.segments`) is fitted on its longest
-segment (:meth:`.inputs.Samples.longest`), on a grid as long as that segment.
+segment (:meth:`.inputs.Samples.longest`), on a grid as long as that segment. A reference's ``t`` is the
+log's clock.
 
-Offset uncertainty. The offset's 1-sigma comes from the least-squares covariance, inflated by the
-residual's integrated autocorrelation time (``n / tau`` effective samples) and carried through the delta
-method, with a floor of 0.005 m/s^2 (0.03 deg: on the simulated cars the inflated covariance alone says
-about 0.001, which does not always cover the fit's actual error, e.g. 0.0028 on car 1). It is written as
+Uncertainty. Every 1-sigma comes from the least-squares Jacobian, the residual's variance inflated by its
+integrated autocorrelation time (``n / tau`` effective samples), carried to each parameter by the delta
+method (:mod:`.uncertainty`); the offset's has a floor of 0.005 m/s^2 (0.03 deg). Without a reference, the
+residual's slow part (a 4 s mean) that the noise does not explain is the road: the offset takes the drive's
+mean slope, which one-way data cannot see, so its sigma is at least the road's RMS over the square root of
+(its independent stretches - 1) (:class:`.uncertainty.SlowResidual`). It is written as
 ``accel_offset_sigma_mps2``, which the ``default`` estimator adds to its published sigma.
 
+Written. The fitted ``[calibration]`` and ``[filter] speed_delay_s`` = the lag (at least 0: the estimator's
+speed row models a lag only; ``--keep-speed-delay`` keeps the config's). Real drives decide: replayed with
+their fitted 7-13 ms the calibrated KITTI drives do better than with 0 (README "Calibration"), although on
+the simulator the ``default`` estimator, tuned with 0, does worse with the simulated cars' 25 ms on four
+of five scenarios. A reference's road gain, when determined and within a body's pitch, is written by
+dividing ``[accel] scale``, ``speed_scale`` and the offset by ``1 + gamma``
+(:attr:`.result.CalibrationFit.accel_scale_factor`), which keeps the estimator's model exact.
+
 There and back. A drive out and back over the same road, turning (with a stop) at half the distance, sees
-each slope once as ``+slope`` and once as ``-slope``, while offset and pitch keep their sign: when the flat
-fit is refused as not flat and the drive has a stop at half its distance, the road's slope profile (every
-25 m of position) is fitted as well (:func:`with_road`), and the calibration is accepted if the residual
-is then flat.
+each slope once as ``+slope`` and once as ``-slope``, while offset and pitch keep their sign: when the
+one-way fit shows a road (a slow residual above :data:`.result.FLAT_LIMIT_MPS2`) and the drive has a stop
+at half its distance, the road's slope profile (every 25 m of position) is fitted as well
+(:func:`with_road`), and that calibration is taken if the residual is then flat.
 
 The speed scale and the pitch gain cannot be told apart without a distance reference (both scale the
 accelerometer's response to dv/dt; only the pitch mode's lag differs, by a few ms, which the speed signal's
-own lag and the ECU clocks' drift swamp): the speed scale stays the configured one and the fitted gain is
-the effective one, ``(c (1 + g K) / c_cfg - 1) / g``. The pitch mode's frequency and damping are weakly
-determined (the residual changes by 0.1 % over 1.2-2 Hz); the speed lag is fitted and reported.
+own lag and the ECU clocks' drift swamp): the speed scale stays the configured one (unless a road gain is
+written) and the fitted gain is the effective one, ``(c (1 + g K) / c_cfg - 1) / g``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import stat
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
+
 from slope_daemon.calibration.fit import fit
-from slope_daemon.calibration.inputs import decode_frames, decode_log, looks_there_and_back, prepare
+from slope_daemon.calibration.inputs import (
+    Grade,
+    Samples,
+    decode_frames,
+    decode_log,
+    looks_there_and_back,
+    prepare,
+)
+from slope_daemon.calibration.result import FLAT_LIMIT_MPS2
 from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, Config, load_config
-from slope_daemon.errors import CalibrationError, ConfigError
+from slope_daemon.errors import CalibrationError, ConfigError, LogError
 from slope_daemon.outputs import atomic_output, check_outputs
+from slope_daemon.tools.reference import load_reference, require_overlap
+
+
+def load_grade(path: Path) -> Grade:
+    """The reference grade of ``path``, read by the one reference reader (:func:`.reference.load_reference`):
+    a LogError (exit 9) for a file that cannot be read or has no row with a known slope."""
+    ref = load_reference(path)
+    slope = np.radians(np.asarray(ref.columns["slope_deg"], dtype=np.float64))
+    if not np.isfinite(slope).any():
+        raise LogError(f"{path}: no row with a known slope")
+    return Grade(ref.t_s, slope)
+
+
+def require_grade_overlap(grade: Grade, samples: Samples, path: Path, log_path: Path) -> None:
+    """A LogError unless the reference's known rows overlap the log's samples in time (another drive, or
+    another clock)."""
+    log_t = np.concatenate((samples.t_speed_s, samples.t_accel_s))
+    if log_t.size:
+        require_overlap(log_t, grade.t_s[np.isfinite(grade.slope_rad)], str(log_path), str(path))
 
 
 def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None,
-                  inputs: Iterable[Path] = ()) -> str:
-    """``slope-daemon calibrate LOG --out CALIBRATED.toml``: fit, check, write; the report text.
+                  inputs: Iterable[Path] = (), reference: Path | None = None,
+                  write_delay: bool = True) -> str:
+    """``slope-daemon calibrate LOG --out CALIBRATED.toml [--reference REF.csv] [--keep-speed-delay]``: fit,
+    check, write; the report text. The fitted speed lag is written as ``[filter] speed_delay_s`` (at least
+    0: the estimator's speed row models a lag only) unless ``write_delay`` is false (the config's stays).
 
     Raises OutputError (before reading anything) when ``out_path`` is the log or one of ``inputs`` or
-    cannot be written, LogError when the log has no readable frame, CalibrationError (nothing written)
-    when the drive cannot support a calibration."""
-    inputs = [log_path, *inputs]
+    cannot be written, LogError when the log has no readable frame or the reference cannot be read or
+    used, CalibrationError (nothing written) when the drive cannot support a calibration."""
+    inputs = [log_path, *inputs, *([reference] if reference is not None else [])]
     check_outputs([out_path], inputs)
+    grade = load_grade(reference) if reference is not None else None  # refused before the log is read
     samples = decode_log(cfg, log_path, channel)
-    result = fit(samples, speed_scale=cfg.calibration.speed_scale)
-    if any(p.startswith("not flat") for p in result.problems) and looks_there_and_back(prepare(samples)):
+    if grade is not None and reference is not None:
+        require_grade_overlap(grade, samples, reference, log_path)
+    result = fit(samples, speed_scale=cfg.calibration.speed_scale, grade=grade)
+    if (grade is None and result.flat_rms_mps2 > FLAT_LIMIT_MPS2
+            and looks_there_and_back(prepare(samples))):
         back = fit(samples, speed_scale=cfg.calibration.speed_scale, there_and_back=True)
         if not back.problems:
             result = back
@@ -83,19 +128,28 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     if result.problems:
         raise CalibrationError(f"{log_path}: cannot calibrate: {'; '.join(result.problems)}")
     cal = result.calibration()  # relative to the decoded samples, which is what the estimator corrects
-    header = (f"slope-daemon calibrate: {log_path.name} ({cfg.source})\n"
+    delay_s = max(round(result.speed_delay_s, 4), 0.0) if write_delay else cfg.filter.speed_delay_s
+    delay_note = (f"[filter] speed_delay_s = {delay_s} written (the lag, at least 0)" if write_delay else
+                  f"[filter] speed_delay_s kept at {delay_s} (--keep-speed-delay)")
+    written = dataclasses.replace(
+        cfg, filter=dataclasses.replace(cfg.filter, speed_delay_s=delay_s),
+        accel=dataclasses.replace(cfg.accel, scale=round(cfg.accel.scale * result.accel_scale_factor, 6)))
+    against = f" against {reference.name}" if reference is not None else ""
+    header = (f"slope-daemon calibrate: {log_path.name}{against} ({cfg.source})\n"
               f"residual RMS {result.residual_rms_mps2:.4f} m/s^2, R^2 {result.r2:.5f}, "
               f"excitation {result.excitation_mps2[0]:+.2f} .. {result.excitation_mps2[1]:+.2f} m/s^2, "
-              f"{result.samples} samples")
+              f"{result.samples} samples\n"
+              f"speed lag {1000 * result.speed_delay_s:+.0f} +- {1000 * result.speed_delay_sigma_s:.0f} ms; "
+              f"{delay_note}")
     with atomic_output(out_path, inputs) as out:
-        out.write(config_toml(cfg, cal, header))
+        out.write(config_toml(written, cal, header))
         out.flush()
         if stat.S_ISREG(os.fstat(out.fileno()).st_mode):  # it must load back before it replaces anything
             try:
                 load_config(Path(out.name))
             except ConfigError as exc:  # pragma: no cover - a bug in config_toml, not the user's: exit 1
                 raise RuntimeError(f"{out_path}: the written config does not load back: {exc}") from exc
-    return f"{report}\nwrote {out_path}"
+    return f"{report}\n{delay_note}\nwrote {out_path}"
 
 
 @functools.cache
