@@ -51,7 +51,12 @@ class DefaultModel:
     r_speed: float = 0.012**2  # speed noise variance (0.01 m/s noise + 0.01 km/h quantisation), m^2/s^2
     r_zupt_v: float = 0.01**2  # standstill pseudo-measurements: speed 0, m^2/s^2 ...
     r_zupt_a: float = 0.01**2  # ... and acceleration 0, m^2/s^4 ...
-    r_zupt_c: float = 1e-4**2  # ... and slope rate 0 (the road stands still under the car), 1/s^2
+    # ... and slope rate 0 (the road stands still under the car), 1/s^2, per sample: soft in the causal
+    # filter, where the information piles up over the stop and the slope rate can still follow the slow
+    # settling of the body just after it (with 1e-4, urban-bumps seed 1's standstill error rose from 0.035
+    # to 0.050 deg; with 3e-3 0.041, and a slope rate wound up to 0.03 1/s is gone within 0.1 s) ...
+    r_zupt_c: float = 3e-3**2
+    r_zupt_c_smoother: float = 1e-4**2  # ... and firm in the smoother, which smooths over the whole stop
     r_accel_floor: float = 0.01**2  # accelerometer sensor noise and quantisation, m^2/s^4
     gate: float = 16.0  # chi-square gate of an accelerometer sample, 1 dof (4 sigma)
     v_zero_mps: float = 0.05  # a speed reading below this is "0": below the wheel-speed sensors' threshold
@@ -67,7 +72,8 @@ class DefaultModel:
     def for_smoother(self) -> DefaultModel:
         """The model of the offline smoother: the same, with the ``*_smoother`` values."""
         return dataclasses.replace(self, q_slope_per_m=self.q_slope_per_m_smoother,
-                                   sigma_floor_rad=self.sigma_floor_smoother_rad)
+                                   sigma_floor_rad=self.sigma_floor_smoother_rad,
+                                   r_zupt_c=self.r_zupt_c_smoother)
 
     def h_a(self) -> FloatArray:
         """The accelerometer row: ``z_a = a + g s``."""

@@ -18,20 +18,22 @@ says so below. Measurements, each sample on its own time stamp:
   Its noise variance is the smoother's own (the causal filter measures it on line, the smoother can look
   ahead): the local variance of the accelerometer's high-pass residual (vibration grows with speed); samples
   beyond the model's gate (4 sigma) of the prediction (bumps) are not used.
-* standstill: besides ``v = 0`` and ``a = 0``, the slope rate is 0 (``DefaultModel.r_zupt_c``, as in the
-  causal filter): the rate state is a time derivative the model holds constant through a stop, and the
-  two-sided pass would otherwise extrapolate the rate of the drive before (or after) the stop into a ramp
-  over it.
+* standstill: besides ``v = 0`` and ``a = 0``, the slope rate is 0 (``DefaultModel.r_zupt_c_smoother``,
+  firmer than the causal filter's): the rate state is a time derivative the model holds constant through
+  a stop, and the two-sided pass would otherwise extrapolate the rate of the drive before (or after) the
+  stop into a ramp over it.
 
-Two parameters differ, on purpose, and the model says so (:meth:`DefaultModel.for_smoother`). The sigma floor
-is 0.1 deg, not 0.05: the two-sided ``P`` is much smaller than the causal one, so the model errors it leaves
-out dominate (with 0.05 deg, 78 % of ``garage-ramp``'s errors were within 2 sigma, 87 % with 0.1). The slope's
-random walk per metre is 1e-6, not the causal 1e-7. The causal filter can afford the stiff 1e-7 because its
-grade-change detector (a CUSUM on the speed innovations) inflates the covariance when the grade changes; with
-1e-7 and no detector the smoother lags every grade change (test_smooth's drives, RMSE 0.14 -> 0.42 deg on
-``uphill``, 0.15 -> 0.46 on ``garage-ramp``). The detector's impulse does not carry over: put into ``Q`` at
-the trip (or at the CUSUM's onset estimate, re-filtering from there) it made ``garage-ramp`` and
-``urban-bumps`` worse (0.28-0.38 and 0.12 deg), so the smoother keeps the larger random walk instead.
+Three parameters differ, on purpose, and the model says so (:meth:`DefaultModel.for_smoother`). The sigma
+floor is 0.1 deg, not 0.05: the two-sided ``P`` is much smaller than the causal one, so the model errors it
+leaves out dominate (with 0.05 deg, 78 % of ``garage-ramp``'s errors were within 2 sigma, 87 % with 0.1). The
+slope's random walk per metre is 1e-6, not the causal 1e-7. The causal filter can afford the stiff 1e-7
+because its grade-change detector (a CUSUM on the speed innovations) inflates the covariance when the grade
+changes; with 1e-7 and no detector the smoother lags every grade change (test_smooth's drives, RMSE 0.14 ->
+0.42 deg on ``uphill``, 0.15 -> 0.46 on ``garage-ramp``). The detector's impulse does not carry over: put into
+``Q`` at the trip (or at the CUSUM's onset estimate, re-filtering from there) it made ``garage-ramp`` and
+``urban-bumps`` worse (0.28-0.38 and 0.12 deg), so the smoother keeps the larger random walk instead. The
+standstill's slope-rate pseudo-measurement is firm (1e-4 1/s per sample) where the causal filter's is soft
+(3e-3: see ``DefaultModel.r_zupt_c``).
 
 The forward pass is that Kalman filter, storing the predicted and filtered ``x``, ``P`` and ``F`` of every
 step, then the backward RTS pass: ``C_k = P_k|k F_k+1^T P_k+1|k^-1``, ``x_k|N = x_k|k + C_k (x_k+1|N -

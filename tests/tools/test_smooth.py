@@ -55,15 +55,15 @@ def test_standstill_on_a_slope_gives_the_slope() -> None:
     assert np.all(np.isfinite(sm.var_s))
 
 
-def test_the_smoother_runs_the_default_model_with_its_two_named_differences() -> None:
+def test_the_smoother_runs_the_default_model_with_its_three_named_differences() -> None:
     """The smoother's state is the default model's (4 states); it differs from the causal model only in
-    the two smoother values the model names, and a model passed in is the model used."""
+    the three smoother values the model names, and a model passed in is the model used."""
     base = DefaultModel()
     ours = base.for_smoother()
     differ = {f.name for f in dataclasses.fields(base) if getattr(base, f.name) != getattr(ours, f.name)}
-    assert differ == {"q_slope_per_m", "sigma_floor_rad"}
-    assert (ours.q_slope_per_m, ours.sigma_floor_rad) == (base.q_slope_per_m_smoother,
-                                                          base.sigma_floor_smoother_rad)
+    assert differ == {"q_slope_per_m", "sigma_floor_rad", "r_zupt_c"}
+    assert (ours.q_slope_per_m, ours.sigma_floor_rad, ours.r_zupt_c) == (
+        base.q_slope_per_m_smoother, base.sigma_floor_smoother_rad, base.r_zupt_c_smoother)
     rng = np.random.default_rng(2)
     t_v = np.arange(0.0, 10.0, 0.02)
     t_a = np.arange(0.005, 10.0, 0.01)
