@@ -15,22 +15,23 @@ arrived:
 * speed ``z_v = v`` (times the calibrated tyre scale); accelerometer ``z_a = a + g*s`` after removing the
   calibrated offset and the body pitch of the calibrated suspension model (``g*cos(i)*theta``);
 * process noise in physical units: white jerk ``q_jerk`` (m^2/s^5) integrated over ``dt`` (the discrete
-  constant-acceleration ``Q``); the road's slope as a function of *distance* with white curvature
-  (``q_curv``, 1/m^3, so ``|v|^3`` in time: the slope-rate state lets rolling hills be followed with a long
-  averaging time, which the vibration needs) plus a random walk while moving (``q_slope_per_s``, per second
-  above a crawl: see :mod:`.model`).
-  The road cannot change under a car that stands still, which makes standstill averaging automatic;
+  constant-acceleration ``Q``); the road's slope a random walk while moving (``q_slope_per_s``, per metre at
+  a crawl, per second above it, falling with the speed: see :mod:`.model`), sized on real drives; with the
+  optional slope-rate state (``slope_rate_state``, off by default: it did not help on the real drives) also
+  white curvature (``q_curv``, 1/m^3). The road cannot change under a car that stands still, which makes
+  standstill averaging automatic;
 * the accelerometer noise variance (sensor + vibration, growing with speed) is measured on line from the
   sample-to-sample differences (:class:`.adaptive.VibrationNoise`);
-* a CUSUM on the normalised speed innovations (:class:`.adaptive.ManeuverDetector`) detects a grade change
-  the slow slope model lags behind and inflates the slope, slope-rate and speed covariance once (its drift
-  grows with speed: vertical curves are longer on fast roads, and highway vibration colours the innovations);
+* optionally (``grade_change_detector``, off by default: it trips on real, processed wheel speeds and
+  doubled the RAV4's error) a CUSUM on the normalised speed innovations (:class:`.adaptive.ManeuverDetector`)
+  detects a grade change and inflates the slope, slope-rate and speed covariance once;
 * the reported sigma is ``sqrt(P_ss)`` plus, in quadrature, the calibration's offset uncertainty, a model
   floor and the lag while the grade changes (0.2 s times the recent slope rate);
 * chi-square gating (1 dof) of both inputs; a rejected accelerometer sample is a bump kick, and for the
-  next 1.5 s (the body's pitch ringing) the accelerometer is de-weighted 1e4x, so the slope coasts on the
-  prediction and the speed while its covariance grows honestly (status DEGRADED "accel rejected"); a long
-  burst of outliers (judged by the sensor's own noise, also while de-weighted) re-opens the gate;
+  next 1.5 s (the body's ringing) the kick's variance, decaying over ``ring_tau_s``, is added to R, so the
+  slope leans on the prediction and the speed while its covariance grows honestly (status DEGRADED "accel
+  rejected"); a long burst of outliers (judged by the sensor's own noise, also while de-weighted) re-opens
+  the gate;
 * the speed's noise variance is the model's plus the signal's quantisation, ``step^2 / 12`` with the step
   measured on line (:class:`.prefilter.Resolution`): a coarse speed signal (a cluster's 0.5 km/h) is not
   read as a run of jumps and grade changes;
