@@ -202,6 +202,8 @@ class DefaultEstimator(Estimator):
         self.t_accel = -math.inf
         self.t_block_a = math.nan  # start of the current block of accelerometer frames (NaN: none yet) ...
         self.n_frames_a = PERIOD_BLOCK - 1  # ... and its frames since (the first frame starts a block)
+        self.t_last_a = math.nan  # the latest accelerometer frame counted: its stamp and value (a duplicate
+        self.a_last = math.nan  # of it, a duplicated stream, would halve the measured period)
         self.t_zero = math.nan  # since when the speed reads 0 (NaN: it does not)
         self.missing = {Kind.SPEED: -math.inf, Kind.ACCEL: -math.inf}
         self.v_in = math.nan
@@ -308,9 +310,11 @@ class DefaultEstimator(Estimator):
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
-        self.n_frames_a += 1  # counted here, measured per block (the hot path)
-        if self.n_frames_a >= PERIOD_BLOCK:
-            self._period_block(t_s)
+        if t_s != self.t_last_a or accel_mps2 != self.a_last:  # the same frame twice counts once
+            self.t_last_a, self.a_last = t_s, accel_mps2
+            self.n_frames_a += 1  # counted here, measured per block (the hot path)
+            if self.n_frames_a >= PERIOD_BLOCK:
+                self._period_block(t_s)
         if not (math.isfinite(accel_mps2) and abs(accel_mps2) <= ACCEL_LIMIT_MPS2 and math.isfinite(t_s)):
             self.missing[Kind.ACCEL] = t_s
             return False
@@ -357,7 +361,8 @@ class DefaultEstimator(Estimator):
             hph = P.item(A, A) + 2.0 * G_MPS2 * P.item(A, S) + G_MPS2 * G_MPS2 * P.item(S, S)  # h P h^T
             y = z - x.item(A) - G_MPS2 * x.item(S)  # the innovation update_row will see
             outlier = not y * y <= self.gate_a * (hph + r)
-        if kf.update_row(self.h_a, z, r_used, Z_A, self.gate_a):
+        accepted = kf.update_row(self.h_a, z, r_used, Z_A, self.gate_a)
+        if accepted:
             self.rejects = self.rejects + 1 if outlier else 0
             s_new = x.item(S)
             # an average in time, not per sample: frames stamped in pairs (USB adapters)
@@ -374,7 +379,10 @@ class DefaultEstimator(Estimator):
             self.t_bump = t_s
         if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
             kf.P[A, A] += kf.y.item(Z_A) ** 2
-            kf.update_row(self.h_a, z, r, Z_A)  # with the sensor's own noise, also within a hold
+            if not accepted:
+                kf.update_row(self.h_a, z, r, Z_A)  # with the sensor's own noise, also within a hold
+            elif r_used > r:  # used already with the hold's r_used: only the rest of its information, as
+                kf.update_row(self.h_a, z, r * r_used / (r_used - r), Z_A)  # 1/r = 1/r_used + 1/r_rest
             self.rejects = 0
         p_ss = kf.P.item(S, S)
         if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):

@@ -128,7 +128,8 @@ class PaperEstimator(Estimator):
         self._use(self.period.period_s)
         self.t_block = math.nan  # start of the current block of accelerometer frames (NaN: none yet) ...
         self.n_frames = PERIOD_BLOCK - 1  # ... and its frames since (the first frame starts a block)
-        self.t_last = -math.inf  # the latest accelerometer frame counted
+        self.t_last = -math.inf  # the latest accelerometer frame counted: its stamp and value
+        self.v_last = math.nan
         self._restart()
 
     def _restart(self) -> None:
@@ -145,15 +146,15 @@ class PaperEstimator(Estimator):
         self.v_raw = math.nan
         self.a_raw = math.nan
 
-    def _frame(self, t_s: float) -> None:
+    def _frame(self, t_s: float, value: float = math.nan) -> None:
         """One more accelerometer frame (good or not): at the end of a block, measure the period over it (not
         at the first frame: that only starts a block); a change of the period in use restarts the filter. A
-        frame not later than the one before (the same stamp twice, or time going back) is no new sample
-        period and is not counted: duplicated traffic would otherwise halve the period and restart it."""
-        if not t_s > self.t_last:
-            self.t_last = t_s if t_s < self.t_last else self.t_last  # a step back: count on from there
+        frame with the stamp and the value of the one before is the same frame again (a duplicated stream, a
+        logger's echo) and is not counted: it would halve the period and restart the filter. Frames stamped
+        in pairs with their own values (USB adapters: intervals 0 and 2T) count, and give T."""
+        if t_s == self.t_last and value == self.v_last:
             return
-        self.t_last = t_s
+        self.t_last, self.v_last = t_s, value
         self.n_frames += 1
         if self.n_frames < PERIOD_BLOCK:
             return
@@ -177,7 +178,7 @@ class PaperEstimator(Estimator):
             self._frame(t_s)
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
-        self._frame(t_s)
+        self._frame(t_s, accel_mps2)
         if not (math.isfinite(accel_mps2) and abs(accel_mps2) <= ACCEL_LIMIT_MPS2):
             return False
         if self.v_raw != self.v_raw:  # no speed yet

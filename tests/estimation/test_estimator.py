@@ -511,3 +511,18 @@ def test_the_default_estimator_runs_the_model_it_is_given() -> None:
     drive(e, 2.0, lambda t: 10.0, lambda t: 0.0)
     drive(ref, 2.0, lambda t: 10.0, lambda t: 0.0)
     assert e.kf.Q[S, S] == 0.0 < ref.kf.Q[S, S]
+
+
+def test_a_duplicated_accelerometer_stream_keeps_its_period() -> None:
+    """Every frame twice (same stamp, same value: a duplicated stream) is the same frame: the measured
+    period, and the windows counted with it, stay those of the real rate."""
+    e = make("default")
+    assert isinstance(e, DefaultEstimator)
+    for k in range(300):
+        t = 0.01 * k
+        if k % 2 == 0:
+            e.on_speed(t, 10.0)
+        for _ in (0, 1):
+            e.on_accel(t + 0.005, 0.3)
+    assert e.period.period_s == pytest.approx(0.01)
+    assert e.max_rejects == 30

@@ -159,6 +159,14 @@ def test_duplicated_frames_do_not_halve_the_period() -> None:
     assert e.step_s == 0.01 and e.k > 500  # never restarted: at T all along
 
 
+def test_frames_stamped_in_pairs_still_give_T() -> None:
+    """A USB adapter stamps two frames at once (intervals 0 and 2T), each with its own value: they count."""
+    e = PaperEstimator(FilterConfig(profile="paper-fixed"), adaptive=False)
+    paired = [(t - (k % 2) * 0.01, v, a) for k, (t, v, a) in enumerate(_stream(0.01, 600, seed=11))]
+    _feed(e, paired)
+    assert e.step_s == 0.01 and e.window == 100
+
+
 def test_flagged_frames_count_for_the_period() -> None:
     """Every other frame flagged (on_missing): the period is that of the frames, not of the good samples."""
     e = PaperEstimator(FilterConfig(profile="paper"))
