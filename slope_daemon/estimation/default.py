@@ -349,20 +349,19 @@ class DefaultEstimator(Estimator):
             kf.update_state(C, 0.0, model.r_zupt_c)
         hold = t_s - self.t_bump < self.bump_hold_s
         r = self.noise_a.push(z, hold)  # R from the vibration level
-        r_used, outlier = r, False
-        if hold:  # the body still rings after a bump: its decaying variance on top (lean on the speed) ...
-            r_used = r + self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s)
-            # ... but judge the sample by the sensor's own noise: one that passes only because the hold
-            # inflated R is still an outlier and counts towards re-opening the gate. Before, every sample
-            # of a hold passed and reset the count, the one rejection after the hold started the next, and
-            # a disagreement that lasts (the slope wrong, not a bump) never re-opened the gate: the slope
-            # stayed wrong and DEGRADED for as long as it lasted (12 s for a 12 deg error in the tests)
-            P = kf.P
-            hph = P.item(A, A) + 2.0 * G_MPS2 * P.item(A, S) + G_MPS2 * G_MPS2 * P.item(S, S)  # h P h^T
-            y = z - x.item(A) - G_MPS2 * x.item(S)  # the innovation update_row will see
-            outlier = not y * y <= self.gate_a * (hph + r)
+        # the body still rings after a bump: its decaying variance on top of R (lean on the speed)
+        ring = self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s) if hold else 0.0
+        r_used = r + ring
         accepted = kf.update_row(self.h_a, z, r_used, Z_A, self.gate_a)
         if accepted:
+            # judged by the sensor's own noise, a sample that passed only because the ringing inflated R is
+            # still an outlier and counts towards re-opening the gate. Before, every sample of a hold passed
+            # and reset the count, and a disagreement that lasts (the slope wrong, not a bump) never
+            # re-opened the gate: the slope stayed wrong and DEGRADED for as long as it lasted (12 s for a
+            # 12 deg error in the tests). y and S are the update's own (S - ring: the innovation variance
+            # with the sensor's R)
+            y = kf.y.item(Z_A)
+            outlier = hold and not y * y <= self.gate_a * (kf.S.item(Z_A) - ring)
             self.rejects = self.rejects + 1 if outlier else 0
             s_new = x.item(S)
             # an average in time, not per sample: frames stamped in pairs (USB adapters)
@@ -373,7 +372,6 @@ class DefaultEstimator(Estimator):
             self.s_prev = s_new
         else:
             self.rejects += 1
-            ring = self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s) if hold else 0.0
             kick = kf.y.item(Z_A) ** 2
             self.kick_var = kick if kick > ring else ring  # a new kick, or the ringing of the last one
             self.t_bump = t_s
@@ -381,8 +379,8 @@ class DefaultEstimator(Estimator):
             kf.P[A, A] += kf.y.item(Z_A) ** 2
             if not accepted:
                 kf.update_row(self.h_a, z, r, Z_A)  # with the sensor's own noise, also within a hold
-            elif r_used > r:  # used already with the hold's r_used: only the rest of its information, as
-                kf.update_row(self.h_a, z, r * r_used / (r_used - r), Z_A)  # 1/r = 1/r_used + 1/r_rest
+            elif ring > 0.0:  # used already with the hold's r_used: only the rest of its information, as
+                kf.update_row(self.h_a, z, r * r_used / ring, Z_A)  # 1/r = 1/r_used + 1/r_rest
             self.rejects = 0
         p_ss = kf.P.item(S, S)
         if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):
