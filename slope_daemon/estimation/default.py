@@ -72,7 +72,13 @@ from slope_daemon.estimation.base import (
 )
 from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
-from slope_daemon.estimation.prefilter import PitchModel, Resolution, RollingVariance, SamplePeriod
+from slope_daemon.estimation.prefilter import (
+    FramePeriod,
+    PitchModel,
+    Resolution,
+    RollingVariance,
+    SamplePeriod,
+)
 from slope_daemon.records import Estimate, Kind, Status
 from slope_daemon.units import G_MPS2
 
@@ -81,7 +87,7 @@ if TYPE_CHECKING:
 
 BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
 A_STILL_MPS2 = 0.05  # standstill needs the estimated acceleration below this (a car pulling away: not)
-SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing" (or 2.5 accelerometer periods)
+SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing" (or 2.5 of its own periods)
 ACCEL_STALE_S = 0.05  # ... accelerometer (or 1.5 of its periods: a 10 Hz input is 0.1 s old at each frame)
 SPEED_STALE_PERIODS = 2.5
 ACCEL_STALE_PERIODS = 1.5
@@ -89,6 +95,8 @@ NOMINAL_PERIOD_S = 0.01  # the accelerometer's period until measured, when neith
 PERIOD_BAND = 0.05  # the windows' sample counts are re-counted when the period moves more than this (5 %)
 PERIOD_BLOCK = 20  # the accelerometer period is measured over blocks of this many frame intervals ...
 PERIOD_MEMORY = 25  # ... averaged over about this many blocks (500 frames, 5 s at 100 Hz)
+SPEED_PERIOD_BLOCK = 4  # the speed's period over blocks of this many intervals (0.4 s at 10 Hz: measured
+# before the first VALID; it only sets when the speed is stale)
 CONVERGE_MIN_S = 0.5  # INIT for at least this long after start-up or a reset, s
 RATE_MAX_DT_S = 0.1  # the slope-rate average takes accelerometer intervals shorter than this, s
 LOST_SIN = 0.9  # |sin(slope)| beyond this, |v| beyond LOST_SPEED_MPS or P_ss not > 0: numerically lost
@@ -170,7 +178,12 @@ class DefaultEstimator(Estimator):
         # the expected period (configured or the DBC's) until measured; without one the example vehicle's
         known = accel_period_s is not None and accel_period_s > 0.0
         nominal_s = accel_period_s if accel_period_s is not None and known else NOMINAL_PERIOD_S
-        self.period = SamplePeriod(nominal_s, model.gap_s, PERIOD_MEMORY)
+        self.frames_a = FramePeriod(SamplePeriod(nominal_s, model.gap_s, PERIOD_MEMORY), PERIOD_BLOCK)
+        self.period = self.frames_a.period  # the accelerometer's measured period
+        # the speed's: a property of the input, kept through resets (until measured, the accelerometer's)
+        self.frames_v = FramePeriod(SamplePeriod(nominal_s, model.gap_s, PERIOD_MEMORY), SPEED_PERIOD_BLOCK)
+        self.speed_period = self.frames_v.period
+        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * nominal_s)
         self.reset()
 
     def _set_period(self, period_s: float) -> None:
@@ -181,7 +194,6 @@ class DefaultEstimator(Estimator):
         self.noise_a.beta = 1.0 / _samples(self.vib_tau_s, period_s) if self.vib_on else 0.0
         self.max_rejects = _samples(self.reject_reopen_s, period_s)
         self.rejects_degraded = _samples(self.reject_degraded_s, period_s)
-        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * period_s)
         self.accel_stale_s = max(ACCEL_STALE_S, ACCEL_STALE_PERIODS * period_s)
 
     def reset(self) -> None:
@@ -194,16 +206,12 @@ class DefaultEstimator(Estimator):
         self.noise_a.reset()
         self.quiet.reset()
         self.cusum.reset()
-        self.period.reset()
+        self.frames_a.reset()
         self._set_period(self.period.period_s)
         self.t = math.nan  # time of the state, s
         self.t_start = math.nan
         self.t_speed = -math.inf  # last good speed / accelerometer sample
         self.t_accel = -math.inf
-        self.t_block_a = math.nan  # start of the current block of accelerometer frames (NaN: none yet) ...
-        self.n_frames_a = PERIOD_BLOCK - 1  # ... and its frames since (the first frame starts a block)
-        self.t_last_a = math.nan  # the latest accelerometer frame counted: its stamp and value (a duplicate
-        self.a_last = math.nan  # of it, a duplicated stream, would halve the measured period)
         self.t_zero = math.nan  # since when the speed reads 0 (NaN: it does not)
         self.missing = {Kind.SPEED: -math.inf, Kind.ACCEL: -math.inf}
         self.v_in = math.nan
@@ -245,21 +253,24 @@ class DefaultEstimator(Estimator):
     def on_missing(self, t_s: float, kind: Kind) -> None:
         self.missing[kind] = t_s
         if kind is Kind.ACCEL:  # a frame of the accelerometer's stream all the same
-            self.n_frames_a += 1
-            if self.n_frames_a >= PERIOD_BLOCK:
-                self._period_block(t_s)
+            if self.frames_a.frame(t_s):
+                self._accel_period()
+        elif self.frames_v.frame(t_s):
+            self._speed_period()
 
-    def _period_block(self, t_s: float) -> None:
-        """The end of a block of accelerometer frames (good or not) at ``t_s``: measure the period over it
-        (not at the first frame: that only starts a block) and re-count the windows if it moved."""
-        if self.t_block_a == self.t_block_a:
-            p = self.period.push_block(t_s - self.t_block_a, self.n_frames_a)
-            if not self._p_lo <= p <= self._p_hi:
-                self._set_period(p)
-        self.t_block_a = t_s
-        self.n_frames_a = 0
+    def _accel_period(self) -> None:
+        """A block of accelerometer frames measured: re-count the windows if the period moved."""
+        p = self.period.period_s
+        if not self._p_lo <= p <= self._p_hi:
+            self._set_period(p)
+
+    def _speed_period(self) -> None:
+        """A block of speed frames measured: the speed is stale after 2.5 of its own periods."""
+        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * self.speed_period.period_s)
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
+        if self.frames_v.frame(t_s, speed_mps):
+            self._speed_period()
         if not (math.isfinite(speed_mps) and abs(speed_mps) <= SPEED_LIMIT_MPS and math.isfinite(t_s)):
             self.missing[Kind.SPEED] = t_s
             return
@@ -310,11 +321,8 @@ class DefaultEstimator(Estimator):
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
-        if t_s != self.t_last_a or accel_mps2 != self.a_last:  # the same frame twice counts once
-            self.t_last_a, self.a_last = t_s, accel_mps2
-            self.n_frames_a += 1  # counted here, measured per block (the hot path)
-            if self.n_frames_a >= PERIOD_BLOCK:
-                self._period_block(t_s)
+        if self.frames_a.frame(t_s, accel_mps2):  # counted per frame, measured per block
+            self._accel_period()
         if not (math.isfinite(accel_mps2) and abs(accel_mps2) <= ACCEL_LIMIT_MPS2 and math.isfinite(t_s)):
             self.missing[Kind.ACCEL] = t_s
             return False

@@ -45,7 +45,7 @@ from slope_daemon.estimation.base import (
     finite_or,
 )
 from slope_daemon.estimation.kalman import KalmanFilter, paper_F, paper_H
-from slope_daemon.estimation.prefilter import LowPass, SamplePeriod
+from slope_daemon.estimation.prefilter import FramePeriod, LowPass, SamplePeriod
 from slope_daemon.records import Estimate, Kind, Status
 from slope_daemon.units import G_MPS2
 
@@ -99,8 +99,9 @@ class PaperEstimator(Estimator):
         self.cfg = cfg
         self.T_s = cfg.period_s  # the paper's T (eq. 4): the sample period its tuning is defined at, s
         known = accel_period_s is not None and 0.0 < accel_period_s <= MAX_PERIOD_S
-        self.period = SamplePeriod(accel_period_s if accel_period_s is not None and known else self.T_s,
-                                   MAX_PERIOD_S, PERIOD_MEMORY)  # the accelerometer's measured period
+        self.frames = FramePeriod(SamplePeriod(accel_period_s if accel_period_s is not None and known
+                                               else self.T_s, MAX_PERIOD_S, PERIOD_MEMORY), PERIOD_BLOCK)
+        self.period = self.frames.period  # the accelerometer's measured period
         self.kf = KalmanFilter(3, 2)
         self.kf.H[:] = paper_H()  # H of eq. 4
         self.lp_v = LowPass(cfg.alpha)  # eq. 5 on the speed
@@ -124,12 +125,8 @@ class PaperEstimator(Estimator):
         self.window = tune.window  # the paper's N (eq. 8), samples
 
     def reset(self) -> None:
-        self.period.reset()
+        self.frames.reset()
         self._use(self.period.period_s)
-        self.t_block = math.nan  # start of the current block of accelerometer frames (NaN: none yet) ...
-        self.n_frames = PERIOD_BLOCK - 1  # ... and its frames since (the first frame starts a block)
-        self.t_last = -math.inf  # the latest accelerometer frame counted: its stamp and value
-        self.v_last = math.nan
         self._restart()
 
     def _restart(self) -> None:
@@ -147,27 +144,18 @@ class PaperEstimator(Estimator):
         self.a_raw = math.nan
 
     def _frame(self, t_s: float, value: float = math.nan) -> None:
-        """One more accelerometer frame (good or not): at the end of a block, measure the period over it (not
-        at the first frame: that only starts a block); a change of the period in use restarts the filter. A
-        frame with the stamp and the value of the one before is the same frame again (a duplicated stream, a
-        logger's echo) and is not counted: it would halve the period and restart the filter. Frames stamped
-        in pairs with their own values (USB adapters: intervals 0 and 2T) count, and give T."""
-        if t_s == self.t_last and value == self.v_last:
+        """One more accelerometer frame (good or not; a duplicate is not counted, see
+        :class:`.prefilter.FramePeriod`): at the end of a block, a change of the period in use restarts the
+        filter."""
+        if not self.frames.frame(t_s, value):
             return
-        self.t_last, self.v_last = t_s, value
-        self.n_frames += 1
-        if self.n_frames < PERIOD_BLOCK:
-            return
-        if self.t_block == self.t_block:
-            measured = self.period.push_block(t_s - self.t_block, self.n_frames)
-            step = self.step_s
-            if abs(measured - step) > (T_BAND if step == self.T_s else PERIOD_BAND) * step:
-                v_raw = self.v_raw
-                self._use(measured)
-                self._restart()
-                self.v_raw = v_raw  # the latest speed still holds
-        self.t_block = t_s
-        self.n_frames = 0
+        measured = self.period.period_s
+        step = self.step_s
+        if abs(measured - step) > (T_BAND if step == self.T_s else PERIOD_BAND) * step:
+            v_raw = self.v_raw
+            self._use(measured)
+            self._restart()
+            self.v_raw = v_raw  # the latest speed still holds
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
         if math.isfinite(speed_mps) and abs(speed_mps) <= SPEED_LIMIT_MPS:

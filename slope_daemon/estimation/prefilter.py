@@ -178,6 +178,50 @@ class SamplePeriod:
         self.period_s = self.nominal_s
 
 
+class FramePeriod:
+    """An input stream's frames, counted into its :class:`SamplePeriod` (:attr:`period`) per block of
+    ``block`` intervals (the first frame only starts a block). A frame with the stamp and the value of the
+    one before is the same frame again (a duplicated stream, a logger's echo) and is not counted: it would
+    halve the period. Frames stamped in pairs with their own values (USB adapters: intervals 0 and 2T)
+    count, and give T. A flagged frame (no value: NaN) always counts: it is a frame of the stream."""
+
+    __slots__ = ("block", "n", "period", "t_block", "t_last", "v_last")
+
+    def __init__(self, period: SamplePeriod, block: int) -> None:
+        self.period = period
+        self.block = block
+        self.t_block: float = math.nan
+        self.n: int = block - 1
+        self.t_last: float = math.nan
+        self.v_last: float = math.nan
+        self.reset()
+
+    def frame(self, t_s: float, value: float = math.nan) -> bool:
+        """Count a frame at ``t_s``; True when it ended a measured block (``period.period_s`` may move)."""
+        if t_s == self.t_last and value == self.v_last:
+            return False
+        self.t_last, self.v_last = t_s, value
+        n = self.n + 1
+        if n < self.block:
+            self.n = n
+            return False
+        t_block = self.t_block
+        self.t_block = t_s
+        self.n = 0
+        if t_block != t_block:  # the stream's first frame: it starts the first block
+            return False
+        self.period.push_block(t_s - t_block, n)
+        return True
+
+    def reset(self) -> None:
+        """Forget the frames (and the measured period)."""
+        self.period.reset()
+        self.t_block = math.nan  # start of the current block (NaN: none yet) ...
+        self.n = self.block - 1  # ... and its frames since (the first frame starts a block)
+        self.t_last = math.nan  # the latest frame counted: its stamp and value
+        self.v_last = math.nan
+
+
 class Resolution:
     """The resolution of a quantised signal, measured on line: the smallest step between two consecutive
     readings (steps under ``tol`` are equal readings). Every reading of a quantised signal lies on its grid,

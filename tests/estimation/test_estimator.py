@@ -526,3 +526,27 @@ def test_a_duplicated_accelerometer_stream_keeps_its_period() -> None:
             e.on_accel(t + 0.005, 0.3)
     assert e.period.period_s == pytest.approx(0.01)
     assert e.max_rejects == 30
+
+
+def test_a_slow_speed_signal_beside_a_fast_accelerometer_is_not_missing() -> None:
+    """A 10 Hz speed (a cluster's) beside a 100 Hz accelerometer: the speed is stale after 2.5 of *its own*
+    periods, measured from its frames. Before, 2.5 accelerometer periods (0.1 s at the least): every speed
+    interval with a little jitter flickered "speed missing"."""
+    e = make("default")
+    assert isinstance(e, DefaultEstimator)
+    rng = np.random.default_rng(3)
+    reasons = []
+    for k in range(1000):  # 10 s
+        t = 0.01 * k
+        if k % 10 == 0:
+            e.on_speed(t + float(rng.normal(0.0, 0.003)), 10.0)
+        e.on_accel(t + 0.005, G_MPS2 * math.sin(0.02) + 0.02 * float(rng.standard_normal()))
+        if t >= 0.5:  # once the speed's period is measured (4 intervals), it is never "missing"
+            reasons.append(e.estimate(t + 0.005).reason)
+    assert "speed missing" not in reasons
+    assert e.speed_period.period_s == pytest.approx(0.1, rel=0.02)
+    assert e.speed_stale_s == pytest.approx(0.25, rel=0.02)
+    # a speed that really stops is missing within 2.5 of its periods
+    for k in range(1000, 1030):
+        e.on_accel(0.01 * k + 0.005, G_MPS2 * math.sin(0.02))
+    assert e.estimate(10.295).reason == "speed missing"
