@@ -8,7 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.estimation.prefilter import LowPass, PitchModel, Resolution, RollingVariance, SamplePeriod
+from slope_daemon.estimation.prefilter import (
+    FramePeriod,
+    LowPass,
+    PitchModel,
+    Resolution,
+    RollingVariance,
+    SamplePeriod,
+)
 
 
 def test_lowpass_is_eq5() -> None:
@@ -173,3 +180,25 @@ def test_resolution_of_a_continuous_signal_is_about_nothing_and_equal_readings_a
     for x in np.linspace(5.0, 6.0, 1001) + 1e-7 * np.sin(np.arange(1001)):
         var = res.push(float(x))
     assert var < 1e-6 / 12.0
+
+
+def test_frame_period_counts_each_frame_once_per_block() -> None:
+    fp = FramePeriod(SamplePeriod(0.5, 1.0), 4)
+    ended = [fp.frame(0.1 * k, float(k)) for k in range(9)]  # the first frame starts the first block
+    assert ended == [False, False, False, False, True, False, False, False, True]
+    assert fp.period.period_s == pytest.approx(0.1)
+    fp.reset()
+    assert fp.period.period_s == 0.5
+    for k in range(40):  # every frame twice (same stamp, same value): the same frame, not half the period
+        fp.frame(0.02 * k, 1.0)
+        fp.frame(0.02 * k, 1.0)
+    assert fp.period.period_s == pytest.approx(0.02)
+    fp.reset()
+    for k in range(40):  # stamped in pairs with their own values (intervals 0 and 2T): they give T
+        t = 0.01 * (k - k % 2)
+        fp.frame(t, float(k))
+    assert fp.period.period_s == pytest.approx(0.01, rel=0.05)
+    fp.reset()
+    for k in range(40):  # flagged frames (no value) count: they are frames of the stream
+        fp.frame(0.01 * k)
+    assert fp.period.period_s == pytest.approx(0.01)
