@@ -91,14 +91,18 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     offset, gain, f, z, d, _ = sol.values.tolist()
     fit_sigma = (max(float(sol.sigma[0]), OFFSET_SIGMA_FLOOR_MPS2) if sol.sigma[0] == sol.sigma[0]
                  else math.inf)
-    # acceleration domain: quality and flatness, a_meas = s (c u(t+d) + c g K H u(t+d) + b + road)
+    # acceleration domain: quality and flatness, a_meas = s (c u(t+d) + c g K H (u(t+d) + ref / c) + b + road)
+    # (the body pitches under the reference's road too: the load transfer of a + g sin, model.h_a)
     m = data.use
     ud = shifted(data.t_s, data.u, d)
     pd = shifted(data.t_s, pitch_mode(data.u, f, z, GRID_DT_S) if f > 0 else data.u, d)
+    if data.ref_acc is not None:
+        r = data.ref_acc / c
+        pd = pd + (pitch_mode(r, f, z, GRID_DT_S) if f > 0 else r)
     road = np.zeros_like(data.y)
     road_deg = math.nan
     if data.road_acc is not None:
-        hY = mode_per_segment(data, data.Y, sol.fixed["fp"], sol.fixed["zp"])
+        hY = mode_per_segment(data, data.pitch_input, sol.fixed["fp"], sol.fixed["zp"])
         slopes = -road_coef(data, hY, d, sign, c, sol.coef) / (
             G_MPS2 * (1.0 - (-sign * sol.coef[0])))  # rad at each knot
         road = G_MPS2 * (data.road_acc @ slopes)

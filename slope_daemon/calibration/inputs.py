@@ -182,6 +182,14 @@ class FitData:
     road: FloatArray | None = None  # there-and-back: road columns (integrated, high-passed; fitted rows)
     road_q: FloatArray | None = None  # ... their orthonormal basis (projected out of every solve)
     road_acc: FloatArray | None = None  # ... and in the acceleration domain (sign * hat basis, all rows)
+    # the pitch mode's input when it is not Y: with a reference's road taken off Y, still the whole
+    # accelerometer (the body pitches with the load transfer of a + g sin(slope), :meth:`.model.h_a`)
+    Y_pitch: FloatArray | None = None
+
+    @property
+    def pitch_input(self) -> FloatArray:
+        """What drives the pitch mode in the velocity domain: the integrated specific force."""
+        return self.Y if self.Y_pitch is None else self.Y_pitch
 
 
 def prepare(samples: Samples, grade: Grade | None = None) -> FitData:

@@ -90,7 +90,7 @@ def search(data: FitData, sign: float, scale: float, delay_s: float | None,
     def rss(f: float, z: float, d: float) -> float:
         key = STATIC if static else (round(_clamp(f, FREQ_RANGE_HZ), 6), round(_clamp(z, DAMP_RANGE), 6))
         if key not in cache:
-            cache[key] = mode_per_segment(data, data.Y, *key)
+            cache[key] = mode_per_segment(data, data.pitch_input, *key)
         return solve(data, cache[key], _clamp(d, DELAY_RANGE_S), sign, scale)[1]
 
     delays = np.arange(DELAY_RANGE_S[0], DELAY_RANGE_S[1], 0.025) if delay_s is None else [delay_s]
@@ -115,10 +115,12 @@ def search(data: FitData, sign: float, scale: float, delay_s: float | None,
 
 def referenced(data: FitData, sign: float) -> FitData:
     """With a reference grade the road term is known: taken off the accelerometer (``Y - s R``, ``y - s g
-    sin``), which leaves the flat road's problem."""
+    sin``), which leaves the flat road's problem; the pitch mode is still driven by the whole accelerometer
+    (``H'Y``: the body pitches with the load transfer of ``a + g sin``, :meth:`.model.DefaultModel.h_a`)."""
     if data.ref_int is None or data.ref_acc is None:
         return data
-    return dataclasses.replace(data, Y=data.Y - sign * data.ref_int, y=data.y - sign * data.ref_acc)
+    return dataclasses.replace(data, Y=data.Y - sign * data.ref_int, y=data.y - sign * data.ref_acc,
+                               Y_pitch=data.pitch_input)
 
 
 def _jacobian(data: FitData, theta: FloatArray, sign: float, scale: float, free: tuple[str, ...],
@@ -127,13 +129,13 @@ def _jacobian(data: FitData, theta: FloatArray, sign: float, scale: float, free:
     the nonlinear parameters named in ``free`` (of ``d``, ``fp``, ``zp``; the others from ``fixed``)."""
     n_lin = len(theta) - len(free)
     p = {**fixed, **dict(zip(free, theta[n_lin:].tolist(), strict=True))}
-    modes = {(p["fp"], p["zp"]): mode_per_segment(data, data.Y, p["fp"], p["zp"])}
+    modes = {(p["fp"], p["zp"]): mode_per_segment(data, data.pitch_input, p["fp"], p["zp"])}
 
     def resid(**change: float) -> FloatArray:
         q = {**p, **change}
         key = (q["fp"], q["zp"])
         if key not in modes:
-            modes[key] = mode_per_segment(data, data.Y, *key)
+            modes[key] = mode_per_segment(data, data.pitch_input, *key)
         X, z = design(data, modes[key], q["d"], sign, scale)
         return np.asarray(z - X @ theta[:n_lin], dtype=np.float64)
 
@@ -183,7 +185,7 @@ def solution(data: FitData, sign: float, scale: float, found: tuple[float, float
     fp, zp, d = found
     fixed = {"d": d, "fp": fp, "zp": zp}
     free = (("d",) if free_delay else ()) + (("fp", "zp") if fp > 0.0 else ())
-    coef = solve(data, mode_per_segment(data, data.Y, fp, zp), d, sign, scale)[0]
+    coef = solve(data, mode_per_segment(data, data.pitch_input, fp, zp), d, sign, scale)[0]
     theta = np.array([*coef, *(fixed[k] for k in free)])
     r, jac = _jacobian(data, theta, sign, scale, free, fixed)
     removed = 0 if data.road_q is None else data.road_q.shape[1]

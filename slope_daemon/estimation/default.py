@@ -169,7 +169,7 @@ class DefaultEstimator(Estimator):
         self.vib_on = bool(cfg.vibration_noise)  # off: beta = 0, R stays at the initial value
         self.kf = KalmanFilter(DIM_X, 2)
         self.h_v = model.h_v(float(cfg.speed_delay_s))
-        self.h_a = model.h_a()
+        self.h_a = model.h_a(self.pitch.gain)  # the static pitch: a gain on a + g s
         self.noise_a = VibrationNoise(self.r_accel0, 0.0, self.vib_scale, model.r_accel_floor)
         self.quiet = RollingVariance(1)
         self.speed_res = Resolution()  # the speed signal's, kept through resets (a property of the input)
@@ -203,6 +203,7 @@ class DefaultEstimator(Estimator):
         kf.Q[:] = 0.0
         kf.F[:] = np.eye(DIM_X)
         self.pitch.reset()
+        self.pitch_f = 0.0  # the specific force a + g s that drove the pitch model last, m/s^2
         self.noise_a.reset()
         self.quiet.reset()
         self.cusum.reset()
@@ -245,7 +246,11 @@ class DefaultEstimator(Estimator):
             return True
         self._fill(kf.F, kf.Q, dt, kf.x.item(V))  # the model's F and Q for dt at the speed v
         kf.predict()  # x = F x, P = F P F^T + Q
-        self._pitch_step(dt, kf.x.item(A))
+        # the body pitches with the load transfer of the tyres' force a + g s (model.h_a): its static part
+        # is in h_a, the mode's dynamic rest (theta - K f: 0 for a static pitch) is taken off z
+        f = kf.x.item(A) + G_MPS2 * kf.x.item(S)
+        self.pitch_f = f
+        self._pitch_step(dt, f)
         self.t = t
         return True
 
@@ -335,9 +340,10 @@ class DefaultEstimator(Estimator):
         model = self.model
         x = kf.x
         s = x.item(S)
-        c2 = 1.0 - s * s  # cos^2(slope); remove offset and pitch: f = a + g sin(i + theta) + offset
+        c2 = 1.0 - s * s  # cos^2(slope); remove offset and the pitch mode's dynamic rest (see _advance)
         g_cos = G_MPS2 * math.sqrt(c2) if c2 > 0.0 else 0.0
-        z = self.accel_sign * accel_mps2 - self.offset - g_cos * self.pitch.theta
+        pitch = self.pitch
+        z = self.accel_sign * accel_mps2 - self.offset - g_cos * (pitch.theta - pitch.gain * self.pitch_f)
         zero = self.t_zero
         if zero == zero:  # speed reads 0: standing or creeping? (the quiet window runs only meanwhile)
             var = self.quiet.push(z)
@@ -410,7 +416,7 @@ class DefaultEstimator(Estimator):
         kf = self.kf
         sa2 = self.init_accel_var
         kf.x[A] = 0.0
-        kf.x[S] = finite_or(z / G_MPS2, 0.0, INIT_SIN_LIMIT)
+        kf.x[S] = finite_or(z / self.h_a.item(S), 0.0, INIT_SIN_LIMIT)  # z = (1 + gK) g s
         P = kf.P
         P[V, A] = P[A, V] = P[V, S] = P[S, V] = P[A, C] = P[C, A] = P[S, C] = P[C, S] = 0.0
         kf.x[C] = 0.0

@@ -89,9 +89,16 @@ class DefaultModel:
                                    sigma_floor_rad=self.sigma_floor_smoother_rad,
                                    r_zupt_c=self.r_zupt_c_smoother)
 
-    def h_a(self) -> FloatArray:
-        """The accelerometer row: ``z_a = a + g s``."""
-        return np.array([0.0, 1.0, G_MPS2, 0.0])
+    def h_a(self, pitch_gain_rad_per_mps2: float = 0.0) -> FloatArray:
+        """The accelerometer row, ``z_a = (1 + g K) (a + g s)``, with the body's static pitch ``K``.
+
+        The body pitches with the longitudinal load transfer, which the tyres' total force per mass makes:
+        ``a + g sin(slope)`` (the inertial force and gravity's component both act at the centre of mass),
+        so a static pitch ``theta = K (a + g s)`` reads ``g theta`` more: a gain on the whole specific force
+        (on a 7 deg climb, K = 0.26 deg per m/s^2 is 0.3 deg of slope). A pitch mode's dynamic rest is
+        taken off the measurement (:mod:`.default`)."""
+        gain = 1.0 + G_MPS2 * pitch_gain_rad_per_mps2
+        return np.array([0.0, gain, G_MPS2 * gain, 0.0])
 
     def h_v(self, delay_s: float) -> FloatArray:
         """The speed row for a speed signal ``delay_s`` late: ``z_v = v(t - delay) ~ v - delay * a``."""

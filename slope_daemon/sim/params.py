@@ -29,7 +29,10 @@ class CarParams:
     wheel_scatter: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # FL FR RL RR relative radius
     wheelbase_m: float = 2.7  # axle distance: the body rests on both axles, m
     accel_sign: float = 1.0  # -1: the sensor is mounted backwards and reports -(f_x + offset)
-    grade_load_factor: float = 0.0  # 1: slope load transfer pitches the body too, u = K (a + g sin slope)
+    # the body pitches with the load transfer of the tyres' total force, u = K (a + g sin slope): standing or
+    # driving steadily on a slope transfers load like accelerating does (both forces act at the centre of
+    # mass); 0: the pitch follows dv/dt alone (the simulator before 2026-12-22, physically wrong)
+    grade_load_factor: float = 1.0
     mount_pitch_rad: float = 0.0  # the sensor's x axis tilted nose-up by this against the body, rad
 
     def calibration(self) -> dict[str, float]:

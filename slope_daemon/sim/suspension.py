@@ -15,9 +15,9 @@ ways: here the exact zero-order-hold discretisation (matrix exponential), there 
 the step clamped to 50 ms; and here a second input, the wheels' geometric pitch over bumps, which the
 estimator does not model.
 
-With ``CarParams.grade_load_factor = 1`` the first input is the tyres' total force per mass,
-``a + g sin(slope)``: standing on a slope transfers load like accelerating does. It is off by default (the
-pitch follows dv/dt alone, the model the estimator's calibration assumes).
+With ``CarParams.grade_load_factor = 1`` (the default) the first input is the tyres' total force per mass,
+``a + g sin(slope)``: standing on a slope transfers load like accelerating does (the estimator's model too,
+:meth:`slope_daemon.estimation.model.DefaultModel.h_a`). With 0 the pitch follows dv/dt alone.
 """
 
 from __future__ import annotations

@@ -12,9 +12,12 @@ says so below. Measurements, each sample on its own time stamp:
   means "below the wheel-speed sensors' threshold": ``v`` uniform in ``[0, dropout]`` (its mean and variance
   as a measurement through ``h_v``, where the causal filter only clamps ``v``), and after ``standstill_s`` of
   0 with a quiet accelerometer a standstill: ``v = 0`` and ``a = 0``;
-* accelerometer: ``z = sign * a_CAN - offset - g * theta_pitch = a + g s`` (``h_a``) with the calibration's
-  sign and offset and the body pitch of the calibrated suspension mode (the estimator's discretisation,
-  :func:`slope_daemon.calibration.signal.pitch_mode`) driven by the zero-phase smoothed dv/dt of the speed.
+* accelerometer: ``z = sign * a_CAN - offset - g K (H f - f) = (1 + g K) (a + g s)`` (``h_a``, the body's
+  static pitch under the load transfer of the specific force ``f = a + g s``: see
+  :meth:`.model.DefaultModel.h_a`) with the calibration's sign and offset; with a pitch mode ``H`` (the
+  estimator's discretisation, :func:`slope_daemon.calibration.signal.pitch_mode`) its dynamic rest is taken
+  off, driven by the zero-phase smoothed dv/dt of the speed (the road's share of ``f`` changes too slowly
+  to leave a rest in a 1-2 Hz mode).
   Its noise variance is the smoother's own (the causal filter measures it on line, the smoother can look
   ahead): the local variance of the accelerometer's high-pass residual (vibration grows with speed); samples
   beyond the model's gate (4 sigma) of the prediction (bumps) are not used.
@@ -71,7 +74,7 @@ from slope_daemon.units import G_MPS2
 FloatArray = NDArray[np.float64]
 
 GRID_DT_S = 0.01  # the grid of the accelerometer's noise and pitch signals, s
-DVDT_SIGMA_S = 0.06  # Gaussian width of the zero-phase dv/dt that drives the pitch mode, s
+DVDT_SIGMA_S = 0.06  # Gaussian width of the zero-phase dv/dt that drives the pitch mode's dynamic rest, s
 HP_SIGMA_S = 0.1  # the accelerometer's high-pass residual: minus its Gaussian average of this width, s
 NOISE_WINDOW_S = 1.0  # its local variance over this window, s ...
 NOISE_SCALE = 2.0  # ... times this (the residual's low-frequency share of the vibration)
@@ -100,12 +103,12 @@ def _accel_measurements(samples: Samples, cal: CalibrationConfig,
         return a, np.full(len(a), R_ACCEL_SHORT)
     dt = GRID_DT_S
     grid = np.arange(t_a[0], t_a[-1] + dt, dt)
-    v = np.interp(grid, samples.t_speed_s, samples.speed_mps * cal.speed_scale)
-    u = np.convolve(v, gaussian(DVDT_SIGMA_S, dt, derivative=True), mode="same")  # zero-phase dv/dt
-    if cal.pitch_gain_rad_per_mps2 != 0.0:
-        p = pitch_mode(u, cal.pitch_freq_hz, cal.pitch_damping, dt) if cal.pitch_freq_hz > 0.0 else u
-        theta = cal.pitch_gain_rad_per_mps2 * np.interp(t_a, grid, p)
-        a = a - G_MPS2 * theta
+    k = cal.pitch_gain_rad_per_mps2
+    if k != 0.0 and cal.pitch_freq_hz > 0.0:  # the mode's dynamic rest K (H f - f); static: in h_a
+        v = np.interp(grid, samples.t_speed_s, samples.speed_mps * cal.speed_scale)
+        u = np.convolve(v, gaussian(DVDT_SIGMA_S, dt, derivative=True), mode="same")  # zero-phase dv/dt
+        rest = pitch_mode(u, cal.pitch_freq_hz, cal.pitch_damping, dt) - u  # (the road's g sin: too slow
+        a = a - G_MPS2 * k * np.interp(t_a, grid, rest)  # to leave a rest in a 1-2 Hz mode)
     ag = np.interp(grid, t_a, a)
     hp = ag - np.convolve(ag, gaussian(HP_SIGMA_S, dt), mode="same")
     var, _ = moving_mean(hp * hp, np.ones(len(grid), dtype=bool), round(NOISE_WINDOW_S / dt))
@@ -159,9 +162,10 @@ def _smooth_segment(samples: Samples, cal: CalibrationConfig, speed_delay_s: flo
     used = rejected = 0
     start = 0
     h_v = model.h_v(speed_delay_s)
+    h_a = model.h_a(cal.pitch_gain_rad_per_mps2)
     for end in [*(np.flatnonzero(np.diff(ts) > model.gap_s) + 1).tolist(), n]:
         if end > start:
-            xs, ps, u_, r_ = _interval(model, h_v, ts[start:end], kinds[start:end], zs[start:end],
+            xs, ps, u_, r_ = _interval(model, h_v, h_a, ts[start:end], kinds[start:end], zs[start:end],
                                        rs[start:end], quiet[start:end])
             x_out[start:end] = xs
             var_out[start:end] = ps
@@ -171,21 +175,21 @@ def _smooth_segment(samples: Samples, cal: CalibrationConfig, speed_delay_s: flo
     return Smoothed(ts, x_out, var_out, used, rejected, np.zeros(n, dtype=np.int64))
 
 
-def _interval(model: DefaultModel, h_v: FloatArray, ts: FloatArray, kinds: NDArray[np.int8], zs: FloatArray,
-              rs: FloatArray, quiet: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, int, int]:
+def _interval(model: DefaultModel, h_v: FloatArray, h_a: FloatArray, ts: FloatArray, kinds: NDArray[np.int8],
+              zs: FloatArray, rs: FloatArray,
+              quiet: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, int, int]:
     n = len(ts)
     xp = np.zeros((n, DIM_X))  # predicted x_k|k-1
     Pp = np.zeros((n, DIM_X, DIM_X))
     xf = np.zeros((n, DIM_X))  # filtered x_k|k
     Pf = np.zeros((n, DIM_X, DIM_X))
     Fs = np.zeros((n, DIM_X, DIM_X))
-    h_a = model.h_a()
     h_still_a = np.eye(DIM_X)[A]  # standstill: a = 0 ...
     h_still_c = np.eye(DIM_X)[C]  # ... and c = 0
     first_a = next((k for k in range(n) if kinds[k] == 1), None)
     first_v = next((k for k in range(n) if kinds[k] == 0), None)
     kf = KalmanFilter(DIM_X, 1)  # the filter the causal estimator runs, here storing every step for RTS
-    kf.x[S] = (zs[first_a] / G_MPS2) if first_a is not None else 0.0
+    kf.x[S] = (zs[first_a] / h_a.item(S)) if first_a is not None else 0.0
     kf.x[V] = zs[first_v] if first_v is not None else 0.0
     kf.P = model.p0()
     kf.Q[:] = 0.0  # the model writes its two blocks, the rest stays 0 (F: identity but its dt entries)

@@ -385,8 +385,9 @@ def _rav4(data_dir: Path, dbc_dir: Path, tmp_path: Path) -> tuple[Config, Path, 
 
 def test_real_rav4_against_its_ins_grade(data_dir: Path, dbc_dir: Path, tmp_path: Path) -> None:
     """The real Toyota RAV4 drive (README "Calibration" has these numbers): the configured scale -1 already
-    turns ACCEL_X forward, so the fitted sign is +1; the offset is -0.43 deg of slope with the road gain
-    +0.08 applied; the speed reads 25 ms *ahead* of the accelerometer, written as no lag. Without the
+    turns ACCEL_X forward, so the fitted sign is +1; the offset is -0.44 deg of slope with the road gain
+    +0.02 applied (beyond the body's pitch under the climb's load transfer, g K = 0.065); the speed reads
+    45 ms *ahead* of the accelerometer, written as no lag. Without the
     reference its 2 deg hills leave the offset no better known than an uncalibrated car's: refused."""
     cfg, log, ref = _rav4(data_dir, dbc_dir, tmp_path)
     out = tmp_path / "cal.toml"
@@ -399,8 +400,8 @@ def test_real_rav4_against_its_ins_grade(data_dir: Path, dbc_dir: Path, tmp_path
     assert math.degrees(cal.calibration.pitch_gain_rad_per_mps2) == pytest.approx(0.37, abs=0.1)
     assert cal.calibration.pitch_freq_hz == 0.0  # the data do not determine a pitch mode
     assert cal.filter.speed_delay_s == 0.0
-    assert "speed lag           -25 +- 1 ms" in report
-    assert cal.accel.scale == pytest.approx(-1.0 / 1.083, abs=0.01)  # the road gain, applied
+    assert "speed lag           -45 +- 0 ms" in report
+    assert cal.accel.scale == pytest.approx(-1.0 / 1.021, abs=0.005)  # the road gain, applied
     assert cal.calibration.speed_scale == pytest.approx(-cal.accel.scale, abs=1e-5)
     with pytest.raises(CalibrationError, match="not flat enough"):
         run_calibrate(cfg, log, tmp_path / "flat.toml", "can0")

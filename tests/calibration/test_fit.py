@@ -64,7 +64,7 @@ def reference_of(sim: SimResult, holes: int = 4) -> Grade:
     return Grade(t, slope)
 
 
-def _fit_hills(seed: int, grade_load_factor: float = 0.0,
+def _fit_hills(seed: int, grade_load_factor: float = 1.0,
               accel_sign: float = 1.0) -> tuple[SimResult, CalibrationFit]:
     car = replace(draw_car(seed), grade_load_factor=grade_load_factor, accel_sign=accel_sign)
     sim = simulate("hills", seed, car=car)
@@ -93,13 +93,15 @@ def test_reference_fit_recovers_offset_gain_and_lag_on_hills(hilly: None, seed: 
     assert result.fit_s < flat.fit_s - 6.0  # the reference's unknown stretches are not fitted
 
 
-def test_the_road_gain_of_a_body_pitching_under_a_climb_is_found_and_written(hilly: None) -> None:
-    """The simulated body pitches under the tyre force a + g sin(slope): the accelerometer reads
-    (1 + g K) g sin(slope), which the fit finds and writes as scales of 1 / (1 + g K)."""
-    sim, result = _fit_hills(1, grade_load_factor=1.0)
-    truth = G_MPS2 * sim.car.pitch_gain_rad_per_mps2
+def test_the_road_gain_of_a_body_that_does_not_pitch_under_a_climb_is_found_and_written(hilly: None) -> None:
+    """The model's body pitches under the tyres' force a + g sin(slope) (the load transfer); this simulated
+    one under a alone (grade_load_factor 0, as if its suspension geometry cancelled the rest): its
+    accelerometer reads g K g sin(slope) less than the model's, which the fit finds as a road gain of
+    -g K and writes as scales of 1 / (1 - g K)."""
+    sim, result = _fit_hills(1, grade_load_factor=0.0)
+    truth = -G_MPS2 * sim.car.pitch_gain_rad_per_mps2
     assert result.road_gain == pytest.approx(truth, abs=0.01)
-    assert result.road_gain_applied and result.road_gain > 5.0 * result.road_gain_sigma
+    assert result.road_gain_applied and -result.road_gain > 5.0 * result.road_gain_sigma
     assert result.accel_scale_factor == pytest.approx(1.0 / (1.0 + result.road_gain))
     cal = result.calibration()
     assert cal.speed_scale == pytest.approx(result.accel_scale_factor, abs=1e-5)

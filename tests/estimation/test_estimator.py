@@ -25,6 +25,9 @@ PROFILES = ("paper", "paper-fixed", "default")
 
 
 def make(profile: Profile, **cal: float) -> Estimator:
+    """The estimator for :func:`drive`'s car, whose body does not pitch (pitch gain 0 unless given; an
+    uncalibrated estimator would assume a typical car's)."""
+    cal.setdefault("pitch_gain_rad_per_mps2", 0.0)
     return make_estimator(FilterConfig(profile=profile), CalibrationConfig(**cal))
 
 

@@ -139,9 +139,11 @@ def test_steps_and_metadata() -> None:
 
 
 def test_grade_load_factor_pitches_the_body_on_a_slope() -> None:
-    base = simulate("standstill-slope", 2, clean=True)
-    car = dataclasses.replace(base.car, pitch_gain_rad_per_mps2=math.radians(0.3), grade_load_factor=1.0)
+    default = simulate("standstill-slope", 2, clean=True)
+    assert default.car.grade_load_factor == 1.0  # physics: the load transfer of a + g sin(slope)
+    car = dataclasses.replace(default.car, pitch_gain_rad_per_mps2=math.radians(0.3))
     r = simulate("standstill-slope", 2, clean=True, car=car)
     slope = math.radians(float(r.truth["slope_deg"][0]))
     assert float(r.truth["pitch_deg"][100]) == pytest.approx(0.3 * 9.80665 * math.sin(slope), rel=1e-6)
-    assert float(base.truth["pitch_deg"][100]) == 0.0
+    off = simulate("standstill-slope", 2, clean=True, car=dataclasses.replace(car, grade_load_factor=0.0))
+    assert float(off.truth["pitch_deg"][100]) == 0.0

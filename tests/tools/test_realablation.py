@@ -44,9 +44,10 @@ def test_the_typical_body_pitch_helps_on_a_real_drive(data_dir: Path) -> None:
 
 def test_the_measured_vibration_noise_helps_on_the_rav4(data_dir: Path) -> None:
     """On the simulator it no longer shows; on the real RAV4 (83 Hz, coloured vibration) a fixed R is worse
-    (measured 0.493 against 0.460 deg)."""
+    (measured 0.437 against 0.430 deg; 0.493 against 0.460 before the load-transfer pitch; on KITTI's 10 Hz
+    INS accelerometer it costs 0.005 deg pooled)."""
     table = run_real_ablation(load_manifest(DEV).select(("rav4-seg40",)), jobs=2)
-    assert _rmse(table, "no vibration noise (fixed R)") > 1.04 * _rmse(table, "default")
+    assert _rmse(table, "no vibration noise (fixed R)") > 1.01 * _rmse(table, "default")
 
 
 def test_ablation_with_real_refuses_profiles(data_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:

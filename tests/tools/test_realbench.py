@@ -164,10 +164,11 @@ def test_the_full_development_manifest_loads(data_dir: Path) -> None:
 
 
 def test_default_meets_its_real_drive_pins(data_dir: Path) -> None:
-    """The retune of issue 14, pinned with some slack on the development drives (uncalibrated): measured
-    RAV4 0.460 deg offset-removed (max 1.96), KITTI pooled 0.373; default no worse than plain-kf on any
-    drive and the truth inside ±2 sigma >= 90 % of the time on every drive. (The issue's KITTI target of
-    0.33 is not met: see README "Real drives".)"""
+    """Issue 14's targets, pinned with some slack on the development drives (uncalibrated): measured
+    RAV4 0.430 deg offset-removed (max 2.04), KITTI pooled 0.360 (with the body's pitch under the load
+    transfer of a + g sin: before it 0.460 and 0.373); default no worse than plain-kf on any drive and the
+    truth inside ±2 sigma >= 90 % of the time on every drive. (The issue's KITTI target of 0.33 and the
+    RAV4's max <= 2 are not met: see README "Real drives".)"""
     manifest = load_manifest(DEV)
     profiles = ("default", "plain-kf")
     runs = {(r.drive, r.profile): r for r in rb.run_all([(d, p) for d in manifest.drives for p in profiles])}
@@ -175,9 +176,9 @@ def test_default_meets_its_real_drive_pins(data_dir: Path) -> None:
         if not d.pooled:
             continue
         ours, plain = rb.stats([runs[(d.name, "default")]]), rb.stats([runs[(d.name, "plain-kf")]])
-        assert ours["rmse_c"] <= 1.02 * plain["rmse_c"], d.name
+        assert ours["rmse_c"] <= plain["rmse_c"], d.name
         assert ours["sigma2"] >= 0.9, d.name
     rav4 = rb.stats([runs[("rav4-seg40", "default")]])
-    assert rav4["rmse_c"] <= 0.47 and rav4["max_c"] <= 2.1
+    assert rav4["rmse_c"] <= 0.44 and rav4["max_c"] <= 2.1
     kitti = [d.name for d in manifest.drives if d.group == "kitti" and d.pooled]
-    assert rb.stats([runs[(n, "default")] for n in kitti])["rmse_c"] <= 0.39
+    assert rb.stats([runs[(n, "default")] for n in kitti])["rmse_c"] <= 0.37

@@ -48,8 +48,8 @@ def test_standstill_on_a_slope_gives_the_slope() -> None:
     v = np.zeros(len(t_v))
     rng = np.random.default_rng(5)
     a = G_MPS2 * math.sin(slope) + 0.03 * rng.standard_normal(len(t_a)) + 0.2
-    sm = smooth_samples(Samples(t_v, v, t_a, a, 0, Counter()),
-                        CalibrationConfig(accel_offset_mps2=0.2))
+    sm = smooth_samples(Samples(t_v, v, t_a, a, 0, Counter()),  # a body that does not pitch
+                        CalibrationConfig(accel_offset_mps2=0.2, pitch_gain_rad_per_mps2=0.0))
     still = sm.t_s > 1.0
     assert np.degrees(np.arcsin(sm.x[still, 2])) == pytest.approx(4.0, abs=0.05)
     assert np.all(np.isfinite(sm.var_s))
