@@ -1,15 +1,24 @@
 """CAN frame -> SI sample: the first step of the pipeline.
 
 Messages and signals are resolved once at start-up; per frame we only extract bits. A frame that cannot
-give a trustworthy sample is *dropped and counted by reason*, never raised: wrong length, remote frame,
-CAN FD where classic is expected (or the reverse), validity flag set, signal-not-available raw value,
-implausible physical value. A multiplexed signal (DBC ``m<k>``) is in a frame only when the frame's
-multiplexer has value k (read once per frame); a frame of another value carries none of that input's
-samples. :meth:`Decoder.samples` is the one path from a frame to its samples: the
-pipeline, ``check``, the calibration's input and the benchmark all go through it. Bit extraction is written
-here (``int.from_bytes`` plus shift and mask, both byte orders, signed) because cantools' general decoder
-costs several microseconds a frame; tests check it against cantools and against an independent bit-by-bit
-decoder.
+give a trustworthy sample is *dropped and counted by reason*, never raised: remote frame, wrong length (or
+too short for its signals), validity flag set, signal-not-available raw value, implausible physical value.
+
+A frame is judged by its length, never by its FD flag (:meth:`Route.fits`): the payload layout is the same
+in a classic and a CAN FD frame, and the DBC's flag is unreliable (files shared between a maker's classic
+and FD platforms mark every message ``VFrameFormat`` = FD; opendbc's FD files mark none). A frame of the
+message's length decodes. So does one on the other side of 8 bytes from its message (a classic frame of a
+longer FD message; an FD frame longer than an up-to-8-byte message, padded) when it holds every byte the
+message's signals use, read from its first byte as the DBC lays them out; one that does not is "too short
+for its signals". Any other length is "wrong dlc". A frame decoded in the other format than the message's
+(FD: marked FD in the DBC, or longer than 8 bytes) is counted, for ``check`` to mention.
+
+A multiplexed signal (DBC ``m<k>``) is in a frame only when the frame's multiplexer has value k (read once
+per frame); a frame of another value carries none of that input's samples. :meth:`Decoder.samples` is the
+one path from a frame to its samples: the pipeline, ``check``, the calibration's input and the benchmark all
+go through it. Bit extraction is written here (``int.from_bytes`` plus shift and mask, both byte orders,
+signed) because cantools' general decoder costs several microseconds a frame; tests check it against
+cantools and against an independent bit-by-bit decoder.
 """
 
 from __future__ import annotations
@@ -28,6 +37,8 @@ from slope_daemon.config import Config, InputConfig
 from slope_daemon.errors import ConfigError, SignalError
 from slope_daemon.records import Kind
 from slope_daemon.units import accel_factor, speed_factor
+
+CLASSIC_MAX_BYTES = 8  # the longest classic CAN payload; a CAN FD frame carries up to 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,20 +184,46 @@ class InputDecoder:
 
 
 class Route:
-    """One input message: the inputs it carries, the frame checks they share and its frame-level drops."""
+    """One input message: the inputs it carries, the frame checks they share, its frame-level drops, and the
+    frames it decoded in the other format (:attr:`other_format`) or at another length (:attr:`lengths`)."""
 
-    __slots__ = ("_selectors", "drops", "inputs", "is_fd", "length", "mux_fields")
+    __slots__ = ("_selectors", "drops", "inputs", "is_fd", "length", "lengths", "min_bytes", "mux_fields",
+                 "other_format")
 
-    def __init__(self, inputs: Sequence[InputDecoder], fd: bool) -> None:
+    def __init__(self, inputs: Sequence[InputDecoder]) -> None:
         msg = inputs[0].message
         self.inputs = tuple(inputs)
         self.length: int = msg.length
-        self.is_fd = bool(msg.is_fd) or fd
+        self.is_fd = bool(msg.is_fd) or msg.length > CLASSIC_MAX_BYTES  # the message's format
         self.drops: Counter[str] = Counter()  # drops of whole frames (each input of the message misses it)
+        self.other_format = 0  # frames decoded whose FD flag is not the message's format
+        self.lengths: Counter[int] = Counter()  # frames decoded at another length than the message's, by it
         # the multiplexer fields of the inputs' signals, each read once per frame (none: the usual case)
         self.mux_fields = tuple(dict.fromkeys(f for dec in inputs for f, _ids in dec.multiplexers))
         self._selectors = tuple((dec, tuple((self.mux_fields.index(f), ids) for f, ids in dec.multiplexers))
                                 for dec in inputs)
+        fields = [*self.mux_fields, *(f for dec in inputs for f in dec.fields),
+                  *(dec.valid_field for dec in inputs if dec.valid_field is not None)]
+        self.min_bytes = max(f.min_bytes for f in fields)  # the payload bytes the message's signals use
+
+    def fits(self, length: int) -> bool:
+        """A frame of ``length`` bytes (not the message's) holds the signals where the DBC puts them: it is on
+        the other side of 8 bytes from the message (the other platform's frame) and long enough."""
+        return ((length <= CLASSIC_MAX_BYTES) != (self.length <= CLASSIC_MAX_BYTES)
+                and length >= self.min_bytes)
+
+    def misfit(self, length: int) -> str:
+        """The drop reason of a frame of ``length`` bytes that :meth:`fits` refused."""
+        across = (length <= CLASSIC_MAX_BYTES) != (self.length <= CLASSIC_MAX_BYTES)
+        return "too short for its signals" if across else "wrong dlc"
+
+    def resized(self, data: bytes | bytearray) -> bytes | bytearray:
+        """A payload that :meth:`fits`, cut or zero-padded to the message's length (the padding is in no
+        field: the fields' shifts are the message length's)."""
+        self.lengths[len(data)] += 1
+        if len(data) > self.length:
+            return data[:self.length]
+        return bytes(data) + bytes(self.length - len(data))
 
     def present(self, data: bytes | bytearray) -> tuple[InputDecoder, ...]:
         """The inputs whose signals are in this frame, by its multiplexer values."""
@@ -198,13 +235,13 @@ class Decoder:
     """The one path from CAN frames to samples (:meth:`samples`), routed by (arbitration id, extended flag)
     to the input decoders of that message."""
 
-    def __init__(self, inputs: Sequence[InputDecoder], fd: bool) -> None:
+    def __init__(self, inputs: Sequence[InputDecoder]) -> None:
         self.inputs = tuple(inputs)
         grouped: dict[tuple[int, bool], list[InputDecoder]] = {}
         for dec in inputs:
             m = dec.message
             grouped.setdefault((m.frame_id, bool(m.is_extended_frame)), []).append(dec)
-        self._routes = {key: Route(v, fd) for key, v in grouped.items()}
+        self._routes = {key: Route(v) for key, v in grouped.items()}
         self._route_of = {id(dec): route for route in self._routes.values() for dec in route.inputs}
 
     @property
@@ -217,8 +254,8 @@ class Decoder:
         a frame of our message whose multiplexer values select none of our signals, or a non-finite
         timestamp (counted ``bad timestamp``). Otherwise the inputs of its message, each
         with its ``value`` from this frame: SI, or NaN when the frame gives none (a failed frame check,
-        counted once in its :class:`Route`'s drops: remote, CAN FD where classic is expected or the
-        reverse, wrong length; or a signal's problem, counted in the input's drops)."""
+        counted once in its :class:`Route`'s drops: remote, wrong length or too short for its signals; or
+        a signal's problem, counted in the input's drops). The FD flag is not checked (module docstring)."""
         if msg.is_error_frame:
             return None
         route = self._routes.get((msg.arbitration_id, msg.is_extended_id))
@@ -227,15 +264,17 @@ class Decoder:
         if not isfinite(msg.timestamp):
             route.drops["bad timestamp"] += 1
             return None
-        data = msg.data
+        data: bytes | bytearray = msg.data
         inputs = route.inputs
         if msg.is_remote_frame:
             reason = "remote frame"
-        elif msg.is_fd != route.is_fd:
-            reason = "fd frame" if msg.is_fd else "classic frame where fd expected"
-        elif len(data) != route.length:
-            reason = "wrong dlc"
+        elif len(data) != route.length and not route.fits(len(data)):
+            reason = route.misfit(len(data))
         else:
+            if len(data) != route.length:
+                data = route.resized(data)
+            if msg.is_fd != route.is_fd:
+                route.other_format += 1
             if route.mux_fields:
                 inputs = route.present(data)
                 if not inputs:
@@ -257,6 +296,11 @@ class Decoder:
         for dec in self.inputs:
             total.update(dec.drops)
         return total
+
+    def route(self, dec: InputDecoder) -> Route:
+        """The route of ``dec``'s message (its frame checks and counts, shared with the message's other
+        inputs)."""
+        return self._route_of[id(dec)]
 
     def input_drops(self, dec: InputDecoder) -> Counter[str]:
         """The drops of one input: the whole frames of its message that were dropped, and its own."""
@@ -282,4 +326,4 @@ def build_decoder(cfg: Config, vehicle: VehicleDbc) -> Decoder:
         if inp.period_ms is None and id(msg) not in cycles:
             cycles[id(msg)] = vehicle.cycle_time_s(msg)
         decoders.append(InputDecoder(kind, inp, msg, where, cycles.get(id(msg))))
-    return Decoder(decoders, cfg.bus.fd)
+    return Decoder(decoders)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import math
 import random
+import re
 import zlib
 from collections import Counter
 from collections.abc import Callable
@@ -27,6 +28,7 @@ from hypothesis import strategies as st
 from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import BitField, Decoder, InputDecoder, build_decoder
+from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import Config, load_config
 from slope_daemon.errors import ConfigError, SignalError, UnitError
 from slope_daemon.records import Kind
@@ -255,10 +257,10 @@ def test_wheel_mean_skips_unavailable_wheels(inertial: Decoder) -> None:
 @pytest.mark.parametrize(("length", "remote", "is_fd", "reason"), [
     (7, False, False, "wrong dlc"),
     (0, False, False, "wrong dlc"),
+    (7, False, True, "wrong dlc"),  # an FD frame up to 8 bytes: the same length rule as a classic one
     (8, True, False, "remote frame"),
     (0, True, False, "remote frame"),
-    (8, False, True, "fd frame"),
-    (12, False, True, "fd frame"),
+    (12, True, True, "remote frame"),
 ])
 def test_frame_checks(inertial: Decoder, length: int, remote: bool, is_fd: bool, reason: str) -> None:
     routed = inertial.samples(frame(0x101, bytes(length), remote=remote, fd=is_fd))
@@ -268,6 +270,45 @@ def test_frame_checks(inertial: Decoder, length: int, remote: bool, is_fd: bool,
     assert inertial.samples(frame(0x101, _inertial_payload(981))) == routed
     assert routed[0].value == pytest.approx(9.81)
     assert inertial.drops == Counter({reason: 1})
+
+
+@pytest.mark.parametrize("length", [8, 12, 16, 64])
+def test_an_fd_frame_of_a_classic_message_decodes_from_its_first_bytes(inertial: Decoder, length: int) -> None:
+    """Was: every FD frame of a classic message was dropped ("fd frame"). The payload layout is the same; an
+    FD frame longer than the 8-byte message (padded to an FD length) holds it in its first 8 bytes."""
+    rng = random.Random(length)
+    route = inertial.route(inertial.inputs[1])
+    for k in range(200):
+        good = _inertial_payload(rng.randrange(-1400, 1400), stat=0)
+        data = good + rng.randbytes(length - 8)  # whatever the padding holds
+        routed = inertial.samples(frame(0x101, data, fd=True))
+        assert routed == (inertial.inputs[1],)
+        assert routed[0].value == pytest.approx(ref_raw(good, 0, 12, False, True) * 0.01, abs=1e-12)
+        assert route.other_format == k + 1
+    assert not inertial.drops
+    assert route.lengths == (Counter({length: 200}) if length > 8 else Counter())
+    inertial.samples(frame(0x101, _inertial_payload(5)))  # a classic frame: the message's own format
+    assert route.other_format == 200
+
+
+def test_a_motorola_signal_in_a_longer_fd_frame(small_dbc: Path) -> None:
+    """Motorola fields are read from the payload's end; in a frame longer than the message they must still
+    be read at the DBC's bit positions, not shifted by the padding."""
+    dec = _decoder(_config(small_dbc, {"message": "Speedo", "signal": "SpeedKph"},
+                           {"message": "Inertial", "signal": "AccelBE"}))
+    speed, accel = dec.inputs
+    rng = random.Random(11)
+    for _ in range(300):
+        head = rng.randbytes(8)
+        for fid, dec_in, start, length, signed, scale in ((0x100, speed, 7, 16, False, 0.01 / 3.6),
+                                                           (0x101, accel, 23, 10, True, -0.02)):
+            routed = dec.samples(frame(fid, head + rng.randbytes(rng.choice([4, 8, 24, 56])), fd=True))
+            assert routed == (dec_in,)
+            raw = ref_raw(head, start, length, True, signed)
+            if math.isnan(dec_in.value):
+                assert dec_in.drops  # an SNA pattern or an implausible value, counted
+            else:
+                assert dec_in.value == pytest.approx(raw * scale, abs=1e-9)
 
 
 def test_error_frames_other_ids_and_bad_stamps_carry_no_samples(inertial: Decoder) -> None:
@@ -294,21 +335,43 @@ def test_a_dropped_frame_counts_once_in_total_and_for_each_input(small_dbc: Path
     assert dec.input_drops(accel) == Counter({"wrong dlc": 3, "not available": 1})
 
 
-def test_fd_inputs_want_fd_frames(small_dbc: Path) -> None:
-    dec = _decoder(_config(small_dbc, {"message": "FdFrame", "signal": "FdSpeed"},
+def test_a_classic_frame_of_a_long_fd_message_is_decoded_only_when_it_holds_the_signals(
+        tmp_path: Path, small_dbc: Path) -> None:
+    """Was: a classic frame of an FD message was dropped ("classic frame where fd expected"). A classic frame
+    is at most 8 bytes: of a 32-byte message it can hold the signals only if they are in its first 8 bytes;
+    when they are not, the reason says so."""
+    far = _decoder(_config(small_dbc, {"message": "FdFrame", "signal": "FdSpeed"},
                            {"message": "FdFrame", "signal": "FdAccel"}, fd=True))
     data = bytearray(32)
     data[8:10] = (3600).to_bytes(2, "little")  # FdSpeed 36.00 km/h
     data[25:27] = (32768 + 5000).to_bytes(2, "little")  # FdAccel +0.5 g
-    routed = dec.samples(frame(0x200, bytes(data)))
-    assert routed == dec.inputs and all(math.isnan(d.value) for d in routed)
-    assert dec.drops == Counter({"classic frame where fd expected": 1})
-    dec.samples(frame(0x200, bytes(24), fd=True))
-    assert dec.drops["wrong dlc"] == 1
-    dec.samples(frame(0x200, bytes(data), fd=True))
-    assert dec.inputs[0].value == pytest.approx(10.0)
-    assert dec.inputs[1].value == pytest.approx(0.5 * G_MPS2)
-    assert sum(dec.drops.values()) == 2
+    for length in (8, 5):
+        routed = far.samples(frame(0x200, bytes(data[:length])))
+        assert routed == far.inputs and all(math.isnan(d.value) for d in routed)
+    assert far.drops == Counter({"too short for its signals": 2})
+    far.samples(frame(0x200, bytes(24), fd=True))  # an FD frame of another FD length: not the message
+    assert far.drops["wrong dlc"] == 1
+    far.samples(frame(0x200, bytes(data), fd=True))
+    assert far.inputs[0].value == pytest.approx(10.0)
+    assert far.inputs[1].value == pytest.approx(0.5 * G_MPS2)
+    assert sum(far.drops.values()) == 3
+    # the same message with its signals in the first 8 bytes (one Motorola): a classic frame carries them
+    path = tmp_path / "near.dbc"
+    path.write_text(small_dbc.read_text().replace(
+        " SG_ FdSpeed : 64|16@1+", " SG_ FdSpeed : 7|16@0+").replace(" SG_ FdAccel : 200|16@1+",
+                                                                  " SG_ FdAccel : 40|16@1+"))
+    near = _decoder(_config(path, {"message": "FdFrame", "signal": "FdSpeed"},
+                            {"message": "FdFrame", "signal": "FdAccel"}))
+    route = near.route(near.inputs[0])
+    assert route.min_bytes == 7 and route.is_fd  # 32 bytes: an FD message, though the DBC does not mark it
+    head = (3600).to_bytes(2, "big") + bytes(3) + (32768 + 5000).to_bytes(2, "little")
+    for length in (7, 8):
+        routed = near.samples(frame(0x200, head + bytes(length - 7)))
+        assert routed is not None and [d.value for d in routed] == [pytest.approx(10.0),
+                                                                    pytest.approx(0.5 * G_MPS2)]
+    assert near.samples(frame(0x200, head[:6])) is not None
+    assert near.drops == Counter({"too short for its signals": 1})
+    assert route.other_format == 2 and route.lengths == Counter({7: 1, 8: 1})
 
 
 def test_extended_ids_route_apart_from_standard(small_dbc: Path) -> None:
@@ -411,6 +474,68 @@ def test_kona_esp12_flagged_samples_are_dropped(dbc_dir: Path) -> None:
     assert dec.drops == Counter({"flagged invalid": 2, "not available": 2})
 
 
+# --- CAN FD flags: a frame is judged by its length (real DBC files) ------------------------------------------
+
+_FRAME_FORMATS = ["StandardCAN", "ExtendedCAN", "reserved", "J1939PG", *["reserved"] * 10, "StandardCAN_FD",
+                  "ExtendedCAN_FD"]
+
+
+def mark_every_message_fd(text: str) -> str:
+    """A DBC as a maker shares it between its classic and CAN FD platforms: ``VFrameFormat`` = StandardCAN_FD
+    (14) on every message, the layouts unchanged."""
+    enum = ",".join(f'"{name}"' for name in _FRAME_FORMATS)
+    ids = re.findall(r"^BO_ (\d+) ", text, re.MULTILINE)
+    return (text + f'\nBA_DEF_ BO_ "VFrameFormat" ENUM {enum};\n'
+            + "".join(f'BA_ "VFrameFormat" BO_ {fid} 14;\n' for fid in ids))
+
+
+def test_classic_frames_of_a_dbc_that_marks_every_message_fd(tmp_path: Path, dbc_dir: Path,
+                                                            logs_dir: Path) -> None:
+    """Was: the real Kona EV log's classic frames were all dropped ("classic frame where fd expected") with
+    the Hyundai DBC marked FD, so the daemon never had a sample. Now they decode as with the classic file."""
+    marked = tmp_path / "hyundai_can_fd_marked.dbc"
+    marked.write_text(mark_every_message_fd((dbc_dir / "hyundai_can.dbc").read_text(errors="replace")))
+    plain, fd = (_decoder(load_config(None, preset="hyundai", overrides={"dbc": {"files": [str(path)]}}))
+                 for path in (dbc_dir / "hyundai_can.dbc", marked))
+    assert all(d.message.is_fd for d in fd.inputs) and not any(d.message.is_fd for d in plain.inputs)
+    frames = [m for m in read_log(logs_dir / "DERIVED_kona_ev_2019_parked.candump.log", ReadStats(), "can1")
+              if not m.is_fd]
+    decoded = 0
+    for msg in frames:
+        want, got = plain.samples(msg), fd.samples(msg)
+        assert (want is None) == (got is None)
+        if want is not None and got is not None:
+            assert [d.value for d in got] == pytest.approx([d.value for d in want], nan_ok=True, abs=0.0)
+            decoded += sum(d.value == d.value for d in got)
+    assert decoded > 1000 and fd.drops == plain.drops  # the flagged start-up frames, as without the marks
+    others = [fd.route(d).other_format for d in fd.inputs]
+    assert others[0] > 0 and others[1] > 500 and sum(others) == sum(
+        1 for m in frames if (m.arbitration_id, m.is_extended_id) in fd.keys)
+
+
+def test_hyundai_canfd_frames_decode_whatever_the_bus_setting(dbc_dir: Path) -> None:
+    """opendbc's CAN FD file marks no message FD (24- and 32-byte messages): its FD frames decode with
+    ``[bus] fd`` false too (a replayed log), and a classic 8-byte frame cannot hold the wheel speeds."""
+    files = {"files": [str(dbc_dir / "hyundai_canfd.dbc")]}
+    decs = [_decoder(load_config(None, preset="hyundai-canfd", overrides={"dbc": files, "bus": {"fd": fd}}))
+            for fd in (True, False)]
+    rng = random.Random(5)
+    for _ in range(200):
+        wheels = [rng.randrange(0, 2400) for _ in range(4)]  # 0 .. 75 km/h in 0.03125 km/h
+        data = bytearray(rng.randbytes(24))
+        for k, raw in enumerate(wheels):
+            word = int.from_bytes(data[8 + 2 * k:10 + 2 * k], "little") & ~0x3FFF | raw
+            data[8 + 2 * k:10 + 2 * k] = word.to_bytes(2, "little")
+        values = [dec.samples(frame(0xA0, bytes(data), fd=True)) for dec in decs]
+        for routed in values:
+            assert routed is not None
+            assert routed[0].value == pytest.approx(sum(wheels) / 4 * 0.03125 / 3.6)
+    for dec in decs:
+        assert dec.route(dec.inputs[0]).other_format == 0  # a 24-byte message is an FD message
+        dec.samples(frame(0xA0, bytes(8)))
+        assert dec.drops == Counter({"too short for its signals": 1})
+
+
 # --- property: any frame on our ids gives a finite plausible value or a counted drop -----------------------
 
 
@@ -427,13 +552,16 @@ def test_any_frame_gives_a_plausible_value_or_one_counted_drop(length: int, remo
         assert routed is None  # an extended id aliasing our 11-bit id is not ours
         return
     assert routed is not None
-    if remote or is_fd or length != 8:  # the example's inputs are classic 8-byte frames
+    if remote or length < 8:  # the example's inputs are 8-byte messages; a longer frame holds them too
         assert all(math.isnan(inp.value) for inp in routed) and dec.drops.total() == 1
         return
     for inp in routed:
         value = inp.value
         assert math.isnan(value) or (math.isfinite(value) and inp.lo <= value <= inp.hi)
         assert inp.drops.total() == math.isnan(value)
+    values = [inp.value for inp in routed]
+    again = dec.samples(frame(dec.keys[which][0], data[:8], t=2.0))  # the same, as a classic 8-byte frame
+    assert again is not None and [inp.value for inp in again] == pytest.approx(values, nan_ok=True)
 
 
 @pytest.mark.parametrize(("signal", "line"), [
