@@ -98,10 +98,11 @@ def test_bad_frames_are_dropped_counted_and_reported_missing(pipe, db) -> None: 
     p.on_message(can.Message(timestamp=1.01, data=good.data[:5], **std))
     p.on_message(can.Message(timestamp=1.02, is_remote_frame=True, dlc=8, **std))
     p.on_message(can.Message(timestamp=1.03, arbitration_id=0x130, is_extended_id=True, data=good.data))
-    p.on_message(can.Message(timestamp=1.04, is_fd=True, data=good.data, **std))
     assert fake.accel == []
-    assert p.decoder.drops == {"flagged invalid": 1, "wrong dlc": 1, "remote frame": 1, "fd frame": 1}
-    assert fake.missing.count(Kind.ACCEL) == 4  # the extended alias is simply not ours
+    assert p.decoder.drops == {"flagged invalid": 1, "wrong dlc": 1, "remote frame": 1}
+    assert fake.missing.count(Kind.ACCEL) == 3  # the extended alias is simply not ours
+    p.on_message(can.Message(timestamp=1.04, is_fd=True, data=good.data, **std))  # the same layout: a sample
+    assert fake.accel == [(1.04, pytest.approx(0.5))]
 
 
 def test_status_init_then_valid_then_timeout_then_back(pipe, db) -> None:  # type: ignore[no-untyped-def]

@@ -89,10 +89,12 @@ TRUTH_DEG = _clean.truth["slope_deg"]
 # --- the independent judge of a frame -------------------------------------------------------------------
 
 def good_kind(msg: can.Message) -> str | None:
-    """'accel' or 'speed' when ``msg`` carries a trustworthy sample (judged with cantools), else None."""
-    if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id or len(msg.data) != 8:
+    """'accel' or 'speed' when ``msg`` carries a trustworthy sample (judged with cantools), else None. Our
+    inputs are 8-byte messages: a frame of 8 bytes carries them whatever its FD flag, and an FD-length frame
+    (over 8 bytes) in its first 8."""
+    if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or len(msg.data) < 8:
         return None
-    return _good_payload(msg.arbitration_id, bytes(msg.data))
+    return _good_payload(msg.arbitration_id, bytes(msg.data[:8]))
 
 
 @functools.lru_cache(maxsize=20_000)
@@ -431,7 +433,8 @@ def test_judge_classifies_like_the_dbc_says() -> None:
     assert good_kind(frame(sna)) is None
     assert good_kind(frame(good[:7])) is None
     assert good_kind(frame(good, ext=True)) is None
-    assert good_kind(frame(good, fd=True)) is None
+    assert good_kind(frame(good, fd=True)) == "accel"
+    assert good_kind(frame(good + bytes(4), fd=True)) == "accel"
 
 
 @pytest.mark.parametrize("profile", PROFILES)
