@@ -150,12 +150,13 @@ def _place(path: Path, msg: Message) -> str:
 
 
 def _definition(msg: Message) -> tuple[object, ...]:
-    """What decoding a message depends on: its frame, cycle time and signals (the message's name aside)."""
+    """What decoding a message depends on: its frame, cycle time and signals (the message's name aside). Not
+    its FD flag: a frame is decoded by its length (:mod:`slope_daemon.canio.decode`), so a maker's classic
+    and FD files defining a message alike but for ``VFrameFormat`` agree."""
     signals = sorted((s.name, s.start, s.length, s.byte_order, bool(s.is_signed), bool(s.is_float),
                       float(s.scale), float(s.offset), s.unit or "", bool(s.is_multiplexer),
                       s.multiplexer_signal or "", tuple(s.multiplexer_ids or ())) for s in msg.signals)
-    return (msg.frame_id, bool(msg.is_extended_frame), bool(msg.is_fd), msg.length, msg.cycle_time,
-            tuple(signals))
+    return msg.frame_id, bool(msg.is_extended_frame), msg.length, msg.cycle_time, tuple(signals)
 
 
 def load_vehicle(paths: Sequence[Path], needed: Sequence[str | int]) -> VehicleDbc:

@@ -2,9 +2,11 @@
 
 Per configured input: the frame rate against the expected period, the range of the decoded SI values and
 the unit used, what was dropped and why (validity flag, signal-not-available, implausible, wrong DLC, ...),
-and the longest run of one exact value (a stuck input). Then the acceleration against dv/dt from the speed:
-a strongly negative correlation means the accelerometer reads the other way (``scale = -1``); a residual
-``a - dv/dt`` near zero at every speed while the estimate shows no grade anywhere means the signal is
+and the longest run of one exact value (a stuck input). A note, not a warning, for frames decoded in the
+other format than the DBC's (classic frames of a message it marks CAN FD, or the reverse: decoded all the
+same, :mod:`slope_daemon.canio.decode`) or at another length. Then the acceleration against dv/dt from the
+speed: a strongly negative correlation means the accelerometer reads the other way (``scale = -1``); a
+residual ``a - dv/dt`` near zero at every speed while the estimate shows no grade anywhere means the signal is
 probably dv/dt computed from the wheel speeds, with no gravity in it, and useless for a slope. Finally the
 estimate itself, replayed through the same pipeline as the daemon; with a paper profile, the period its
 filter ran at, and a PERIOD warning when the accelerometer's measured period is not the paper's T. The log
@@ -30,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slope_daemon.canio.dbc import load_vehicle
-from slope_daemon.canio.decode import Decoder, InputDecoder, build_decoder
+from slope_daemon.canio.decode import CLASSIC_MAX_BYTES, Decoder, InputDecoder, Route, build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log, require_frames
 from slope_daemon.config import Config, InputConfig
 from slope_daemon.estimation.paper import PaperEstimator
@@ -60,6 +62,7 @@ class _Input:
     v: array[float] = field(default_factory=lambda: array("d"))
     seg: array[int] = field(default_factory=lambda: array("q"))  # the clock segment of each sample
     drops: Counter[str] = field(default_factory=Counter)
+    route: Route | None = None  # its message's frame checks and counts (set after the log is read)
 
     @property
     def name(self) -> str:
@@ -90,6 +93,7 @@ def _collect(decoder: Decoder, configs: tuple[InputConfig, InputConfig],
                 inp.seg.append(k)
     for inp in inputs.values():
         inp.drops = decoder.input_drops(inp.dec)  # a dropped frame counts for each input of its message
+        inp.route = decoder.route(inp.dec)
     return list(inputs.values())
 
 
@@ -139,6 +143,7 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
                          f"{inp.drops['flagged invalid']} frames")
     else:
         lines.append("  dropped: none")
+    lines += _format_notes(inp)
     if good == 0:
         warnings.append(f"NO SAMPLES: [{inp.name}] every frame was dropped ({total_drops}); check the "
                         "validity rule, the signal and the plausibility limits")
@@ -149,6 +154,30 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
     run_s, i0, _ = _longest_run(t, v, seg)
     if run_s > 0:
         lines.append(f"  longest constant run: {run_s:.1f} s at {v[i0]:.3f} {inp.si_unit}")
+    return lines
+
+
+def _format_notes(inp: _Input) -> list[str]:
+    """Notes (not warnings) on frames of another format or length than the DBC's that were decoded all the
+    same, and a hint on frames too short for the signals."""
+    route, msg = inp.route, inp.dec.message
+    if route is None:
+        return []
+    lines = []
+    if route.other_format:
+        what = ("classic frames of a message the DBC marks CAN FD (VFrameFormat)" if route.is_fd else
+                "CAN FD frames of a classic message")
+        lines.append(f"  note: {route.other_format} {what}: decoded all the same (the payload layout is the "
+                     "same)")
+    if route.lengths:
+        sizes = ", ".join(f"{n} of {size} bytes" for size, n in sorted(route.lengths.items()))
+        lines.append(f"  note: frames {sizes}, not the DBC's {route.length}: decoded from their first "
+                     f"{min(route.length, max(route.lengths))} bytes, which hold the signals")
+    short = inp.drops["too short for its signals"]
+    if short:
+        lines.append(f"  {short} frames too short for the signals, which use the first {route.min_bytes} "
+                     f"bytes of the DBC's {route.length}-byte {msg.name}"
+                     + (" (an FD message on a classic bus?)" if route.length > CLASSIC_MAX_BYTES else ""))
     return lines
 
 

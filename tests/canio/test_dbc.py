@@ -389,3 +389,24 @@ def test_an_ambiguous_configured_message_ends_the_command_with_exit_4(
     err = capsys.readouterr().err
     assert "[speed] message: message 'WheelSpeeds' is ambiguous" in err and str(copy) in err
     assert main(["check", str(log), "--dbc", str(example), "--dbc", str(example)]) == 0  # the same file twice
+
+
+def test_a_message_defined_alike_in_a_classic_and_an_fd_file_is_not_ambiguous(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A maker's classic-CAN and CAN FD files that differ only in ``VFrameFormat``: the FD flag does not
+    change how a frame decodes (its length does), so the two definitions agree."""
+    example = resources.dbc_path(resources.EXAMPLE_DBC)
+    text = example.read_text()
+    ids = re.findall(r"^BO_ (\d+) ", text, re.MULTILINE)
+    formats = ["StandardCAN", "ExtendedCAN", "reserved", "J1939PG", *["reserved"] * 10, "StandardCAN_FD",
+               "ExtendedCAN_FD"]
+    fd = tmp_path / "fd.dbc"
+    fd.write_text(text + '\nBA_DEF_ BO_ "VFrameFormat" ENUM ' + ",".join(f'"{f}"' for f in formats) + ";\n"
+                  + "".join(f'BA_ "VFrameFormat" BO_ {fid} 14;\n' for fid in ids))
+    vehicle = dbc.load_vehicle([example, fd], ["WheelSpeeds"])
+    assert [m.is_fd for _p, db in vehicle.databases for m in db.messages if m.name == "WheelSpeeds"] == [
+        False, True]
+    assert vehicle.find_message("WheelSpeeds", "w").name == "WheelSpeeds"
+    log = tmp_path / "one.log"
+    log.write_text("(0.000000) can0 1A4#0000000000000000\n")
+    assert main(["check", str(log), "--dbc", str(fd), "--dbc", str(example)]) == 0, capsys.readouterr().err

@@ -273,7 +273,8 @@ def test_frame_checks(inertial: Decoder, length: int, remote: bool, is_fd: bool,
 
 
 @pytest.mark.parametrize("length", [8, 12, 16, 64])
-def test_an_fd_frame_of_a_classic_message_decodes_from_its_first_bytes(inertial: Decoder, length: int) -> None:
+def test_an_fd_frame_of_a_classic_message_decodes_from_its_first_bytes(inertial: Decoder,
+                                                                       length: int) -> None:
     """Was: every FD frame of a classic message was dropped ("fd frame"). The payload layout is the same; an
     FD frame longer than the 8-byte message (padded to an FD length) holds it in its first 8 bytes."""
     rng = random.Random(length)
@@ -474,7 +475,7 @@ def test_kona_esp12_flagged_samples_are_dropped(dbc_dir: Path) -> None:
     assert dec.drops == Counter({"flagged invalid": 2, "not available": 2})
 
 
-# --- CAN FD flags: a frame is judged by its length (real DBC files) ------------------------------------------
+# --- CAN FD flags: a frame is judged by its length (real DBC files) -----------------------------------------
 
 _FRAME_FORMATS = ["StandardCAN", "ExtendedCAN", "reserved", "J1939PG", *["reserved"] * 10, "StandardCAN_FD",
                   "ExtendedCAN_FD"]

@@ -4,6 +4,7 @@ real Kona EV log."""
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -117,6 +118,54 @@ def test_kona_report(dbc_dir: Path, logs_dir: Path) -> None:
     assert _warnings(report) == []
     median = float(report.split("median ")[-1].split(" deg")[0])
     assert median == pytest.approx(math.degrees(math.asin(0.69 / 9.81)), abs=0.3)
+
+
+def test_kona_with_a_dbc_that_marks_every_message_fd(tmp_path: Path, dbc_dir: Path, logs_dir: Path) -> None:
+    """Was: with the Hyundai DBC as a maker shares it between platforms (``VFrameFormat`` = FD on every
+    message) every classic frame of the real Kona log was dropped and check reported NO SAMPLES. Now the
+    report is the plain file's, plus a note per input on the format; the verdict is not touched."""
+    text = (dbc_dir / "hyundai_can.dbc").read_text(errors="replace")
+    formats = ["StandardCAN", "ExtendedCAN", "reserved", "J1939PG", *["reserved"] * 10, "StandardCAN_FD",
+               "ExtendedCAN_FD"]
+    marked = tmp_path / "hyundai_can_fd.dbc"
+    marked.write_text(text + '\nBA_DEF_ BO_ "VFrameFormat" ENUM ' + ",".join(f'"{f}"' for f in formats)
+                      + ";\n" + "".join(f'BA_ "VFrameFormat" BO_ {fid} 14;\n'
+                                        for fid in re.findall(r"^BO_ (\d+) ", text, re.MULTILINE)))
+    reports = [run_check(load_config(None, preset="hyundai", overrides={"dbc": {"files": [str(path)]}}),
+                         logs_dir / KONA_CSV, "can1")
+               for path in (dbc_dir / "hyundai_can.dbc", marked)]
+    plain, fd = ([line for line in r.splitlines()[1:] if "note:" not in line] for r in reports)
+    assert plain == fd, reports[1]
+    notes = [line for line in reports[1].splitlines() if "note:" in line]
+    frames = {name: int(reports[1].split(f"] {name} ")[1].split("frames ")[1].split(",")[0])
+              for name in ("WHL_SPD11", "ESP12")}
+    assert notes == [f"  note: {frames[name]} classic frames of a message the DBC marks CAN FD (VFrameFormat): "
+                     "decoded all the same (the payload layout is the same)" for name in ("WHL_SPD11", "ESP12")]
+    assert reports[1].endswith("no problems found") and "note:" not in reports[0]
+
+
+def test_frames_of_another_length_are_noted_or_dropped_with_a_hint(small_dbc: Path, tmp_path: Path) -> None:
+    cfg = load_config(None, overrides={"dbc": {"files": [str(small_dbc)]},
+                                       "speed": {"message": "Speedo", "signal": "SpeedKph"},
+                                       "accel": {"message": "FdFrame", "signal": "FdAccel"}})
+    speed = (3600).to_bytes(2, "big") + bytes(6)  # 36 km/h
+    accel = bytearray(32)
+    accel[25:27] = (32768 + 500).to_bytes(2, "little")  # FdAccel 0.05 g
+    lines = []
+    for k in range(100):
+        t = 1000 + k * 0.01
+        lines.append(f"({t:.6f}) can0 100##0{(speed + bytes(4 if k % 2 else 0)).hex()}\n")  # FD, 12 B half
+        lines.append(f"({t:.6f}) can0 200#{bytes(accel[:8]).hex()}\n" if k % 4 == 0 else
+                     f"({t:.6f}) can0 200##0{bytes(accel).hex()}\n")
+    log = tmp_path / "mixed.log"
+    log.write_text("".join(lines))
+    report = run_check(cfg, log, "can0")
+    assert "  note: 100 CAN FD frames of a classic message: decoded all the same" in report, report
+    assert "  note: frames 50 of 12 bytes, not the DBC's 8: decoded from their first 8 bytes" in report
+    assert "dropped: too short for its signals 25 (25.0 %)" in report
+    assert ("  25 frames too short for the signals, which use the first 27 bytes of the DBC's 32-byte FdFrame "
+            "(an FD message on a classic bus?)") in report
+    assert "samples 100 good (100.0 %)" in report and "samples 75 good (75.0 %)" in report
 
 
 def test_wrong_channel_and_wrong_validity_rule(dbc_dir: Path, logs_dir: Path) -> None:
