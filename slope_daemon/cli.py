@@ -251,20 +251,33 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="slope-daemon", description="Road-slope estimator for CAN gateways")
-    parser.add_argument("--version", action="version", version=f"slope-daemon {__version__}")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("run", help="the live daemon (default command)")
-    _config_args(p)
+def _daemon_args(p: argparse.ArgumentParser) -> None:
+    """The live daemon's options: the one definition, for ``run`` and the top-level help alike."""
     p.add_argument("--iface", type=cliargs.channel, help="CAN channel, e.g. can0 (overrides [bus] channel)")
     p.add_argument("--bustype", type=cliargs.name,
                    help="python-can interface type (overrides [bus] interface)")
+    _config_args(p)
     p.add_argument("--listen-only", action="store_true", help="never transmit; print estimates as CSV")
     p.add_argument("--allow-id-collision", action="store_true",
                    help="start even if the output ID collides with a vehicle or input message")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = cliargs.TopParser(
+        prog="slope-daemon", default_command="run", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Road-slope estimator for CAN gateways. Without a command it runs the live daemon\n"
+                    "(the command run), e.g.\n"
+                    "  slope-daemon --iface can0 --config /etc/slope-daemon/can0.toml")
+    parser.add_argument("--version", action="version", version=f"slope-daemon {__version__}")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="the journal's level (default INFO), before the command")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=argparse.ArgumentParser)
+
+    p = sub.add_parser("run", help="the live daemon, the default command (its options above)",
+                       description="The live daemon. It is the default command: slope-daemon --iface can0 "
+                                   "is slope-daemon run --iface can0.")
+    _daemon_args(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("replay", help="run a CAN log through the daemon's pipeline, write estimates CSV")
@@ -297,14 +310,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", choices=PROFILES)
     p.set_defaults(func=_cmd_demo)
 
-    p = sub.add_parser("check", help="inspect a log: rates, ranges, units, sign, stuck values, validity")
+    p = sub.add_parser("check", help="inspect a log: rates, units, sign, gravity, stuck, validity",
+                       description="Inspect a log with a configuration: rates, ranges, units, "
+                                   "accelerometer sign, gravity, stuck values, validity flags, frame "
+                                   "formats, and the estimate.")
     p.add_argument("log", type=cliargs.path)
     _config_args(p)
     p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
     p.set_defaults(func=_cmd_check)
 
-    p = sub.add_parser("calibrate", help="fit accelerometer offset, sign, body pitch and speed lag on a "
-                                         "drive (flat, there-and-back, or against a reference grade)")
+    p = sub.add_parser("calibrate", help="fit offset, sign, body pitch and speed lag; writes a config",
+                       description="Fit the accelerometer's offset and sign, the body pitch and the "
+                                   "speed lag on a drive (flat, there-and-back, or against a reference "
+                                   "grade), and write a calibrated config.")
     p.add_argument("log", type=cliargs.path)
     _config_args(p)
     p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
@@ -316,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=cliargs.path, required=True, help="calibrated config TOML to write")
     p.set_defaults(func=_cmd_calibrate)
 
-    p = sub.add_parser("tune", help="the paper's parameter study on a log (R1, R/Q grid, adaptive N and p)")
+    p = sub.add_parser("tune", help="the paper's parameter study on a log (R1, R/Q, adaptive N and p)")
     p.add_argument("log", type=cliargs.path)
     _config_args(p)
     p.add_argument("--channel", type=cliargs.channel, help="keep only frames of this channel (e.g. can0)")
@@ -324,12 +342,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="truth CSV (else only the noise/delay trade-off is shown)")
     p.set_defaults(func=_cmd_tune)
 
-    p = sub.add_parser("bench", help="what the daemon costs on this machine (per stage, per frame, CPU, RSS)")
+    p = sub.add_parser("bench", help="what the daemon costs here: per stage, per frame, CPU, RSS")
     p.add_argument("--quick", action="store_true", help="few iterations (a smoke run)")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("benchmark", help="accuracy suite: scenarios x seeds x profiles, a markdown table; "
-                       "with --real MANIFEST: recorded real drives against their references",
+    p = sub.add_parser("benchmark", help="accuracy: the simulated suite, or real drives (--real MANIFEST)",
                        description="The simulated accuracy suite, or with --real MANIFEST the real drives a "
                        "manifest lists (README 'Real drives'): per drive and pooled, for the profiles "
                        "default, paper-fixed and plain-kf (a plain 3-state Kalman filter kept as a "

@@ -1,6 +1,7 @@
-"""The command line's argparse value types, and the checks a command makes before it runs: an output path
-that can never be written, a standard output that is closed or cannot take the result. Every refusal is a
-usage error (argparse: exit 2) or an :class:`~slope_daemon.errors.OutputError` (exit 11)."""
+"""The command line's argparse value types, its top-level help (:class:`TopParser`), and the checks a command
+makes before it runs: an output path that can never be written, a standard output that is closed or cannot
+take the result. Every refusal is a usage error (argparse: exit 2) or an
+:class:`~slope_daemon.errors.OutputError` (exit 11)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from slope_daemon.errors import OutputError
 
@@ -64,6 +65,56 @@ def channel(text: str) -> str:
     if problem is not None:
         raise argparse.ArgumentTypeError(f"{text!r}: {problem}")
     return text
+
+
+class TopParser(argparse.ArgumentParser):
+    """The top-level parser of a command line with a default subcommand (``prog [options]`` means
+    ``prog DEFAULT [options]``). Its usage and help show the default command's usage and options first, read
+    from that subcommand's own parser (their one definition), then every command on one line (its ``help``;
+    ``prog COMMAND --help`` shows its options), then the top level's own options."""
+
+    def __init__(self, *args: Any, default_command: str, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.default_command = default_command
+
+    def _commands(self) -> argparse._SubParsersAction[argparse.ArgumentParser]:
+        (sub,) = (a for a in self._actions if isinstance(a, argparse._SubParsersAction))
+        return sub
+
+    def _split(self) -> tuple[list[argparse.Action], list[argparse.Action]]:
+        """(the top level's own options, the default command's options without its -h)."""
+        sub = self._commands()
+        own = [a for a in self._actions if a is not sub]
+        default = sub.choices[self.default_command]
+        return own, [a for a in default._actions if not isinstance(a, argparse._HelpAction)]
+
+    def format_usage(self) -> str:
+        own, default = self._split()
+        first = self._get_formatter()
+        first.add_usage(None, own + default, [])
+        other = self._get_formatter()
+        other.add_usage(None, [*own, self._commands()], [], prefix="       ")
+        return first.format_help() + other.format_help()
+
+    def format_help(self) -> str:
+        own, default = self._split()
+        intro = self._get_formatter()
+        intro.add_text(self.description)
+        helps = [(a.dest, a.help or "") for a in self._commands()._get_subactions()]
+        width = max(len(name) for name, _ in helps)
+        commands = (f"commands ({self.prog} COMMAND --help for its options):\n"  # one line each, unwrapped
+                    + "".join(f"  {name:<{width}}  {text}\n" for name, text in helps))
+        parts = [self.format_usage(), intro.format_help(),
+                 self._section(f"{self.default_command} (the default command) options", default), commands,
+                 self._section("options", own)]
+        return "\n".join(part for part in parts if part.strip())
+
+    def _section(self, title: str, actions: list[argparse.Action]) -> str:
+        fmt = self._get_formatter()
+        fmt.start_section(title)
+        fmt.add_arguments(actions)
+        fmt.end_section()
+        return fmt.format_help()
 
 
 def stdout() -> TextIO:

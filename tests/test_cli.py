@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 from pathlib import Path
@@ -9,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from slope_daemon import resources
-from slope_daemon.cli import main
+from slope_daemon.cli import COMMANDS, build_parser, main
 from slope_daemon.sim import simulate, write_candump
 
 
@@ -149,3 +150,69 @@ def test_a_preset_input_missing_from_the_dbc_blames_the_preset(
     dbc = str(resources.dbc_path(resources.EXAMPLE_DBC))
     assert main(["check", str(log), "--preset", preset, "--dbc", dbc]) == 5
     assert _err(capsys).startswith(f"slope-daemon: preset {preset}: [speed] message:")
+
+
+# --- help: the daemon's usage and options at the top level, then one line per command -----------------------
+
+
+def _help(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 0
+    return capsys.readouterr().out
+
+
+def _subparsers() -> dict[str, argparse.ArgumentParser]:
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+def test_top_level_help_shows_how_to_run_the_daemon_then_the_commands(
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Was: ``slope-daemon --help`` listed the subcommands only; the product's command line
+    (``slope-daemon --iface can0``) and its options were nowhere."""
+    monkeypatch.setenv("COLUMNS", "80")
+    out = _help(capsys, ["--help"])
+    assert out == _help(capsys, ["-h"]) == _help(capsys, ["--log-level", "DEBUG", "--help"])
+    lines = out.splitlines()
+    assert max(len(line) for line in lines) <= 80, out
+    usage = out[:out.index("\n       slope-daemon ")]  # the first usage: the default command's
+    assert usage.startswith("usage: slope-daemon ") and "COMMAND" not in usage
+    run_options = [a for a in _subparsers()["run"]._actions if not isinstance(a, argparse._HelpAction)]
+    daemon = out[out.index("run (the default command) options:\n"):out.index("\ncommands (")]
+    for action in run_options:
+        flag = action.option_strings[0]
+        assert f"[{flag}" in usage, flag
+        assert f"\n  {flag}" in daemon and (action.help or "")[:30] in " ".join(daemon.split()), flag
+    assert "slope-daemon --iface can0" in out.split("run (the default command)")[0]
+    commands = lines[lines.index("commands (slope-daemon COMMAND --help for its options):") + 1:]
+    commands = commands[:commands.index("")]
+    assert [line.split()[0] for line in commands] == list(COMMANDS) == list(_subparsers())  # one line each
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    for line, action in zip(commands, sub._get_subactions(), strict=True):
+        assert line == f"  {action.dest:<9}  {action.help}"
+    assert out.index("run (the default command) options:") < out.index("commands (") < out.index("\noptions:")
+
+
+def test_the_daemon_options_are_defined_once() -> None:
+    """The top level shows the ``run`` parser's options; it has none of its own but -h, --version and
+    --log-level (so that ``slope-daemon --iface can0`` goes to ``run``, never to a copy)."""
+    parser = build_parser()
+    own = {a.dest for a in parser._actions if not isinstance(a, argparse._SubParsersAction)}
+    assert own == {"help", "version", "log_level"}
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_its_own_help(capsys: pytest.CaptureFixture[str], command: str) -> None:
+    out = _help(capsys, [command, "--help"])
+    assert out.startswith(f"usage: slope-daemon {command} [-h]")
+    flags = [a.option_strings[-1] for a in _subparsers()[command]._actions if a.option_strings]
+    assert flags and all(f"\n  {flag}" in out or f", {flag}" in out for flag in flags), out
+
+
+def test_a_usage_error_shows_the_daemon_usage(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: slope-daemon ") and "[--iface IFACE]" in err and "COMMAND ..." in err

@@ -71,3 +71,46 @@ def test_a_stdout_that_cannot_take_the_result_is_an_output_error(monkeypatch: py
     monkeypatch.setattr("sys.stdout", out)
     cliargs.print_result("report")
     assert out.getvalue() == "report\n"
+
+
+def _toy() -> cliargs.TopParser:
+    parser = cliargs.TopParser(prog="toy", default_command="serve", description="A toy.")
+    parser.add_argument("--verbose", action="store_true", help="say more")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=argparse.ArgumentParser)
+    serve = sub.add_parser("serve", help="serve for ever")
+    serve.add_argument("--port", type=int, help="the port to listen on")
+    other = sub.add_parser("export", help="write a file and stop")
+    other.add_argument("--out", required=True, help="where")
+    return parser
+
+
+def test_the_top_parser_shows_the_default_commands_options_then_one_line_per_command(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "80")  # argparse wraps at the terminal's width
+    parser = _toy()
+    text = parser.format_help()
+    assert text.startswith("usage: toy [-h] [--verbose] [--port PORT]\n"
+                           "       toy [-h] [--verbose] COMMAND ...\n")
+    assert "\nA toy.\n" in text and "--out" not in text  # another command's options: in its own help
+    default = text[text.index("serve (the default command) options:"):text.index("commands (")]
+    assert "--port PORT" in default and "the port to listen on" in default and "--verbose" not in default
+    assert ("commands (toy COMMAND --help for its options):\n  serve   serve for ever\n"
+            "  export  write a file and stop\n") in text
+    assert text.index("commands (") < text.index("\noptions:") and "say more" in text.split("\noptions:")[1]
+    assert parser.format_usage() == text[:text.index("\n\n") + 1]
+    assert parser.parse_args(["serve", "--port", "8"]).port == 8  # parsing is argparse's own
+    assert parser.parse_args(["export", "--out", "f"]).out == "f"
+
+
+def test_the_top_parsers_errors_show_its_usage(capsys: pytest.CaptureFixture[str],
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "80")
+    with pytest.raises(SystemExit) as exc:
+        _toy().parse_args([])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: toy [-h] [--verbose] [--port PORT]\n") and "required: COMMAND" in err
+    with pytest.raises(SystemExit):
+        _toy().parse_args(["export", "--help"])
+    assert capsys.readouterr().out.startswith("usage: toy export [-h] --out OUT\n")  # a plain subparser

@@ -139,8 +139,9 @@ def test_kona_with_a_dbc_that_marks_every_message_fd(tmp_path: Path, dbc_dir: Pa
     notes = [line for line in reports[1].splitlines() if "note:" in line]
     frames = {name: int(reports[1].split(f"] {name} ")[1].split("frames ")[1].split(",")[0])
               for name in ("WHL_SPD11", "ESP12")}
-    assert notes == [f"  note: {frames[name]} classic frames of a message the DBC marks CAN FD (VFrameFormat): "
-                     "decoded all the same (the payload layout is the same)" for name in ("WHL_SPD11", "ESP12")]
+    assert notes == [f"  note: {frames[name]} classic frames of a message the DBC marks CAN FD "
+                     "(VFrameFormat): decoded all the same (the payload layout is the same)"
+                     for name in ("WHL_SPD11", "ESP12")]
     assert reports[1].endswith("no problems found") and "note:" not in reports[0]
 
 
@@ -163,8 +164,8 @@ def test_frames_of_another_length_are_noted_or_dropped_with_a_hint(small_dbc: Pa
     assert "  note: 100 CAN FD frames of a classic message: decoded all the same" in report, report
     assert "  note: frames 50 of 12 bytes, not the DBC's 8: decoded from their first 8 bytes" in report
     assert "dropped: too short for its signals 25 (25.0 %)" in report
-    assert ("  25 frames too short for the signals, which use the first 27 bytes of the DBC's 32-byte FdFrame "
-            "(an FD message on a classic bus?)") in report
+    assert ("  25 frames too short for the signals, which use the first 27 bytes of the DBC's 32-byte "
+            "FdFrame (an FD message on a classic bus?)") in report
     assert "samples 100 good (100.0 %)" in report and "samples 75 good (75.0 %)" in report
 
 
