@@ -266,12 +266,13 @@ class Decoder:
             return None
         data: bytes | bytearray = msg.data
         inputs = route.inputs
+        size = len(data)
         if msg.is_remote_frame:
             reason = "remote frame"
-        elif len(data) != route.length and not route.fits(len(data)):
-            reason = route.misfit(len(data))
+        elif size != route.length and not route.fits(size):
+            reason = route.misfit(size)
         else:
-            if len(data) != route.length:
+            if size != route.length:
                 data = route.resized(data)
             if msg.is_fd != route.is_fd:
                 route.other_format += 1
