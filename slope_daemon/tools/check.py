@@ -110,7 +110,7 @@ def _longest_run(t: NDArray[np.float64], v: NDArray[np.float64],
     return float(dur[k]), int(starts[k]), int(ends[k])
 
 
-def _describe(inp: _Input, warnings: list[str]) -> list[str]:
+def _describe(inp: _Input, warnings: list[str], bus_fd: bool) -> list[str]:
     cfg, dec = inp.cfg, inp.dec
     msg = dec.message
     sigs = ", ".join(f.name for f in dec.fields) + (" (mean)" if len(dec.fields) > 1 else "")
@@ -143,7 +143,7 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
                          f"{inp.drops['flagged invalid']} frames")
     else:
         lines.append("  dropped: none")
-    lines += _format_notes(inp)
+    lines += _format_notes(inp, bus_fd)
     if good == 0:
         warnings.append(f"NO SAMPLES: [{inp.name}] every frame was dropped ({total_drops}); check the "
                         "validity rule, the signal and the plausibility limits")
@@ -157,9 +157,10 @@ def _describe(inp: _Input, warnings: list[str]) -> list[str]:
     return lines
 
 
-def _format_notes(inp: _Input) -> list[str]:
+def _format_notes(inp: _Input, bus_fd: bool) -> list[str]:
     """Notes (not warnings) on frames of another format or length than the DBC's that were decoded all the
-    same, and a hint on frames too short for the signals."""
+    same, on signals past a classic frame's 8 bytes with ``[bus] fd`` false, and a hint on frames too short
+    for the signals."""
     route, msg = inp.route, inp.dec.message
     if route is None:
         return []
@@ -173,6 +174,9 @@ def _format_notes(inp: _Input) -> list[str]:
         sizes = ", ".join(f"{n} of {size} bytes" for size, n in sorted(route.lengths.items()))
         lines.append(f"  note: frames {sizes}, not the DBC's {route.length}: decoded from their first "
                      f"{min(route.length, max(route.lengths))} bytes, which hold the signals")
+    if route.min_bytes > CLASSIC_MAX_BYTES and not bus_fd:
+        lines.append(f"  note: the signals use the first {route.min_bytes} bytes, more than a classic frame "
+                     "has: on a live bus the daemon receives such frames only with [bus] fd = true")
     short = inp.drops["too short for its signals"]
     if short:
         lines.append(f"  {short} frames too short for the signals, which use the first {route.min_bytes} "
@@ -272,7 +276,7 @@ def run_check(cfg: Config, log_path: Path, channel: str | None = None) -> str:
     warnings: list[str] = []
     lines += _time(clock, warnings)
     for inp in (speed, accel):
-        lines += _describe(inp, warnings)
+        lines += _describe(inp, warnings, cfg.bus.fd)
     _stuck(speed, accel, warnings)
     again = kept if kept is not None else read_log(log_path, ReadStats(), channel)
     est_lines, max_slope = _estimate(cfg, again, warnings) if read.frames else ([], None)

@@ -167,6 +167,13 @@ def test_frames_of_another_length_are_noted_or_dropped_with_a_hint(small_dbc: Pa
     assert ("  25 frames too short for the signals, which use the first 27 bytes of the DBC's 32-byte "
             "FdFrame (an FD message on a classic bus?)") in report
     assert "samples 100 good (100.0 %)" in report and "samples 75 good (75.0 %)" in report
+    bus_note = ("  note: the signals use the first 27 bytes, more than a classic frame has: on a live bus "
+                "the daemon receives such frames only with [bus] fd = true")
+    assert report.count(bus_note) == 1  # the accelerometer's, not the speed's
+    fd_bus = load_config(None, overrides={"dbc": {"files": [str(small_dbc)]}, "bus": {"fd": True},
+                                          "speed": {"message": "Speedo", "signal": "SpeedKph"},
+                                          "accel": {"message": "FdFrame", "signal": "FdAccel"}})
+    assert bus_note not in run_check(fd_bus, log, "can0")
 
 
 def test_wrong_channel_and_wrong_validity_rule(dbc_dir: Path, logs_dir: Path) -> None:
