@@ -4,7 +4,8 @@ A profile is made piecewise linear through (time, speed) knots and then smoothed
 (two box filters of ``smooth_s``), which gives a continuous acceleration with bounded jerk and leaves stops
 exactly at 0 m/s. Acceleration is the derivative of that speed and distance its integral, so the three are
 consistent to O(dt^2) and the accelerometer in ``sensors`` sees exactly the dv/dt of the speed it is
-compared with. Drive cycles (1 Hz, from ``shared/data/cycles``) go through the same smoothing.
+compared with. Drive cycles (1 Hz, shipped in the package's ``sim/cycles`` folder with their Apache-2.0
+notice) go through the same smoothing.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ FloatArray = NDArray[np.float64]
 
 DT_S = 0.01  # internal integration step (the truth's sample period), s
 CYCLES_ENV = "SLOPE_DAEMON_CYCLES"  # overrides where drive cycles are looked for
+PACKAGED_CYCLES = Path(__file__).resolve().parent / "cycles"  # package data (see its NOTICE)
 
 
 @dataclass(frozen=True)
@@ -91,11 +93,11 @@ def fluctuate(speed_mps: FloatArray, rng: np.random.Generator, sigma_mps: float 
 
 
 def cycle_dir() -> Path:
-    """Where the drive cycles live: ``$SLOPE_DAEMON_CYCLES``, else ``shared/data/cycles`` beside the repo."""
+    """Where the drive cycles live: ``$SLOPE_DAEMON_CYCLES``, else the package's own ``sim/cycles``."""
     env = os.environ.get(CYCLES_ENV)
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "cycles"
+    return PACKAGED_CYCLES
 
 
 def load_cycle(file_name: str) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -9,6 +9,7 @@ import pytest
 
 from slope_daemon.errors import ConfigError
 from slope_daemon.sim import vehicle as vh
+from slope_daemon.sim.scenarios import SCENARIOS, available
 
 
 def test_knots_kinematics_are_consistent_and_stops_exact() -> None:
@@ -55,3 +56,31 @@ def test_synthetic_urban_cycle_has_stops() -> None:
     pts = vh.synthetic_urban(np.random.default_rng(0), 200.0)
     speeds = [p[1] for p in pts]
     assert pts[-1][0] >= 200.0 and speeds.count(0.0) >= 6 and 30.0 <= max(speeds) <= 50.0
+
+
+def test_the_suites_cycles_are_package_data_with_their_notice(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(vh.CYCLES_ENV, raising=False)
+    assert vh.cycle_dir() == vh.PACKAGED_CYCLES
+    needed = {sc.cycle_file for sc in SCENARIOS.values() if sc.cycle_file is not None}
+    assert needed == {"wltc_3b.csv", "us06.csv", "TSDC_tripno_42648_cycle.csv"}
+    shipped = {p.name for p in vh.PACKAGED_CYCLES.glob("*.csv")}
+    assert shipped == needed  # nothing unused is shipped
+    for name in sorted(needed):
+        assert available(next(s.name for s in SCENARIOS.values() if s.cycle_file == name))
+        t, v, _ = vh.load_cycle(name)
+        assert len(t) >= 300 and float(np.max(v)) > 15.0
+    notice = (vh.PACKAGED_CYCLES / "NOTICE").read_text(encoding="utf-8")
+    for word in ("NREL/fastsim", "bd9111bb", "Apache License, Version 2.0", "LICENSE-Apache-2.0.txt",
+                 *sorted(needed)):
+        assert word in notice
+    licence = (vh.PACKAGED_CYCLES / "LICENSE-Apache-2.0.txt").read_text(encoding="utf-8")
+    assert "TERMS AND CONDITIONS FOR USE, REPRODUCTION, AND DISTRIBUTION" in licence
+    assert "END OF TERMS AND CONDITIONS" in licence
+
+
+def test_packaged_cycles_are_the_shared_data_files(data_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    shared = data_dir / "cycles"
+    for p in sorted(vh.PACKAGED_CYCLES.glob("*.csv")):
+        assert p.read_bytes() == (shared / p.name).read_bytes(), p.name
+    monkeypatch.setenv(vh.CYCLES_ENV, str(shared))  # the variable still wins over the package data
+    assert vh.cycle_dir() == shared and vh.load_cycle("udds.csv")[0].size > 0
