@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import re
 import textwrap
 from collections.abc import Callable
@@ -21,11 +20,6 @@ from slope_daemon.tools.evaluate import Metrics
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DATA_DIR = REPO_ROOT.parent / "shared" / "data"
-
-# The simulator finds the drive cycles beside its source tree; an installed package (tests/run installs
-# into a venv) has no such neighbour, so point it at the data folder found relative to the repo.
-if (DATA_DIR / "cycles").is_dir():
-    os.environ.setdefault("SLOPE_DAEMON_CYCLES", str(DATA_DIR / "cycles"))
 
 
 def _need(path: Path) -> Path:
