@@ -11,6 +11,7 @@ wheel's copy inside the fresh venv.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata as md
 import os
 import signal
@@ -18,6 +19,7 @@ import socket
 import subprocess
 import sys
 import tarfile
+import tempfile
 import time
 import zipfile
 from collections.abc import Iterator, Sequence
@@ -34,7 +36,7 @@ SHIPPED_DATA = ("slope_daemon/dbc/slope_daemon.dbc", "slope_daemon/dbc/example_v
                 "slope_daemon/sim/cycles/TSDC_tripno_42648_cycle.csv")
 # variables that would let the fresh venv see this checkout or this environment's data
 SCRUBBED_ENV = ("PYTHONPATH", "PYTHONHOME", "PYTHONSTARTUP", "PYTHONSAFEPATH", "VIRTUAL_ENV",
-                "SLOPE_DAEMON_CYCLES", "PYTHONNOUSERSITE")
+                "SLOPE_DAEMON_CYCLES", "PYTHONNOUSERSITE", "NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID")
 
 
 def _run(cmd: Sequence[str | Path], cwd: Path, env: dict[str, str] | None = None) -> str:
@@ -141,24 +143,31 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
 def _daemon_until_ready(exe: Path, cwd: Path, env: dict[str, str]) -> str:
     """``slope-daemon --bustype virtual`` (the default command) until it tells systemd READY=1, then SIGTERM:
     the STATUS text it sent. Fails unless it stops with exit 0."""
-    sock_path = cwd / "notify.sock"
-    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+    with tempfile.TemporaryDirectory(prefix="sd-") as short, \
+            socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+        sock_path = Path(short) / "notify"  # a short path: sun_path holds 107 bytes
         sock.bind(str(sock_path))
-        sock.settimeout(TIMEOUT_S)
+        sock.settimeout(1.0)
         daemon = subprocess.Popen([str(exe), "--bustype", "virtual", "--iface", f"install-{os.getpid()}"],
                                   cwd=cwd, env=dict(env, NOTIFY_SOCKET=str(sock_path)), text=True,
                                   stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         try:
             got: list[str] = []
-            while not any(ln == "READY=1" for ln in got):
-                got += sock.recv(4096).decode().splitlines()
+            give_up = time.monotonic() + TIMEOUT_S  # a guard against a hang, not a figure under test
+            while "READY=1" not in got:
+                if daemon.poll() is not None or time.monotonic() > give_up:
+                    break
+                with contextlib.suppress(TimeoutError):
+                    got += sock.recv(4096).decode().splitlines()
             daemon.send_signal(signal.SIGTERM)
             out, err = daemon.communicate(timeout=TIMEOUT_S)
         finally:
             if daemon.poll() is None:
                 daemon.kill()
                 daemon.communicate()
-    assert daemon.returncode == 0, f"the daemon exited {daemon.returncode}\n{out[-3000:]}\n{err[-3000:]}"
+    said = f"exit {daemon.returncode}\n--- stdout\n{out[-3000:]}\n--- stderr\n{err[-3000:]}"
+    assert "READY=1" in got, f"the daemon sent no READY=1 ({said})"
+    assert daemon.returncode == 0, f"the daemon did not stop cleanly on SIGTERM ({said})"
     return "\n".join(ln for ln in got if ln.startswith("STATUS="))
 
 
