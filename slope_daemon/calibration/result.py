@@ -50,7 +50,9 @@ class CalibrationFit:
     speed_delay_sigma_s: float = math.nan
     dynamics: bool = True  # the pitch mode's frequency and damping fitted (False: static pitch kept)
     dynamic_freq_hz: tuple[float, float] = (math.nan, math.nan)  # what the mode's fit gave: f, its sigma
-    road_gain: float = math.nan  # reference: the accelerometer's extra gain on g sin(grade) (NaN: none)
+    # reference: the accelerometer's extra gain on g sin(grade), beyond the body's pitch under the load
+    # transfer (g K, in the estimator's model; NaN: none)
+    road_gain: float = math.nan
     road_gain_sigma: float = math.nan
     road_gain_applied: bool = False  # the gain is written (the inputs' scales divided by 1 + road_gain)
     slow: SlowResidual | None = None  # the slow residual's parts (None: a there-and-back fit)
@@ -61,7 +63,7 @@ class CalibrationFit:
         """What the accelerometer's configured scale is multiplied by: ``1 / (1 + road_gain)`` when the
         road gain is applied (else 1). The accelerometer then reads the grade at gain 1, and its response to
         dv/dt stays consistent when the speed scale is divided alike: with both inputs and the offset
-        divided by ``1 + road_gain`` the estimator's model (``a + g K H a + g sin(grade) + b``) is exact."""
+        divided by ``1 + road_gain`` the estimator's model (``(1 + g K H) (a + g sin(grade)) + b``) holds."""
         return 1.0 / (1.0 + self.road_gain) if self.road_gain_applied else 1.0
 
     def calibration(self) -> CalibrationConfig:
@@ -93,8 +95,9 @@ class CalibrationFit:
                     "the offset with them" if self.road_gain_applied else
                     "not applied: not determined, or larger than a body's pitch explains")
             rows.append(("road gain", f"{self.road_gain:+.3f} +- {self.road_gain_sigma:.3f} (the "
-                                      "accelerometer reads (1 + this) g sin(grade): the body pitching under "
-                                      f"a climb's drive force, or the reference's scale; {what})"))
+                                      "accelerometer reads (1 + this) g sin(grade) beyond the body's pitch "
+                                      "under the climb's load transfer: a suspension that pitches otherwise "
+                                      f"under a climb, or the reference's scale; {what})"))
         return rows
 
     def format(self) -> str:

@@ -5,12 +5,14 @@ each with its 1-sigma, written into a config the daemon then uses.
 Model. The longitudinal accelerometer reads (``sensors`` of the simulator, the estimator's inverse)::
 
     a_meas(t) = s * (a(t) + g * theta(t) + b + (1 + gamma) g sin(grade(t))),   a = c * dv_m/dt(t + d),
-    theta'' + 2 zeta w theta' + w^2 theta = w^2 K a                              (w = 2 pi f)
+    theta'' + 2 zeta w theta' + w^2 theta = w^2 K (a + g sin(grade))             (w = 2 pi f)
 
 with ``s`` the sign (+1, or -1 for a sensor mounted backwards), ``b`` the offset (m/s^2), ``v_m`` the CAN
 speed, ``c`` the speed scale (true / reported, tyres), ``d`` the speed signal's lag (s), ``K`` the steady
-pitch gain (rad per m/s^2), ``f``, ``zeta`` the pitch mode, ``gamma`` the accelerometer's extra gain on the
-road (the body pitching under a climb's drive force). On a road assumed flat the grade term is 0; with a
+pitch gain (rad per m/s^2; the body pitches with the load transfer of the tyres' whole force, ``a + g
+sin(grade)``, as in the estimator's :meth:`.model.DefaultModel.h_a`), ``f``, ``zeta`` the pitch mode,
+``gamma`` the accelerometer's extra gain on the road beyond that (a suspension geometry that pitches
+differently under a climb, or the reference's scale). On a road assumed flat the grade term is 0; with a
 reference grade it is known, and ``gamma`` is fitted. The fit is in the velocity domain
 (:func:`.fit.fit`, :mod:`.solver`): linear in the offset, the gain and ``gamma`` for each ``(f, zeta,
 d)``, which a grid and pattern search finds. The steady gain ``c (1 + g K)`` is what the data pins best;
