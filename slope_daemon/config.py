@@ -87,6 +87,8 @@ class OutputConfig:
     message: str = field(default="ROAD_SLOPE", metadata={"nonempty": True})  # in dbc/slope_daemon.dbc
     frame_id: int | None = field(default=None, metadata={"min": 0, "max": 0x1FFFFFFF})  # overrides the DBC
     period_ms: float = field(default=10.0, metadata={"min": 1, "max": 1000})
+    # the output counts as failing after this long without one successful send, s (service/txhealth.py)
+    tx_fail_s: float = field(default=1.0, metadata={"min": 0.05, "max": 3600.0})
 
 
 @dataclass(frozen=True)
