@@ -17,6 +17,7 @@ from slope_daemon.records import Fault
 from slope_daemon.service.frameclock import FrameClock
 from slope_daemon.service.reload import Runtime
 from slope_daemon.service.status import StatusReporter
+from slope_daemon.service.txhealth import TxHealth
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,7 @@ class BusLink:
     _next_open: float
     _outage_since: float | None  # monotonic start of the current outage
     _status: StatusReporter
+    tx: TxHealth
 
     def _open_bus(self, now: float) -> None:
         assert self.runtime is not None
@@ -62,6 +64,8 @@ class BusLink:
         """The bus cannot be used: retry in ``retry_s``; log and report once per outage."""
         self._next_open = now + self.retry_s
         self.bus_problem = f"{problem}; retrying every {self.retry_s:g} s"
+        if self.runtime is not None and not self.runtime.bus.listen_only:
+            self.tx.failed(now, problem, frame=False)  # nothing can be sent meanwhile
         if self._outage_since is None:
             self._outage_since = now
             log.warning("%s", self.bus_problem)

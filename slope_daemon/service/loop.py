@@ -9,6 +9,9 @@ the status (:class:`~slope_daemon.service.status.ForeignSender`), never decoded.
 The pipeline decides *what* is due; this module drives it and keeps the process alive:
 
 - transmit queue full (ENOBUFS): the frame is dropped and counted, never retried or waited for;
+- no frame sent for ``[output] tx_fail_s`` (a send path that fails for good, :mod:`.txhealth`): logged at
+  ERROR, counted, shown in the systemd status, and the bus reopened every ``retry_s`` until one goes out;
+  the watchdog keeps being pinged (a restart does not repair a bus);
 - interface down, removed or absent (:mod:`.link`): logged once, reported in the systemd status, retried
   every second; ``READY=1`` goes out after the first attempt to open it, successful or not (a missing
   interface is then reported in ``STATUS=`` rather than failing the start and looping through restarts);
@@ -45,6 +48,7 @@ from slope_daemon.canio.bus import (
     is_queue_full,
     open_bus,
 )
+from slope_daemon.config import OutputConfig
 from slope_daemon.errors import OutputError
 from slope_daemon.pipeline.core import Pipeline, PipelineStats
 from slope_daemon.records import Estimate, csv_row
@@ -53,6 +57,7 @@ from slope_daemon.service.link import BusLink
 from slope_daemon.service.reload import RELOAD_TIMEOUT_S, Reloader, Runtime, Spawn, carry_over, daemon_thread
 from slope_daemon.service.sdnotify import SdNotifier
 from slope_daemon.service.status import ForeignSender, Snapshot, StatusReporter
+from slope_daemon.service.txhealth import TxHealth
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +73,7 @@ class ServiceStats:
     frames_out: int = 0  # sent (or printed with --listen-only)
     tx_dropped: int = 0  # transmit queue full (ENOBUFS)
     tx_errors: int = 0  # other send failures
+    tx_fail: int = 0  # times no frame went out for [output] tx_fail_s (the output failing for good)
     bus_opens: int = 0
     bus_losses: int = 0
     reloads: int = 0
@@ -113,6 +119,7 @@ class Service(BusLink):
         self._outage_since: float | None = None  # monotonic start of the current outage
         self._tx_error_logged: set[str] = set()
         self.foreign = ForeignSender()  # another node's frames on our output ID
+        self.tx = TxHealth()  # whether our frames still go out
         self._state = StateWatch()  # bus-off from the controller's state (interfaces without SocketCAN's)
         self._state_bus: can.BusABC | None = None  # the bus it watches
         self._next_state_poll = 0.0
@@ -149,9 +156,11 @@ class Service(BusLink):
         rt = self.runtime
         ps = rt.pipeline.stats if rt is not None else PipelineStats()
         where = "" if rt is None else f"{rt.bus.channel}{' listen-only' if rt.bus.listen_only else ''}: "
+        now = self.clock.monotonic()
         return Snapshot(where, self.bus_problem, self.last, s.frames_in, s.frames_out, s.tx_dropped,
                         s.tx_errors, ps.error_frames, ps.bus_off, ps.restarts, ps.samples["accel"],
-                        ps.samples["speed"], self.foreign.count, self.foreign.recent(self.clock.monotonic()))
+                        ps.samples["speed"], self.foreign.count, self.foreign.recent(now), s.tx_fail,
+                        self.tx.state(now))
 
     def stop(self) -> None:
         self._stop.set()
@@ -172,6 +181,20 @@ class Service(BusLink):
     def stopping(self) -> bool:
         return self._stop_signalled or self._stop.is_set()
 
+    def _check_tx(self, now: float) -> None:
+        """The output failing for good (see :mod:`.txhealth`): reported, and the bus reopened when due."""
+        rt = self.runtime
+        assert rt is not None
+        limit = rt.config.output.tx_fail_s if rt.config is not None else OutputConfig().tx_fail_s
+        self.tx.where = f"{rt.bus.channel}: "
+        reopen = self.tx.check(now, limit, self.retry_s)
+        if self.tx.episodes != self.stats.tx_fail:
+            self.stats.tx_fail = self.tx.episodes
+            self._status.next_tick = 0.0  # report at once
+        if reopen and self.bus is not None:
+            self._close_bus()
+            self._open_bus(now)
+
     def run(self) -> None:
         self.runtime = self._build()
         self._open_bus(self.clock.monotonic())
@@ -188,6 +211,7 @@ class Service(BusLink):
                 self._status.tick(now)
                 self.foreign.flush(now)
                 self._watch_state(now)
+                self._check_tx(now)
                 if self.bus is None:
                     if now >= self._next_open:
                         self._open_bus(now)
@@ -285,6 +309,7 @@ class Service(BusLink):
         try:
             bus.send(frame, timeout=0.0)
         except (can.CanError, OSError) as exc:
+            self.tx.failed(self.clock.monotonic(), f"{type(exc).__name__}: {exc}")
             if is_queue_full(exc):
                 self.stats.tx_dropped += 1
             elif is_link_error(exc):
@@ -298,6 +323,8 @@ class Service(BusLink):
                                 rt.bus.channel, exc)
             return
         self.stats.frames_out += 1
+        if self.tx.sent(self.clock.monotonic()):
+            self._status.next_tick = 0.0  # report the end at once
         if self._outage_since is not None:
             self._recovered()
 

@@ -101,6 +101,8 @@ class Snapshot:
     speed_samples: int
     foreign_out_id: int  # frames of another node on our output ID
     foreign_sender: str | None  # while recent: "another node sends on our output ID 0x3F0"
+    tx_fail: int = 0  # times the output was declared failing (no frame sent for [output] tx_fail_s)
+    tx_failing: str | None = None  # while it fails: "OUTPUT FAILING: no frame sent for 12 s (...)"
 
 
 class StatusReporter:
@@ -118,8 +120,8 @@ class StatusReporter:
     def counts(self, snap: Snapshot | None = None) -> str:
         s = self.snapshot() if snap is None else snap
         return (f"in {s.frames_in} out {s.frames_out} tx-dropped {s.tx_dropped} tx-errors {s.tx_errors} "
-                f"error-frames {s.error_frames} bus-off {s.bus_off} restarts {s.restarts} "
-                f"foreign-out-id {s.foreign_out_id}")
+                f"tx-fail {s.tx_fail} error-frames {s.error_frames} bus-off {s.bus_off} "
+                f"restarts {s.restarts} foreign-out-id {s.foreign_out_id}")
 
     def text(self, rates: str = "", snap: Snapshot | None = None) -> str:
         s = self.snapshot() if snap is None else snap
@@ -129,7 +131,8 @@ class StatusReporter:
             state = f"{s.where}running, nothing published yet"
         else:
             state = f"{s.where}{s.last.status.word}" + (f" ({s.last.reason})" if s.last.reason else "")
-        return "; ".join(x for x in (state, s.foreign_sender, rates, self.counts(s)) if x)
+        failing = None if s.tx_failing is None else f"{s.where}{s.tx_failing}"
+        return "; ".join(x for x in (failing, state, s.foreign_sender, rates, self.counts(s)) if x)
 
     def tick(self, now: float) -> None:
         n = self.notifier
