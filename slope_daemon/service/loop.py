@@ -132,6 +132,7 @@ class Service(BusLink):
             self._switch_bus(built)
         new = carry_over(old, built)
         self.runtime = new
+        self.tx.where = f"{new.bus.channel}: "
         if self.bus is not None and new.bus == old.bus and new.pipeline is not old.pipeline:
             self.bus.set_filters(new.filters())  # type: ignore[arg-type]
 
@@ -186,7 +187,6 @@ class Service(BusLink):
         rt = self.runtime
         assert rt is not None
         limit = rt.config.output.tx_fail_s if rt.config is not None else OutputConfig().tx_fail_s
-        self.tx.where = f"{rt.bus.channel}: "
         reopen = self.tx.check(now, limit, self.retry_s)
         if self.tx.episodes != self.stats.tx_fail:
             self.stats.tx_fail = self.tx.episodes
@@ -197,6 +197,7 @@ class Service(BusLink):
 
     def run(self) -> None:
         self.runtime = self._build()
+        self.tx.where = f"{self.runtime.bus.channel}: "
         self._open_bus(self.clock.monotonic())
         _freeze_heap()
         self.notifier.ready(self._status.text())
