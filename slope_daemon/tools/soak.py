@@ -49,6 +49,7 @@ from slope_daemon.sim.writer import Frame
 
 SCENARIO = "demo"
 BATCH_S = 0.005  # the car sends what is due within this together, s
+START_WAIT_S = 120.0  # longest wait for the service's first frame, s
 
 
 @dataclass(frozen=True)
@@ -241,12 +242,17 @@ def run_soak(seconds: float, *, rate_x: int = 10, seed: int = 1, sample_s: float
 
     loop = threading.Thread(target=serve, name="soak-service", daemon=True)
     consumer = threading.Thread(target=consume, name="soak-consumer", daemon=True)
-    t0 = time.monotonic()
-    cpu0, load0 = os.times(), os.getloadavg()[0]
     try:
         if proc is None:
             loop.start()
         consumer.start()
+        deadline = time.monotonic() + START_WAIT_S
+        while gaps.n == 0:  # the clock starts at the service's first frame (a process starts slowly)
+            if time.monotonic() > deadline or errors or (proc is not None and proc.poll() is not None):
+                raise RuntimeError(f"the service did not publish within {START_WAIT_S:g} s")
+            time.sleep(0.05)
+        t0 = time.monotonic()
+        cpu0, load0 = os.times(), os.getloadavg()[0]
         car.start()
         next_sample = t0
         while (now := time.monotonic()) < t0 + seconds and not errors:
