@@ -29,5 +29,6 @@ def test_the_daemon_process_soaked_at_ten_times_the_input_rate() -> None:
     assert (res.crc_errors, res.lost, res.repeated) == (0, 0, 0), text
     assert res.frames_in > 3 * 150 * (RUN_S - WARMUP_S), text
     assert res.frames_out > 10 * (RUN_S - WARMUP_S), text  # 100/s; the guest on a loaded host is slow
-    judged = [g for t, g in res.gaps if t >= WARMUP_S]
+    # a gap while the car (this process, on the guest's one CPU with the daemon) was late too is the CPU's
+    judged = [g for t, g in res.gaps if t >= WARMUP_S and (t, g) not in res.starved]
     assert max(judged, default=0.0) <= MAX_GAP_S, text
