@@ -29,7 +29,7 @@ from typing import Any
 from slope_daemon import resources
 from slope_daemon.errors import ConfigError
 from slope_daemon.files import read_regular
-from slope_daemon.schema import build, merge
+from slope_daemon.schema import between, build, magnitude, merge
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -43,6 +43,12 @@ _BOM = b"\xef\xbb\xbf"
 # canio.dbc accepts (outside it a cycle time is ignored and the period learned from the traffic)
 MIN_INPUT_PERIOD_MS = 1.0
 MAX_INPUT_PERIOD_MS = 10_000.0
+# Every numeric key has a physical range (schema.between / schema.magnitude in its field's metadata; a test
+# checks that none lacks one); the ranges shared by several keys:
+MAX_FRAME_ID = 0x1FFFFFFF  # a 29-bit extended CAN identifier
+RAW_RANGE = (-(2**63), 2**64 - 1)  # a signal's raw value: at most 64 bits, signed or unsigned
+MAX_INPUT_LIMIT_SI = 1000.0  # plausibility limits: 3600 km/h, 100 g; beyond any road vehicle's sensor
+PAPER_SCALE = (1e-6, 1e9)  # the paper's dimensionless p and R/Q multipliers (tune's grid: 0.01 .. 1e6)
 
 
 @dataclass(frozen=True)
@@ -50,7 +56,7 @@ class BusConfig:
     interface: str = field(default="socketcan", metadata={"nonempty": True})  # python-can interface type
     channel: str = field(default="can0", metadata={"nonempty": True})  # --iface overrides
     fd: bool = False  # CAN FD frames expected on the inputs
-    bitrate: int | None = field(default=None, metadata={"min": 10_000, "max": 8_000_000})  # bit/s
+    bitrate: int | None = field(default=None, metadata=between(10_000, 8_000_000))  # bit/s
 
 
 @dataclass(frozen=True)
@@ -58,24 +64,25 @@ class ValidRule:
     """A sample is valid only when ``signal`` (same message) decodes to ``equals`` (raw value)."""
 
     signal: str = field(default="", metadata={"nonempty": True})
-    equals: int = 0
+    equals: int = field(default=0, metadata=between(*RAW_RANGE))
 
 
 @dataclass(frozen=True)
 class InputConfig:
-    message: str | int = field(default="", metadata={"min": 0, "max": 0x1FFFFFFF})  # DBC name, or frame id
+    message: str | int = field(default="", metadata=between(0, MAX_FRAME_ID))  # DBC name, or frame id
     signal: str | None = None  # one signal ...
     signals: tuple[str, ...] = ()  # ... or several, averaged (e.g. four wheel speeds)
     unit: str | None = None  # overrides the DBC unit string
-    scale: float = 1.0  # multiplier after unit conversion (-1 flips a sign)
+    scale: float = field(default=1.0, metadata=magnitude(1e-6, 1e6))  # after unit conversion (-1: sign)
     valid: ValidRule | None = None
-    invalid_values: tuple[int, ...] = ()  # raw values meaning "not available"
+    invalid_values: tuple[int, ...] = field(default=(), metadata=between(*RAW_RANGE))  # "not available"
     sna: bool = True  # raw all-bits-set (unsigned) / extreme raw values (signed) mean "not available"
-    min: float | None = None  # physical plausibility limits in SI units (m/s or m/s^2)
-    max: float | None = None
-    period_ms: float | None = field(default=None, metadata={"min": MIN_INPUT_PERIOD_MS,
-                                                            "max": MAX_INPUT_PERIOD_MS})  # expected
-    timeout_periods: float = field(default=10.0, metadata={"min": 2, "max": 1000})
+    # physical plausibility limits in SI units (m/s or m/s^2)
+    min: float | None = field(default=None, metadata=between(-MAX_INPUT_LIMIT_SI, MAX_INPUT_LIMIT_SI))
+    max: float | None = field(default=None, metadata=between(-MAX_INPUT_LIMIT_SI, MAX_INPUT_LIMIT_SI))
+    period_ms: float | None = field(default=None, metadata=between(MIN_INPUT_PERIOD_MS,
+                                                                   MAX_INPUT_PERIOD_MS))  # expected
+    timeout_periods: float = field(default=10.0, metadata=between(2, 1000))
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -85,22 +92,25 @@ class InputConfig:
 @dataclass(frozen=True)
 class OutputConfig:
     message: str = field(default="ROAD_SLOPE", metadata={"nonempty": True})  # in dbc/slope_daemon.dbc
-    frame_id: int | None = field(default=None, metadata={"min": 0, "max": 0x1FFFFFFF})  # overrides the DBC
-    period_ms: float = field(default=10.0, metadata={"min": 1, "max": 1000})
+    frame_id: int | None = field(default=None, metadata=between(0, MAX_FRAME_ID))  # overrides the DBC
+    period_ms: float = field(default=10.0, metadata=between(1, 1000))
+    # above this sigma a converged estimate is DEGRADED "uncertain" (pipeline.core); from one step of
+    # SlopeSigma (0.02 deg) to 90 deg (the sigma is clamped at 57.3 deg, so 60 or more never applies)
+    valid_sigma_deg: float = field(default=1.0, metadata=between(0.02, 90.0))
 
 
 @dataclass(frozen=True)
 class FilterConfig:
     profile: str = field(default="default", metadata={"choices": PROFILES})  # plain-kf: baseline only
-    period_s: float = field(default=0.01, metadata={"min": 1e-4, "max": 1.0})  # the paper's fixed T
-    alpha: float = field(default=0.2, metadata={"positive": True, "max": 1.0})  # paper eq. 5 low-pass
-    window: int = field(default=100, metadata={"min": 2, "max": 100_000})  # paper eq. 8 N, samples
-    gain: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # paper eq. 9 p
+    period_s: float = field(default=0.01, metadata=between(1e-4, 1.0))  # the paper's fixed T
+    alpha: float = field(default=0.2, metadata=between(1e-6, 1.0))  # paper eq. 5 low-pass
+    window: int = field(default=100, metadata=between(2, 100_000))  # paper eq. 8 N, samples
+    gain: float = field(default=1e4, metadata=between(*PAPER_SCALE))  # paper eq. 9 p
     # default profile: how much the speed signal lags the accelerometer, s
-    speed_delay_s: float = field(default=0.0, metadata={"min": 0.0, "max": 0.5})
+    speed_delay_s: float = field(default=0.0, metadata=between(0.0, 0.5))
     # paper-fixed profile: R = fixed_r_scale * R1 (the paper's R1 of eq. 7), Q = fixed_q_scale * I
-    fixed_r_scale: float = field(default=1e4, metadata={"positive": True, "max": 1e12})  # 1e4: R3
-    fixed_q_scale: float = field(default=1.0, metadata={"positive": True, "max": 1e12})  # 1: Q2 = I
+    fixed_r_scale: float = field(default=1e4, metadata=between(*PAPER_SCALE))  # 1e4: R3
+    fixed_q_scale: float = field(default=1.0, metadata=between(*PAPER_SCALE))  # 1: Q2 = I
     # default profile feature switches (True = on; the ablation benchmark turns them off one at a time)
     pitch_compensation: bool = True  # subtract the calibrated body pitch (suspension model) from the accel
     dropout_handling: bool = True  # a speed reading of 0 bounds the speed to [0, dropout], not v = 0
@@ -114,19 +124,19 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class CalibrationConfig:
-    accel_offset_mps2: float = field(default=0.0, metadata={"min": -5.0, "max": 5.0})  # mounting offset
+    accel_offset_mps2: float = field(default=0.0, metadata=between(-5.0, 5.0))  # mounting offset
     # body pitch per m/s^2 of acceleration (nose up when accelerating). Uncalibrated: a typical car's, 0.26
     # deg per m/s^2 (a passenger car squats/dives 1.5-4 deg per g; the real KITTI car measured 0.21-0.43 on
     # nine drives, the RAV4 is better with it too): closer to any car than 0, which is the extreme
-    pitch_gain_rad_per_mps2: float = field(default=0.0045, metadata={"min": -0.1, "max": 0.1})
-    pitch_freq_hz: float = field(default=0.0, metadata={"min": 0.0, "max": 20.0})  # 0 = static pitch
-    pitch_damping: float = field(default=0.0, metadata={"min": 0.0, "max": 5.0})
+    pitch_gain_rad_per_mps2: float = field(default=0.0045, metadata=between(-0.1, 0.1))
+    pitch_freq_hz: float = field(default=0.0, metadata=between(0.0, 20.0))  # 0 = static pitch
+    pitch_damping: float = field(default=0.0, metadata=between(0.0, 5.0))
     accel_sign: float = field(default=1.0, metadata={"choices": (1.0, -1.0)})  # -1: sensor mounted reversed
-    speed_scale: float = field(default=1.0, metadata={"min": 0.8, "max": 1.2})  # true/reported speed (tyres)
+    speed_scale: float = field(default=1.0, metadata=between(0.8, 1.2))  # true/reported speed (tyres)
     # 1-sigma uncertainty of accel_offset_mps2, m/s^2: enters the reported sigma (0.1 = uncalibrated car:
     # mounting within +-1 deg, uniform, is 0.58 deg = 0.1 m/s^2; the real KITTI car's mean error was -0.4 to
     # -1.0 deg from drive to drive, load and fuel included; a calibration writes its own fit uncertainty)
-    accel_offset_sigma_mps2: float = field(default=0.1, metadata={"min": 0.0, "max": 5.0})
+    accel_offset_sigma_mps2: float = field(default=0.1, metadata=between(0.0, 5.0))
 
 
 @dataclass(frozen=True)
@@ -214,8 +224,6 @@ def _check_layer(doc: Mapping[str, Any], name: str) -> None:
 def _check_input(table: Mapping[str, Any], where: str) -> None:
     if "signal" in table and "signals" in table:
         raise ConfigError(f"{where}: give either 'signal' or 'signals', not both")
-    if table.get("scale") == 0:
-        raise ConfigError(f"{where} scale: must not be 0")
     if "valid" in table and "signal" not in table["valid"]:
         raise ConfigError(f"{where} valid signal: missing required key")
 

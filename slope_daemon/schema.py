@@ -1,10 +1,18 @@
 """Build frozen dataclasses from TOML tables, validating every key once.
 
-A field's type hint says what the key accepts; ``field(metadata={"min": a, "max": b, "choices": (...)})``
-bounds it (``choices`` holds for every type: a string, a number, each item of a list; any other value,
-of any type, is "not one of" them). Every failure is a :class:`~slope_daemon.errors.ConfigError` whose
-one-line message names the source file and the dotted key, e.g. ``can0.toml: [speed] scale: expected a
-number, got 'fast'``.
+A field's type hint says what the key accepts. Its metadata bounds it, one strategy for every key:
+
+* a number (an int or float field, each item of a list of them) has a :class:`Range`, its physical range,
+  given as ``field(metadata=between(lo, hi))`` (``lo <= value <= hi``) or ``field(metadata=magnitude(lo,
+  hi))`` (``lo <= |value| <= hi``: a scale of either sign, never 0); a float is also finite (no NaN, no
+  infinity);
+* ``{"choices": (...)}`` holds for every type: a string, a number, each item of a list; any other value, of
+  any type, is "not one of" them;
+* ``{"nonempty": True}``: a string with more than white space, a list with an item.
+
+:func:`numeric_fields` lists the numeric keys of a table with their range, so that a test can check that
+none lacks one. Every failure is a :class:`~slope_daemon.errors.ConfigError` whose one-line message names
+the source file and the dotted key, e.g. ``can0.toml: [speed] scale: expected a number, got 'fast'``.
 """
 
 from __future__ import annotations
@@ -13,7 +21,8 @@ import dataclasses
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from slope_daemon.errors import ConfigError
@@ -21,6 +30,43 @@ from slope_daemon.errors import ConfigError
 T = TypeVar("T")
 
 _MISSING = dataclasses.MISSING
+_METADATA = {"range", "choices", "nonempty"}
+
+
+@dataclass(frozen=True)
+class Range:
+    """The physical range of a numeric key: ``lo <= value <= hi``; with ``magnitude``, ``lo <= |value| <=
+    hi`` (``lo > 0``: a scale that may flip a sign but is never 0)."""
+
+    lo: float
+    hi: float
+    magnitude: bool = False
+
+    def error(self, value: float) -> str | None:
+        """What is wrong with ``value`` (None: inside the range)."""
+        if self.magnitude:
+            if value == 0:
+                return "must not be 0"
+            if abs(value) < self.lo:
+                return f"{value!r} is below the minimum magnitude {self.lo}"
+            if abs(value) > self.hi:
+                return f"{value!r} is above the maximum magnitude {self.hi}"
+            return None
+        if value < self.lo:
+            return f"{value!r} is below the minimum {self.lo}"
+        if value > self.hi:
+            return f"{value!r} is above the maximum {self.hi}"
+        return None
+
+
+def between(lo: float, hi: float, **extra: Any) -> dict[str, Any]:
+    """Field metadata: the key's value lies in ``[lo, hi]`` (``extra``: other metadata, e.g. ``nonempty``)."""
+    return {"range": Range(lo, hi), **extra}
+
+
+def magnitude(lo: float, hi: float) -> dict[str, Any]:
+    """Field metadata: the key's value is a scale of either sign with ``lo <= |value| <= hi``."""
+    return {"range": Range(lo, hi, magnitude=True)}
 
 
 def _type_name(tp: Any) -> str:
@@ -119,13 +165,10 @@ def _not_one_of(value: Any, where: str, choices: tuple[Any, ...]) -> ConfigError
 
 
 def _bounded(value: int | float, where: str, meta: Mapping[str, Any]) -> int | float:
-    lo, hi = meta.get("min"), meta.get("max")
-    if lo is not None and value < lo:
-        raise ConfigError(f"{where}: {value!r} is below the minimum {lo}")
-    if hi is not None and value > hi:
-        raise ConfigError(f"{where}: {value!r} is above the maximum {hi}")
-    if meta.get("positive") and value <= 0:
-        raise ConfigError(f"{where}: must be greater than 0, got {value!r}")
+    rng: Range | None = meta.get("range")
+    problem = rng.error(value) if rng is not None else None
+    if problem is not None:
+        raise ConfigError(f"{where}: {problem}")
     return value
 
 
@@ -135,6 +178,10 @@ def build(cls: type[T], table: Mapping[str, Any], where: str) -> T:
         raise ConfigError(f"{where}: expected a table, got {table!r}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    for f in fields.values():
+        if not set(f.metadata) <= _METADATA:  # a bug in a dataclass (say, a bound not in a Range)
+            extra = sorted(set(f.metadata) - _METADATA)
+            raise TypeError(f"{cls.__name__}.{f.name}: unknown metadata {extra}")
     unknown = sorted(set(table) - set(fields))
     if unknown:
         raise ConfigError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(fields))})")
@@ -157,3 +204,24 @@ def merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
         else:
             out[key] = value
     return out
+
+
+def _numeric(tp: Any) -> bool:
+    """Whether a field of type ``tp`` holds a number (also optional, in a union or as the items of a list)."""
+    if tp in (int, float):
+        return True
+    return any(_numeric(arg) for arg in typing.get_args(tp) if arg is not type(None) and arg is not ...)
+
+
+def numeric_fields(cls: type, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any, Any]]:
+    """(key path, type, metadata) of every numeric key of dataclass ``cls``, nested tables included."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp = hints[f.name]
+        for sub in (tp, *typing.get_args(tp)):
+            if isinstance(sub, type) and dataclasses.is_dataclass(sub):
+                yield from numeric_fields(sub, (*path, f.name))
+        if _numeric(tp):
+            yield (*path, f.name), tp, f.metadata

@@ -19,7 +19,9 @@ from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import build_decoder
 from slope_daemon.config import PROFILES, Config, InputConfig, ValidRule, load_config, load_preset
-from slope_daemon.errors import ConfigError, SlopeError
+from slope_daemon.errors import EXIT_CODES, ConfigError, SlopeError
+from slope_daemon.schema import Range, numeric_fields
+from slope_daemon.sim import simulate, write_candump
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -206,6 +208,12 @@ def test_empty_cli_tables_are_ignored() -> None:
     ("[speed]\nmin = 'low'\n", "[speed] min: expected a number, got 'low'"),
     ("[accel]\nscale = 0\n", "[accel] scale: must not be 0"),
     ("[accel]\nscale = nan\n", "[accel] scale: must be a finite number"),
+    ("[accel]\nscale = 1e308\n", "[accel] scale: 1e+308 is above the maximum magnitude 1000000.0"),
+    ("[speed]\nscale = -1e-7\n", "[speed] scale: -1e-07 is below the minimum magnitude 1e-06"),
+    ("[speed]\nmax = 1e300\n", "[speed] max: 1e+300 is above the maximum 1000.0"),
+    ("[accel]\nvalid = { signal = 'S', equals = 18446744073709551616 }\n", "[accel] valid equals: 1844674"),
+    ("[output]\nvalid_sigma_deg = 0\n", "[output] valid_sigma_deg: 0.0 is below the minimum 0.02"),
+    ("[filter]\ngain = 5e-324\n", "[filter] gain: 5e-324 is below the minimum 1e-06"),
     ("[accel]\nunit = 5\n", "[accel] unit: expected a string, got 5"),
     ("[accel]\nvalid = 3\n", "[accel] valid: expected a table, got 3"),
     ("[accel]\nvalid = { signal = 'S', eq = 1 }\n", "[accel] valid: unknown key 'eq'"),
@@ -272,6 +280,48 @@ def test_a_vehicle_preset_needs_the_vehicle_dbc(write_config: WriteConfig) -> No
     assert load_config(None, preset="example").dbc_files == load_config().dbc_files  # ours is shipped
 
 
+# --- the numeric keys, their ranges and the values at the ranges' edges ------------------------------------
+
+def _numeric_keys() -> list[tuple[tuple[str, ...], Any, dict[str, Any]]]:
+    return [((table, *path), tp, dict(meta)) for table, cls in config_module._TABLES.items()
+            for path, tp, meta in numeric_fields(cls)]
+
+
+NUMERIC_KEYS = _numeric_keys()
+RANGED = [(path, tp, meta["range"]) for path, tp, meta in NUMERIC_KEYS if "range" in meta]
+
+
+def _is_int(tp: Any) -> bool:
+    """An integer key (also the int member of ``str | int`` and the items of a list of integers)."""
+    args = [a for a in typing.get_args(tp) if a is not type(None) and a is not ...]
+    return tp is int or (int in args and float not in args) or any(_is_int(a) for a in args if a is not str)
+
+
+def _inside(value: float, r: Range) -> bool:
+    """The range, written out again here (not Range.error) to judge the values independently."""
+    if r.magnitude:
+        return value != 0 and r.lo <= abs(value) <= r.hi
+    return r.lo <= value <= r.hi
+
+
+def _edges(r: Range, integer: bool) -> list[float]:
+    """Values just inside and just outside each bound (for a magnitude: of either sign, and 0); NaN and
+    the infinities for a number."""
+    if integer:
+        lo, hi = int(r.lo), int(r.hi)
+        return [lo - 1, lo, lo + 1, hi - 1, hi, hi + 1]
+    up, down = (lambda x: math.nextafter(x, math.inf)), (lambda x: math.nextafter(x, -math.inf))
+    if r.magnitude:
+        near = [r.lo, down(r.lo), up(r.lo), r.hi, down(r.hi), up(r.hi)]
+        return [*near, *(-x for x in near), 0.0, -0.0, math.nan, math.inf, -math.inf]
+    return [down(r.lo), r.lo, up(r.lo), down(r.hi), r.hi, up(r.hi), math.nan, math.inf, -math.inf]
+
+
+_EDGE_CASES = [(path, tp, r, v) for path, tp, r in RANGED for v in _edges(r, _is_int(tp))]
+_EDGE_FLOATS = sorted({float(v) for path, tp, _r, v in _EDGE_CASES if not _is_int(tp) and v == v})
+_EDGE_INTS = sorted({int(v) for path, tp, _r, v in _EDGE_CASES if _is_int(tp)})
+
+
 # --- fuzzing: random TOML documents never raise anything but a SlopeError with a one-line message --------
 
 _KEYS = {
@@ -280,18 +330,22 @@ _KEYS = {
               "period_ms", "timeout_periods"],
     "accel": ["message", "signal", "signals", "unit", "scale", "valid", "invalid_values", "sna", "min", "max",
               "period_ms", "timeout_periods"],
-    "output": ["message", "frame_id", "period_ms"],
-    "filter": ["profile", "period_s", "alpha", "window", "gain"],
-    "calibration": ["accel_offset_mps2", "pitch_gain_rad_per_mps2", "pitch_freq_hz", "pitch_damping"],
+    "output": ["message", "frame_id", "period_ms", "valid_sigma_deg"],
+    "filter": ["profile", "period_s", "alpha", "window", "gain", "speed_delay_s", "fixed_r_scale",
+               "fixed_q_scale"],
+    "calibration": ["accel_offset_mps2", "pitch_gain_rad_per_mps2", "pitch_freq_hz", "pitch_damping",
+                    "accel_sign", "speed_scale", "accel_offset_sigma_mps2"],
     "dbc": ["files"],
 }
 _NAMES = ["WheelSpeeds", "Accelerometer", "VehicleSpeed", "LongAccel", "LongAccelValid", "WheelSpeedFL",
           "YawRate", "AccelCounter", "ROAD_SLOPE", "paper", "default", "km/h", "g", "% of g", "rpm", "", " ",
           "x\ny", "Ω", "hyundai"]
 _floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
-                    st.sampled_from([0.0, -0.0, 1e308, -1e308, 5e-324, 0.01, -1.0, 1e4, 1e13]))
+                    st.sampled_from([0.0, -0.0, 1e308, -1e308, 5e-324, 0.01, -1.0, 1e4, 1e13]),
+                    st.sampled_from(_EDGE_FLOATS), st.sampled_from(_EDGE_FLOATS))  # the ranges' edges
 _ints = st.one_of(st.integers(min_value=-(2**63), max_value=2**63 - 1),
-                  st.sampled_from([0, -1, 1, 0x130, 0x1A4, 0x7FF, 0x1FFFFFFF, 2**31]))
+                  st.sampled_from([0, -1, 1, 0x130, 0x1A4, 0x7FF, 0x1FFFFFFF, 2**31]),
+                  st.sampled_from(_EDGE_INTS))
 _scalars = st.one_of(st.booleans(), _ints, _floats, st.sampled_from(_NAMES),
                      st.text(st.characters(blacklist_categories=("Cs", "Cc")), max_size=8))
 _values = st.recursive(_scalars, lambda inner: st.one_of(
@@ -338,6 +392,21 @@ def _toml(doc: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _all_inside(cfg: Config) -> None:
+    """Every numeric value of a config that loaded is finite and inside its key's range."""
+    for path, _tp, r in RANGED:
+        if path[0] == "dbc":
+            continue
+        node: Any = cfg
+        for name in path:
+            node = getattr(node, name, None)
+        for value in node if isinstance(node, tuple) else () if node is None else (node,):
+            if isinstance(value, str):  # a message given by name
+                continue
+            assert not isinstance(value, float) or math.isfinite(value), (path, value)
+            assert _inside(value, r), (path, value)
+
+
 def _must_be_one_line_slope_error(exc: BaseException) -> None:
     assert isinstance(exc, SlopeError), f"{type(exc).__name__}: {exc}"
     msg = str(exc)
@@ -362,6 +431,7 @@ def test_fuzz_random_toml_never_escapes_as_anything_but_a_one_line_slope_error(
         _must_be_one_line_slope_error(exc)
         return
     assert isinstance(cfg.speed, InputConfig) and isinstance(cfg.accel, InputConfig)
+    _all_inside(cfg)
     try:  # a config that loads must also resolve, or fail with a one-line user error (unit, signal, DBC)
         vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
         build_decoder(cfg, vehicle)
@@ -372,13 +442,16 @@ def test_fuzz_random_toml_never_escapes_as_anything_but_a_one_line_slope_error(
 @settings(derandomize=True, max_examples=200, deadline=None, database=None)
 @given(overrides=st.dictionaries(st.sampled_from([*_KEYS, "bogus"]),
                                  st.dictionaries(st.sampled_from(["profile", "channel", "fd", "period_ms",
-                                                                  "files", "message", "signal", "x"]),
+                                                                  "files", "message", "signal", "x", "scale",
+                                                                  "valid_sigma_deg", "gain", "min"]),
                                                  _values, max_size=3), max_size=3))
 def test_fuzz_cli_overrides(overrides: dict[str, dict[str, Any]]) -> None:
     try:
-        load_config(None, overrides=overrides)
+        cfg = load_config(None, overrides=overrides)
     except Exception as exc:
         _must_be_one_line_slope_error(exc)
+        return
+    _all_inside(cfg)
 
 
 # --- how the file is read: nesting, byte order mark, encodings ------------------------------------------
@@ -558,3 +631,83 @@ def test_a_dbc_path_through_a_symlink_loop_is_kept_for_the_dbc_reader(
     else:
         cfg = load_config(overrides={"dbc": {"files": [str(tmp_path / "a.dbc")]}})
     assert cfg.dbc_files == (tmp_path / "a.dbc",)
+
+
+# --- ranges: every numeric key has a physical range; values at its edges are accepted or refused ---------
+
+
+def test_every_numeric_key_has_a_physical_range() -> None:
+    """No numeric key (nested tables and lists included) without a range (or a list of choices)."""
+    assert [path for path, _tp, meta in NUMERIC_KEYS if "range" not in meta and "choices" not in meta] == []
+    found = {path for path, _tp, _r in RANGED}
+    assert {("accel", "scale"), ("speed", "min"), ("accel", "valid", "equals"), ("speed", "invalid_values"),
+            ("output", "valid_sigma_deg"), ("filter", "gain"), ("bus", "bitrate")} <= found
+    assert len(found) >= 30
+    for _path, _tp, r in RANGED:  # a scale between 1e-6 and 1e6 in magnitude, never 0
+        assert r.lo <= r.hi and (not r.magnitude or r.lo > 0)
+
+
+def _document(path: tuple[str, ...], value: float, tp: Any) -> str:
+    """A config file setting ``path`` to ``value`` (with what the key needs beside it to load)."""
+    table, *rest = path
+    shown = _toml_value(value)
+    if rest == ["valid", "equals"]:
+        return f"[{table}]\nvalid = {{ signal = 'LongAccelValid', equals = {shown} }}\n"
+    (key,) = rest
+    if typing.get_origin(tp) is tuple:
+        shown = f"[{shown}]"
+    extra = {"message": "signal = 'LongAccel'\n", "min": "max = 1000.0\n", "max": "min = -1000.0\n"}
+    return f"[{table}]\n{key} = {shown}\n" + (extra.get(key, "") if table in ("speed", "accel") else "")
+
+
+def _read_back(cfg: Config, path: tuple[str, ...]) -> Any:
+    node: Any = cfg
+    for name in path:
+        node = getattr(node, name)
+    return node[0] if isinstance(node, tuple) else node
+
+
+# a key of a profile's own tuning is tried with that profile, so that its value is used by the replay
+_PROFILE_OF = {"period_s": "paper", "alpha": "paper", "window": "paper", "gain": "paper",
+               "fixed_r_scale": "paper-fixed", "fixed_q_scale": "paper-fixed"}
+
+
+@pytest.fixture(scope="module")
+def short_drive(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """2 s of the simulator's demo drive as a candump log: what ``check`` replays with the edge values."""
+    path = tmp_path_factory.mktemp("drive") / "short.log"
+    write_candump(simulate("demo", 1).frames[:300], path, "can0")
+    return path
+
+
+@pytest.mark.parametrize(("path", "tp", "rng", "value"), _EDGE_CASES,
+                         ids=[f"{'.'.join(p)}={v!r}" for p, _t, _r, v in _EDGE_CASES])
+def test_a_range_edge_is_accepted_inside_and_refused_outside_with_exit_3(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], short_drive: Path, path: tuple[str, ...], tp: Any,
+        rng: Range, value: float) -> None:
+    """Each bound of every numeric key, just inside and just outside: outside (or NaN, or infinite) is one
+    line naming the file and the key, exit 3, before anything runs; inside loads with the value unchanged,
+    and ``check`` replays a drive with it through the daemon's pipeline without a bug (no traceback)."""
+    from slope_daemon.cli import main
+
+    text = _document(path, value, tp)
+    table = path[0]
+    if path[-1] in _PROFILE_OF:
+        text = text.replace(f"[{table}]\n", f"[{table}]\nprofile = '{_PROFILE_OF[path[-1]]}'\n", 1)
+    cfg_path = tmp_path / "car.toml"
+    cfg_path.write_text(text, encoding="utf-8")
+    key = " ".join(path[1:])
+    paired = {"min": value >= 1000.0, "max": value <= -1000.0}.get(path[-1], False) and table != "output"
+    code = main(["check", str(short_drive), "--config", str(cfg_path)])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and code != 1, err
+    if not _inside(value, rng) or value != value:
+        lines = [ln for ln in err.splitlines() if ln.startswith("slope-daemon:")]
+        assert code == 3 and len(lines) == 1, err
+        assert lines[0].startswith(f"slope-daemon: {cfg_path}: [{table}] {key}"), lines
+    elif paired:  # inside, but not below the max that makes the file load (or above the min)
+        assert code == 3 and "min: must be below max" in err, err
+    else:
+        assert _read_back(load_config(cfg_path), path) == value
+        assert code == 0 or code in EXIT_CODES.values(), err  # e.g. 5: frame id 0 is not in the DBC
+

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, fields
 import pytest
 
 from slope_daemon.errors import ConfigError
-from slope_daemon.schema import build, merge
+from slope_daemon.schema import Range, between, build, magnitude, merge, numeric_fields
 
 
 @dataclass(frozen=True)
@@ -18,18 +18,18 @@ class Inner:
 
 @dataclass(frozen=True)
 class Sample:
-    ratio: float = field(default=0.5, metadata={"min": 0.0, "max": 1.0})
-    count: int = field(default=3, metadata={"min": 1, "max": 10})
-    period: float = field(default=1.0, metadata={"positive": True})
+    ratio: float = field(default=0.5, metadata=between(0.0, 1.0))
+    count: int = field(default=3, metadata=between(1, 10))
+    scale: float = field(default=1.0, metadata=magnitude(1e-6, 1e6))
     flag: bool = False
     mode: str = field(default="a", metadata={"choices": ("a", "b")})
     sign: float = field(default=1.0, metadata={"choices": (1.0, -1.0)})
     level: int = field(default=1, metadata={"choices": (1, 2, 4)})
     modes: tuple[str, ...] = field(default=(), metadata={"choices": ("x", "y")})
-    ref: str | int = field(default="", metadata={"min": 0, "max": 0x7FF})
-    limit: float | None = None
+    ref: str | int = field(default="", metadata=between(0, 0x7FF))
+    limit: float | None = field(default=None, metadata=between(-100.0, 100.0))
     names: tuple[str, ...] = ()
-    codes: tuple[int, ...] = ()
+    codes: tuple[int, ...] = field(default=(), metadata=between(0, 255))
     inner: Inner | None = None
 
 
@@ -69,8 +69,16 @@ def test_defaults_and_values() -> None:
     ({"count": False}, "[t] count: expected an integer, got False"),
     ({"count": 2**63 - 1}, "[t] count: 9223372036854775807 is above the maximum 10"),
     ({"count": 0}, "[t] count: 0 is below the minimum 1"),
-    ({"period": 0}, "[t] period: must be greater than 0, got 0.0"),
-    ({"period": -5}, "[t] period: must be greater than 0, got -5.0"),
+    ({"scale": 0}, "[t] scale: must not be 0"),
+    ({"scale": -0.0}, "[t] scale: must not be 0"),
+    ({"scale": 1e-7}, "[t] scale: 1e-07 is below the minimum magnitude 1e-06"),
+    ({"scale": -1e-7}, "[t] scale: -1e-07 is below the minimum magnitude 1e-06"),
+    ({"scale": 1e308}, "[t] scale: 1e+308 is above the maximum magnitude 1000000.0"),
+    ({"scale": -2e6}, "[t] scale: -2000000.0 is above the maximum magnitude 1000000.0"),
+    ({"scale": float("-inf")}, "[t] scale: must be a finite number"),
+    ({"limit": 101}, "[t] limit: 101.0 is above the maximum 100.0"),
+    ({"codes": [1, 256]}, "[t] codes[1]: 256 is above the maximum 255"),
+    ({"codes": [-1]}, "[t] codes[0]: -1 is below the minimum 0"),
     ({"flag": 1}, "[t] flag: expected true/false, got 1"),
     ({"flag": "true"}, "[t] flag: expected true/false, got 'true'"),
     ({"mode": "c"}, "[t] mode: 'c' is not one of a, b"),
@@ -124,6 +132,29 @@ def test_choices_hold_for_every_type(key: str, value: object) -> None:
         shown = ", ".join(format(c, "g") if isinstance(c, float) else str(c) for c in choices)
         msg = _err(table)
         assert f"[t] {key}" in msg and msg.endswith(f"is not one of {shown}")
+
+
+def test_a_magnitude_takes_either_sign() -> None:
+    for value in (1e-6, -1e-6, 1e6, -1e6, -1, 3):
+        assert build(Sample, {"scale": value}, "w").scale == value
+    assert Range(1e-6, 1e6, magnitude=True).error(-1.0) is None
+
+
+def test_numeric_fields_are_found_with_their_range() -> None:
+    found = {path: meta.get("range") for path, _tp, meta in numeric_fields(Sample)}
+    assert set(found) == {("ratio",), ("count",), ("scale",), ("sign",), ("level",), ("ref",), ("limit",),
+                          ("codes",), ("inner", "code")}
+    assert found[("ref",)] == Range(0, 0x7FF) and found[("scale",)] == Range(1e-6, 1e6, magnitude=True)
+    assert found[("inner", "code")] is None  # this test's dataclass has one without: config's must not
+
+
+def test_a_bound_outside_a_range_is_a_bug_not_ignored() -> None:
+    @dataclass(frozen=True)
+    class Old:
+        x: float = field(default=0.0, metadata={"min": 0.0})
+
+    with pytest.raises(TypeError, match=r"Old.x: unknown metadata \['min'\]"):
+        build(Old, {"x": -1.0}, "w")
 
 
 def test_not_a_table_and_missing_required() -> None:
