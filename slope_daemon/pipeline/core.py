@@ -4,7 +4,15 @@
 whether an update-driven publish is due and whether the frame's time stepped back; ``on_timer`` says
 whether the timer slot is due; ``on_bus_event`` takes what the bus adapter made of an error frame. The
 caller decides where frames come from and where estimates go; the pipeline knows no bus encoding. Status
-precedence: fault > input timeout > stuck input > estimator.
+precedence: fault > input timeout > stuck input > the estimator's own INIT or DEGRADED > uncertain > VALID.
+
+Uncertain: an estimate the estimator calls VALID is published DEGRADED, reason ``uncertain``, while its
+sigma is above ``valid_sigma_rad`` (``[output] valid_sigma_deg``), for every profile, live and offline
+alike. It turns DEGRADED at the first published estimate above the threshold and back to VALID only after
+the sigma has stayed at or below it for :data:`UNCERTAIN_HOLD_S` of published estimates, so a sigma that
+wanders about the threshold gives one DEGRADED stretch, not a status flipping at every frame. The state
+is kept across the other statuses (a timeout or a stuck input does not make a sigma certain) and cleared
+by the estimator's INIT (a reset: the estimator's own convergence gate decides again).
 """
 
 from __future__ import annotations
@@ -27,6 +35,14 @@ from slope_daemon.records import BusEvent, Estimate, Fault, Kind, Status, Step
 from slope_daemon.units import G_MPS2
 
 _ACCEL = Kind.ACCEL
+_VALID = Status.VALID
+_INIT = Status.INIT
+# back to VALID after the sigma has stayed at or below the threshold this long (frame time, s). Measured
+# with default (README "The ROAD_SLOPE frame"): its sigma crosses 1 deg in bursts; 78 % of the returns below
+# it last less than 0.5 s on the simulator (median 50 ms), 24 % on the real drives. A ratio band instead
+# (back below 0.8 x the threshold) cost far more: default's sigma sits at 0.8-0.95 deg on the real drives
+UNCERTAIN_HOLD_S = 0.5
+UNCERTAIN = "uncertain"
 _NOTHING = Step()  # the usual answer, allocated once
 _STEPPED = Step(clock_step=True)
 
@@ -46,7 +62,7 @@ class PipelineStats:
 class Pipeline:
     def __init__(self, decoder: Decoder, estimator: Estimator, output_period_s: float,
                  timeout_periods: tuple[float, float] = (10.0, 10.0), *, accel_offset_mps2: float = 0.0,
-                 accel_sign: float = 1.0) -> None:
+                 accel_sign: float = 1.0, valid_sigma_rad: float = math.radians(1.0)) -> None:
         self.decoder = decoder
         self.estimator = estimator
         self.output_period_s = output_period_s
@@ -63,6 +79,9 @@ class Pipeline:
         self._gravity_mps2 = 0.0  # gravity component of the last estimate, for the stuck-speed check
         self.accel_offset_mps2 = accel_offset_mps2  # the calibration, so that the stuck-speed check sees
         self.accel_sign = accel_sign  # the same specific force as the estimator
+        self.valid_sigma_rad = valid_sigma_rad  # above it a converged estimate is DEGRADED "uncertain"
+        self._uncertain = False  # published DEGRADED "uncertain" (see the module docstring)
+        self._calm_since = math.nan  # while uncertain: since when the sigma is at or below the threshold
 
     @property
     def input_keys(self) -> list[tuple[int, bool]]:
@@ -89,6 +108,7 @@ class Pipeline:
             self.accel.rebase(delta)
             self.schedule.rebase(delta)
             self._t_start += delta
+            self._calm_since += delta
             self._t_present = t
             self.stats.time_jumps += 1
             self._t_last = t
@@ -179,19 +199,38 @@ class Pipeline:
         return Step(self._publish(t_s))
 
     def _publish(self, t: float) -> Estimate:
-        """The estimate published at ``t``; the stuck-speed check learns its gravity component."""
+        """The estimate published at ``t``; the stuck-speed check learns its gravity component, the
+        uncertain state its sigma."""
         self.stats.published += 1
         est = self.estimator.estimate(t)
         self._gravity_mps2 = G_MPS2 * math.sin(est.slope_rad)
-        return self._with_status(est, t)
+        self._uncertain, self._calm_since = self._uncertainty(est, t)
+        return self._with_status(est, t, self._uncertain)
 
     def current(self, t: float) -> Estimate:
         """The estimate at ``t`` with the pipeline's status rules applied (a read: changes nothing)."""
-        return self._with_status(self.estimator.estimate(t), t)
+        est = self.estimator.estimate(t)
+        return self._with_status(est, t, self._uncertainty(est, t)[0])
 
-    def _with_status(self, est: Estimate, t: float) -> Estimate:
+    def _uncertainty(self, est: Estimate, t: float) -> tuple[bool, float]:
+        """(uncertain, calm since) after estimate ``est`` at ``t``; a read of the state before it."""
+        if est.status is _INIT:
+            return False, math.nan  # a reset: the estimator's convergence gate decides again
+        if not est.sigma_rad <= self.valid_sigma_rad:  # (a NaN sigma is uncertain too)
+            return True, math.nan
+        if not self._uncertain:
+            return False, math.nan
+        calm = t if self._calm_since != self._calm_since else self._calm_since  # NaN: calm from now
+        if t - calm >= UNCERTAIN_HOLD_S:
+            return False, math.nan
+        return True, calm
+
+    def _with_status(self, est: Estimate, t: float, uncertain: bool) -> Estimate:
         reason = self._override(t)
         if reason is None:
+            if uncertain and est.status is _VALID:
+                return Estimate(est.t, est.slope_rad, est.sigma_rad, Status.DEGRADED, est.speed_mps,
+                                est.accel_mps2, UNCERTAIN)
             return est
         status, why = reason
         return Estimate(t, est.slope_rad, est.sigma_rad, status, self.speed.last_value,
@@ -223,4 +262,5 @@ def build_pipeline(cfg: Config, vehicle: VehicleDbc | None = None) -> Pipeline:
     return Pipeline(decoder, estimator, cfg.output.period_ms / 1000.0,
                     (cfg.speed.timeout_periods, cfg.accel.timeout_periods),
                     accel_offset_mps2=cfg.calibration.accel_offset_mps2,
-                    accel_sign=cfg.calibration.accel_sign)
+                    accel_sign=cfg.calibration.accel_sign,
+                    valid_sigma_rad=math.radians(cfg.output.valid_sigma_deg))
