@@ -221,4 +221,5 @@ def carry_over(old: Runtime, new: Runtime) -> Runtime:
             else:
                 pipeline.estimator = old.pipeline.estimator
     pipeline.set_fault(old.pipeline.fault if same_bus else None)
+    pipeline.valid_sigma_rad = new.pipeline.valid_sigma_rad  # [output] valid_sigma_deg, also when kept
     return Runtime(pipeline, new.encoder, new.bus, new.config)
