@@ -9,8 +9,10 @@ Unknown truth. A truth row whose ``slope_deg`` is NaN (:mod:`.reference`) is unk
 as it skips a truth time without a counted estimate; a metric without any known sample is NaN, printed
 ``n/a``. The time spans of estimate and truth must overlap (else a :class:`.LogError`).
 
-Settling. ``settle_time_s`` is the first estimate row whose status is ``valid``; accuracy is measured on the
-counted truth samples from then on (the paper's "after the filter has stabilised").
+Settling. ``settle_time_s`` is the first estimate row whose status is ``valid`` or ``degraded``: the
+estimator has converged (a profile whose sigma stays above ``[output] valid_sigma_deg``, such as the paper's,
+publishes DEGRADED "uncertain" from then on, never VALID); accuracy is measured on the counted truth samples
+from then on (the paper's "after the filter has stabilised").
 
 Definitions (all on the counted, settled samples unless said otherwise):
 
@@ -68,7 +70,7 @@ class StepResult:
 class Metrics:
     n: int  # counted settled samples
     coverage: float
-    settle_time_s: float  # from the first truth sample; inf if never valid
+    settle_time_s: float  # from the first truth sample; inf if never valid or degraded
     delay_s: float
     err_min_deg: float
     err_max_deg: float
@@ -115,10 +117,10 @@ def _float(table: Mapping[str, NDArray[np.generic]], key: str) -> FloatArray:
     return np.asarray(table[key], dtype=np.float64)
 
 
-def _usable(status: NDArray[np.generic]) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """(usable: valid or degraded, valid) per estimate row; status as words or Status integers."""
+def _usable(status: NDArray[np.generic]) -> NDArray[np.bool_]:
+    """Whether each estimate row is usable (valid or degraded); status as words or Status integers."""
     words = np.char.lower(np.asarray(status).astype(str))
-    return np.isin(words, list(_USABLE)), np.isin(words, ["valid", "1"])
+    return np.isin(words, list(_USABLE))
 
 
 def find_steps(t_s: FloatArray, slope_deg: FloatArray, min_step_deg: float = 2.0
@@ -211,7 +213,7 @@ def _coverage(ok: NDArray[np.bool_], settled: NDArray[np.bool_], known: NDArray[
               ) -> float:
     if settled.any():
         return float(ok.sum() / settled.sum())
-    return 0.0 if math.isinf(settle_t) and known.any() else math.nan  # never valid: nothing covered
+    return 0.0 if math.isinf(settle_t) and known.any() else math.nan  # never usable: nothing covered
 
 
 @dataclass(frozen=True)
@@ -223,7 +225,7 @@ class Aligned:
     est_deg: FloatArray  # the estimate interpolated at t_s; NaN where the sample is not counted
     sigma_deg: FloatArray  # its sigma, likewise (NaN without a sigma column)
     counted: NDArray[np.bool_]  # known truth, settled, both neighbouring rows usable and young enough
-    settle_t_s: float  # the first VALID row's time (inf: never valid)
+    settle_t_s: float  # the first usable (VALID or DEGRADED) row's time (inf: none)
 
     @property
     def err_deg(self) -> FloatArray:
@@ -242,13 +244,13 @@ def align(est: Mapping[str, NDArray[np.generic]], truth: Mapping[str, NDArray[np
     if len(te) and len(tt):  # without estimates every metric is NaN (coverage 0)
         require_overlap(te, tt, "the estimate", "the truth")
     known = np.isfinite(yt)
-    usable, valid = _usable(np.asarray(est["status"])[order])
+    usable = _usable(np.asarray(est["status"])[order])
     n_e = len(te)
     i_prev = np.searchsorted(te, tt, side="right") - 1
     i_next = np.searchsorted(te, tt, side="left")
     ok = (i_prev >= 0) & (i_next < n_e)
     p, q = np.clip(i_prev, 0, max(n_e - 1, 0)), np.clip(i_next, 0, max(n_e - 1, 0))
-    settle_t = float(te[np.argmax(valid)]) if valid.any() else math.inf
+    settle_t = float(te[np.argmax(usable)]) if usable.any() else math.inf
     ok &= (tt >= settle_t) & known
     if n_e:
         ok &= usable[p] & usable[q] & (tt - te[p] <= max_age_s) & (te[q] - tt <= max_age_s)

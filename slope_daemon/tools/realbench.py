@@ -4,9 +4,9 @@ Each drive of the manifest (:mod:`.manifest`) is run once per estimator profile 
 pipeline: a CAN log by :func:`.replay.run_replay` (what ``slope-daemon replay`` runs), a recorded table as
 the CAN frames :func:`.signaltable.encode_frames` makes of it, through :func:`.replay.estimates` (the same
 loop). The published estimates are aligned with the reference by :func:`.evaluate.align` (the counted
-samples of ``slope-daemon evaluate``: known reference, after the first VALID row, usable rows at most
-0.1 s away); masked times count as unknown. ``error = estimate - reference`` (deg); the calibration is the
-config's (none in the development configs: uncalibrated).
+samples of ``slope-daemon evaluate``: known reference, after the first VALID or DEGRADED row, usable rows
+at most 0.1 s away); masked times count as unknown. ``error = estimate - reference`` (deg); the
+calibration is the config's (none in the development configs: uncalibrated).
 
 Columns, per drive and pooled:
 
@@ -183,7 +183,8 @@ def markdown(manifest: Manifest, profiles: Sequence[str], runs: Sequence[DriveRu
     head = ("| drive | profile | n | VALID | bias deg | RMSE deg | RMSE-bias deg | p95 deg | max deg | "
             "max-bias deg | within ±2σ | lag s |")
     lines = [f"Real drives of {manifest.path.name}, uncalibrated unless a drive's config says otherwise; "
-             "errors = estimate - reference after the first VALID row, masked times left out.", "", head,
+             "errors = estimate - reference after the first VALID or DEGRADED row, masked times left out.",
+             "", head,
              "|---" * 12 + "|"]
     for d in manifest.drives:
         mark = "" if d.pooled else " (not pooled)"

@@ -93,7 +93,9 @@ def test_second_order_overshoot_and_never_reaching() -> None:
     assert evaluate(_est(truth, np.where(t >= 0, 4.0, 0.0)), truth).t90_s == math.inf
 
 
-def test_only_valid_or_degraded_rows_count_and_settling_is_first_valid() -> None:
+def test_only_valid_or_degraded_rows_count_and_settling_is_the_first_of_them() -> None:
+    """Settled from the first valid or degraded row (a converged estimate: a profile whose sigma stays above
+    ``[output] valid_sigma_deg`` is DEGRADED "uncertain" from then on, never VALID)."""
     truth = _truth(_hills(1000))
     y = truth["slope_deg"].copy()
     y[:200] += 50.0  # junk while init
@@ -101,9 +103,11 @@ def test_only_valid_or_degraded_rows_count_and_settling_is_first_valid() -> None
     status = np.array(["init"] * 200 + ["degraded"] * 100 + ["valid"] * 300 + ["input_timeout"] * 50
                       + ["valid"] * 350)
     m = evaluate(_est(truth, y, status=status), truth)
-    assert m.settle_time_s == pytest.approx(3.0)
+    assert m.settle_time_s == pytest.approx(2.0)
     assert m.max_abs_deg == pytest.approx(0.0, abs=1e-9)
-    assert m.n == 650 and m.coverage == pytest.approx(650 / 700)
+    assert m.n == 750 and m.coverage == pytest.approx(750 / 800)
+    never_valid = np.where(status == "valid", "degraded", status)
+    assert evaluate(_est(truth, y, status=never_valid), truth).n == 750
 
 
 def test_integer_status_is_accepted() -> None:
