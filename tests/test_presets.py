@@ -134,8 +134,10 @@ def test_kona_ev_parked_gives_four_degrees_and_never_a_flagged_sample(
     for r in rows:
         assert all(math.isfinite(float(r[k])) for k in ("t", "slope_deg", "grade_pct", "sigma_deg")), r
 
-    # a steady slope near 4.0 deg nose-up once valid
-    valid = [r for r in rows if r["status"] == "valid"]
+    # a steady slope near 4.0 deg nose-up once valid (the paper's profile: once converged, DEGRADED
+    # "uncertain" since its sigma of 57 deg is above [output] valid_sigma_deg)
+    converged = ("valid",) if profile == "default" else ("degraded",)
+    valid = [r for r in rows if r["status"] in converged]
     assert len(valid) >= 300  # at least 3 s of valid output at 10 ms
     t_valid = float(valid[0]["t"])
     settled = [float(r["slope_deg"]) for r in valid if float(r["t"]) >= t_valid + 1.0]

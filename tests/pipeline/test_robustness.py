@@ -231,7 +231,12 @@ def _tail(t: float) -> Iterator[tuple[float, can.Message]]:
 
 
 def _pipeline(profile: str) -> Pipeline:
-    return build_pipeline(load_config(None, overrides={"filter": {"profile": profile}}))
+    """The profile's pipeline. These tests judge when VALID may be published (fresh inputs, no bus-off): the
+    paper's sigma (57 deg: its Q = I) keeps its profiles DEGRADED "uncertain" at the default
+    ``[output] valid_sigma_deg``, so for them the sigma check is turned off (90 deg; it is tested in
+    test_core.py) and their VALID is judged as before."""
+    output = {} if profile == "default" else {"output": {"valid_sigma_deg": 90.0}}
+    return build_pipeline(load_config(None, overrides={"filter": {"profile": profile}, **output}))
 
 
 # --- replay ---------------------------------------------------------------------------------------------

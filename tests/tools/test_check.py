@@ -225,8 +225,11 @@ def _every(frames: list[Frame], n: int) -> list[Frame]:
 def test_the_paper_profiles_period_against_their_T(tmp_path: Path, uphill: object) -> None:
     """A paper profile reports the period its filter ran at: the paper's T at 100 Hz (no warning), a PERIOD
     warning (and the verdict naming it) at 10 Hz; ``default`` does not use T: no PERIOD warning."""
-    paper = {"filter": {"profile": "paper-fixed"}}
     fast = _log(tmp_path, uphill.frames, "100hz")  # type: ignore[attr-defined]
+    report = run_check(load_config(None, overrides={"filter": {"profile": "paper-fixed"}}), fast, "can0")
+    # the paper's sigma (57 deg) is above [output] valid_sigma_deg: DEGRADED "uncertain", never VALID
+    assert [w.split(":")[0] for w in _warnings(report)] == ["WARNING NEVER VALID"], report
+    paper = {"filter": {"profile": "paper-fixed"}, "output": {"valid_sigma_deg": 90.0}}  # the check off
     report = run_check(load_config(None, overrides=paper), fast, "can0")
     assert _warnings(report) == [] and report.endswith("no problems found"), report
     assert "step: the paper's T = 10 ms ([filter] period_s), the accelerometer's measured period 10.0" \
@@ -239,7 +242,8 @@ def test_the_paper_profiles_period_against_their_T(tmp_path: Path, uphill: objec
     assert "paper-fixed runs at the measured period" in warning
     assert report.endswith("1 problem found: PERIOD (see the WARNING lines)")
     assert "N = 10 samples (1.00 s)" in report
-    told = load_config(None, overrides={"filter": {"profile": "paper-fixed", "period_s": 0.1}, **periods})
+    told = load_config(None, overrides={**paper, "filter": {"profile": "paper-fixed", "period_s": 0.1},
+                                        **periods})
     assert _warnings(run_check(told, slow, "can0")) == []  # T = 100 ms: the paper's filter per 10 Hz sample
     assert not any(w.startswith("WARNING PERIOD") for w in _warnings(run_check(load_config(
         None, overrides=periods), slow, "can0")))
