@@ -40,7 +40,7 @@ ROAD_GAIN_MIN_SNR = 2.0  # a reference's road gain is applied when it is at leas
 def _speed_scale_range() -> tuple[float, float]:
     """... and the speed scale it asks for is one the config accepts (a larger gain is no body pitch)."""
     meta = next(f.metadata for f in dataclasses.fields(CalibrationConfig) if f.name == "speed_scale")
-    return float(meta["min"]), float(meta["max"])
+    return float(meta["range"].lo), float(meta["range"].hi)
 
 
 def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None,
