@@ -1,7 +1,8 @@
 """Hostile command lines (issue 13, section 7): every subcommand and every option of the parser that
 ``cli.build_parser`` builds, with values GENERATED from kinds (empty, white space, non-ASCII, very long,
 NUL; negative, zero, huge, NaN, inf numbers; paths that are missing, a directory, ``/``, ``.``, a symlink
-loop, a FIFO, ``/dev/null``, junk; unknown choices; duplicated, unknown and missing options).
+loop, a FIFO, ``/dev/null``, junk; a config file with a value outside its key's range; unknown choices;
+duplicated, unknown and missing options).
 
 Each case runs ``cli.main`` in process (a SIGALRM guard ends one that hangs) or, for FIFOs, as a subprocess
 under ``timeout``, and must end with no traceback, never exit 1, the documented code of its kind, one error
@@ -105,6 +106,19 @@ class World:
 
 
 PATH_KINDS = ("missing", "directory", "root", "dot", "loop", "devnull", "junk", "empty file")
+
+
+# config files with one hostile value each (outside its key's physical range, NaN, infinite): exit 3
+HOSTILE_CONFIGS = {
+    "range-scale.toml": "[accel]\nscale = 1e308\n",
+    "range-zero.toml": "[speed]\nscale = 0\n",
+    "range-nan.toml": "[output]\nperiod_ms = nan\n",
+    "range-inf.toml": "[calibration]\npitch_freq_hz = inf\n",
+    "range-sigma.toml": "[output]\nvalid_sigma_deg = -1\n",
+    "range-raw.toml": "[accel]\ninvalid_values = [18446744073709551616]\n",
+    "range-gain.toml": "[filter]\ngain = 5e-324\n",
+    "range-limit.toml": "[speed]\nmax = 1e300\n",
+}
 
 
 def _path_value(kind: str, rng: random.Random) -> str:
@@ -223,6 +237,8 @@ def _value_cases(cmd: str, action: argparse.Action, rng: random.Random) -> Itera
             code = _input_code(action.dest, kind)
             if code is not None:
                 yield kind, _path_value(kind, rng), code
+        if action.dest == "config":
+            yield "out of range", rng.choice(sorted(HOSTILE_CONFIGS)), 3
     elif fam == "output":
         for kind in (*PATH_KINDS, "empty"):
             code = _output_code(action.dest, kind)
@@ -365,6 +381,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
     write_truth(flat.truth, root / "flat.csv")  # its reference grade (calibrate --reference)
     shutil.copy(dbc_path(EXAMPLE_DBC), root / "vehicle.dbc")
     (root / "car.toml").write_text("[output]\nperiod_ms = 10\n", encoding="utf-8")
+    for name, text in HOSTILE_CONFIGS.items():
+        (root / name).write_text(text, encoding="utf-8")
     (root / "adir").mkdir()
     (root / "junk.bin").write_bytes(b"garbage\x00\xff\xfe\n" * 20)
     (root / "empty.txt").write_bytes(b"")
@@ -399,6 +417,8 @@ def test_generation_is_broad_and_deterministic() -> None:
     assert [str(c) for c in cases] == [str(c) for c in generate()]
     assert {c.cmd for c in cases} == set(BASE)
     assert len(cases) > 150
+    with_config = {cmd for cmd, p in subparsers().items() if any(a.dest == "config" for a in options(p))}
+    assert {c.cmd for c in cases if c.label == "--config out of range"} == with_config - SLOW != set()
 
 
 def _global_cases(rng: random.Random) -> list[Case]:
