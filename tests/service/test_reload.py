@@ -316,6 +316,17 @@ def test_a_changed_estimator_configuration_restarts_it(channel: str, change: dic
     assert Status.INIT in after and after[-1] == Status.VALID, after  # restarted: INIT, then VALID
 
 
+def test_a_reload_gives_a_kept_pipeline_the_new_valid_sigma(channel: str) -> None:
+    """``[output] valid_sigma_deg`` changes no timing, so the whole pipeline is kept, with the new threshold:
+    0.05 deg is below default's sigma, DEGRADED "uncertain" from the swap on (no INIT: same estimator)."""
+    over: dict[str, dict[str, Any]] = {"bus": {"interface": "virtual", "channel": channel}}
+    cfg = load_config(overrides=over)
+    after, svc = _statuses_around(cfg, load_config(overrides={**over, "output": {"valid_sigma_deg": 0.05}}),
+                                  channel)
+    assert after[-1] == Status.DEGRADED and Status.INIT not in after, after
+    assert svc.runtime is not None and svc.runtime.pipeline.valid_sigma_rad == pytest.approx(0.05 / 57.29578)
+
+
 def test_a_reload_asked_for_during_a_build_runs_after_it(channel: str) -> None:
     """Two SIGHUPs while one build runs: one more build after it (it may read newer files), not two."""
     cfg = load_config(overrides={"bus": {"interface": "virtual", "channel": channel}})
