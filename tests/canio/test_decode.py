@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import BitField, Decoder, InputDecoder, build_decoder
-from slope_daemon.config import Config, load_config
+from slope_daemon.config import MAX_INPUT_LIMIT_SI, Config, load_config
 from slope_daemon.errors import ConfigError, SignalError, UnitError
 from slope_daemon.records import Kind
 from slope_daemon.sim import simulate, write_candump
@@ -487,7 +487,9 @@ def test_invalid_values_as_bit_patterns_match_signed_fields(tmp_path: Path) -> N
 # --- multiplexed signals: a signal is in the frames of its multiplexer value only ---------------------------
 
 _KPH = 1 / 3.6
-_ANY_VALUE: dict[str, Any] = {"min": -1e6, "max": 1e6, "sna": False}  # every raw value is a sample
+# every raw value is a sample (the widest plausibility limits the config takes; the fastest speed signal
+# below reaches 910 m/s)
+_ANY_VALUE: dict[str, Any] = {"min": -MAX_INPUT_LIMIT_SI, "max": MAX_INPUT_LIMIT_SI, "sna": False}
 
 
 def _mux_dbc(path: Path, big_endian: bool, values: list[int], cycle_ms: int) -> Path:
