@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +22,7 @@ from slope_daemon.records import Estimate
 from slope_daemon.sim import SimResult, messages, simulate
 from slope_daemon.tools.evaluate import Metrics, evaluate
 from slope_daemon.tools.replay import estimates
+from slope_daemon.tools.runner import progress_map
 
 SUITE = ("uphill", "downhill", "garage-ramp", "highway-hills", "grade-step", "urban-bumps",
          "standstill-slope", "tsdc-trip")
@@ -87,11 +87,8 @@ def check_counts(seeds: int, jobs: int) -> None:
 
 
 def run_suite(cases: Sequence[Case], calibrator: Calibrator | None = None, jobs: int = 2) -> list[Metrics]:
-    work = [(c, calibrator) for c in cases]
-    if jobs <= 1 or len(work) <= 1:
-        return [_run(w) for w in work]
-    with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:  # no idle workers forked
-        return list(pool.map(_run, work))
+    """Every case, on ``jobs`` processes, with the progress display on stderr (:mod:`.progress`)."""
+    return progress_map("benchmark", _run, [(c, calibrator) for c in cases], jobs)
 
 
 def _mean(values: Sequence[float]) -> float:

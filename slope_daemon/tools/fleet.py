@@ -15,7 +15,6 @@ import dataclasses
 import functools
 import math
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -27,6 +26,7 @@ from slope_daemon.sim import SimResult, messages, simulate
 from slope_daemon.sim.fleet import Vehicle, draw_vehicle
 from slope_daemon.tools.benchmark import _fmt, drive_table
 from slope_daemon.tools.evaluate import Metrics, evaluate
+from slope_daemon.tools.runner import progress_map
 
 FLEET_SCENARIOS = ("garage-ramp", "highway-hills", "urban-bumps", "uphill", "grade-step")
 FLEET_PROFILES = ("default",)
@@ -144,10 +144,6 @@ def run_fleet(n: int, scenarios: Sequence[str] = FLEET_SCENARIOS, profiles: Sequ
         raise UsageError(f"--jobs: expected at least 1 worker process, got {jobs}")
     work: list[Job] = [(fleet_seed, i, tuple(scenarios), tuple(profiles), calibrated)
                        for i in range(1, n + 1)]
-    if jobs <= 1 or n <= 1:
-        results = [run_vehicle(w) for w in work]
-    else:
-        with ProcessPoolExecutor(max_workers=min(jobs, n)) as pool:
-            results = list(pool.map(run_vehicle, work))
+    results = progress_map("benchmark --fleet", run_vehicle, work, jobs)  # progress on stderr
     vehicles = [draw_vehicle(fleet_seed, i) for i in range(1, n + 1)]
     return markdown(summarise([r[0] for r in results]), results, vehicles)

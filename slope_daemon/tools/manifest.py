@@ -20,6 +20,11 @@
     plot = true                               # optional: the drive `benchmark --real --plot` draws
     note = "why it is not pooled"             # optional: printed under the table
 
+``slope-daemon batch MANIFEST`` reads the same format with ``batch=True``: there ``reference`` is optional
+for a log too, ``config`` may be left out (the command line's ``--config``/``--preset``/``--dbc`` then),
+and a log, table, reference, config or DBC file that is missing is not refused here but is that drive's
+own error in the batch summary (a batch of a thousand drives does not stop for one that moved).
+
 Every problem is one line naming the manifest and the drive and key: a manifest that is missing or not
 valid TOML, an unknown or missing key, a wrong type, a bad mask (exit 3, :class:`ConfigError`); a log,
 table or reference that is not a file (exit 9, :class:`LogError`); a config that is not a file (exit 3),
@@ -57,7 +62,7 @@ class DriveSpec:
     """One drive of a manifest, its paths resolved and checked to be files."""
 
     name: str
-    config: Path
+    config: Path | None  # None: the built-in defaults (and ``preset``)
     log: Path | None = None
     table: Path | None = None
     format: str | None = None
@@ -69,17 +74,20 @@ class DriveSpec:
     pooled: bool = True
     plot: bool = False
     note: str = ""
+    preset: str | None = None  # batch: the command line's --preset, for a drive without a config
 
-    def load_config(self, profile: str, filter_overrides: Mapping[str, Any] | None = None,
+    def load_config(self, profile: str | None, filter_overrides: Mapping[str, Any] | None = None,
                     calibration_overrides: Mapping[str, Any] | None = None) -> Config:
-        """The drive's config with the estimator ``profile`` (and the manifest's DBC files, if any), and
-        other ``[filter]``/``[calibration]`` keys on the command line's layer (the real-drive ablation)."""
-        overrides: dict[str, dict[str, Any]] = {"filter": {"profile": profile, **(filter_overrides or {})}}
+        """The drive's config with the estimator ``profile`` (None: the config's own) and the manifest's
+        DBC files, if any, and other ``[filter]``/``[calibration]`` keys on the command line's layer (the
+        real-drive ablation)."""
+        filters = {**({"profile": profile} if profile is not None else {}), **(filter_overrides or {})}
+        overrides: dict[str, dict[str, Any]] = {"filter": filters}
         if calibration_overrides:
             overrides["calibration"] = dict(calibration_overrides)
         if self.dbc:
             overrides["dbc"] = {"files": [str(p) for p in self.dbc]}
-        return load_config(self.config, overrides=overrides)
+        return load_config(self.config, preset=self.preset, overrides=overrides)
 
     def channel_of(self, cfg: Config) -> str:
         return self.channel if self.channel is not None else cfg.bus.channel
@@ -115,10 +123,10 @@ def _typed(value: object, kind: type | tuple[type, ...], where: str, what: str) 
     return value
 
 
-def _file(base: Path, value: object, where: str, error: type[SlopeError]) -> Path:
+def _file(base: Path, value: object, where: str, error: type[SlopeError], check: bool = True) -> Path:
     text: str = _typed(value, str, where, "a path (a string)")
     path = base / text
-    if not text or not path.is_file():
+    if not text or (check and not path.is_file()):
         raise error(f"{where}: {path}: no such file")
     return path
 
@@ -134,7 +142,7 @@ def _masks(value: object, where: str) -> tuple[Mask, ...]:
     return tuple(out)
 
 
-def _drive(doc: object, i: int, path: Path, data: Path) -> DriveSpec:
+def _drive(doc: object, i: int, path: Path, data: Path, batch: bool = False) -> DriveSpec:
     where = f"{path}: drive[{i}]"
     if not isinstance(doc, dict):
         raise ConfigError(f"{where}: expected a table ([[drive]]), got {doc!r}")
@@ -147,16 +155,15 @@ def _drive(doc: object, i: int, path: Path, data: Path) -> DriveSpec:
     for key in doc:
         if key not in DRIVE_KEYS:
             raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(DRIVE_KEYS)})")
-    for key in ("config",):
-        if key not in doc:
-            raise ConfigError(f"{where}: {key}: missing required key")
+    if "config" not in doc and not batch:
+        raise ConfigError(f"{where}: config: missing required key")
     if ("log" in doc) == ("table" in doc):
         raise ConfigError(f"{where}: log: give either 'log' (a CAN log) or 'table' (a recorded table)")
     if "table" in doc and "format" not in doc:
         raise ConfigError(f"{where}: format: missing required key with 'table' (known: {', '.join(FORMATS)})")
     if "log" in doc and "format" in doc:
         raise ConfigError(f"{where}: format: only with 'table' (a log's format is read from the file)")
-    if "log" in doc and "reference" not in doc:
+    if "log" in doc and "reference" not in doc and not batch:
         raise ConfigError(f"{where}: reference: missing required key (a log has no reference of its own)")
     fmt = doc.get("format")
     if fmt is not None and _typed(fmt, str, f"{where}: format", "a string") not in FORMATS:
@@ -164,15 +171,17 @@ def _drive(doc: object, i: int, path: Path, data: Path) -> DriveSpec:
     dbc = doc.get("dbc", [])
     dbc_list = [dbc] if isinstance(dbc, str) else _typed(dbc, list, f"{where}: dbc", "a list of paths")
     channel = doc.get("channel")
+    check = not batch
     return DriveSpec(
         name=name,
-        config=_file(path.parent, doc["config"], f"{where}: config", ConfigError),
-        log=_file(data, doc["log"], f"{where}: log", LogError) if "log" in doc else None,
-        table=_file(data, doc["table"], f"{where}: table", LogError) if "table" in doc else None,
+        config=(_file(path.parent, doc["config"], f"{where}: config", ConfigError, check) if "config" in doc
+                else None),
+        log=_file(data, doc["log"], f"{where}: log", LogError, check) if "log" in doc else None,
+        table=_file(data, doc["table"], f"{where}: table", LogError, check) if "table" in doc else None,
         format=fmt,
-        reference=(_file(data, doc["reference"], f"{where}: reference", LogError) if "reference" in doc
+        reference=(_file(data, doc["reference"], f"{where}: reference", LogError, check) if "reference" in doc
                    else None),
-        dbc=tuple(_file(path.parent, f, f"{where}: dbc", DbcError) for f in dbc_list),
+        dbc=tuple(_file(path.parent, f, f"{where}: dbc", DbcError, check) for f in dbc_list),
         channel=None if channel is None else _typed(channel, str, f"{where}: channel", "a channel name"),
         masks=_masks(doc.get("masks", []), f"{where}: masks"),
         group=_typed(doc.get("group", "all"), str, f"{where}: group", "a string"),
@@ -182,8 +191,9 @@ def _drive(doc: object, i: int, path: Path, data: Path) -> DriveSpec:
     )
 
 
-def load_manifest(path: Path) -> Manifest:
-    """Read and check a manifest (see the module docstring); every file it names must exist."""
+def load_manifest(path: Path, batch: bool = False) -> Manifest:
+    """Read and check a manifest (see the module docstring); every file it names must exist (unless
+    ``batch``, which also makes ``config`` and a log's ``reference`` optional)."""
     doc = _read(path)
     for key in doc:
         if key not in TOP_KEYS:
@@ -194,7 +204,7 @@ def load_manifest(path: Path) -> Manifest:
     drives = _typed(doc.get("drive", []), list, f"{path}: drive", "an array of tables ([[drive]])")
     if not drives:
         raise ConfigError(f"{path}: drive: no drives ([[drive]] tables)")
-    specs = tuple(_drive(d, i, path, data) for i, d in enumerate(drives, start=1))
+    specs = tuple(_drive(d, i, path, data, batch) for i, d in enumerate(drives, start=1))
     names = [d.name for d in specs]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:

@@ -15,8 +15,9 @@ from slope_daemon.errors import UsageError
 from slope_daemon.outputs import atomic_output
 from slope_daemon.sim import simulate
 from slope_daemon.tools.benchmark import Calibrator, Case, columns, estimate_table
+from slope_daemon.tools.drives import reference_of
 from slope_daemon.tools.manifest import DriveSpec
-from slope_daemon.tools.realbench import drive_estimates, reference_of
+from slope_daemon.tools.realbench import drive_estimates
 
 
 def require_matplotlib() -> Any:

@@ -20,8 +20,9 @@ from slope_daemon.config import Config
 from slope_daemon.errors import UsageError
 from slope_daemon.tools.ablation import BASELINE, VARIANTS
 from slope_daemon.tools.benchmark import columns
+from slope_daemon.tools.drives import reference_of
 from slope_daemon.tools.manifest import DriveSpec, Manifest
-from slope_daemon.tools.realbench import DriveRun, _f, drive_estimates, pools, reference_of, score, stats
+from slope_daemon.tools.realbench import DriveRun, _f, drive_estimates, pools, score, stats
 
 # (label, FilterConfig switches, calibration fields): the default and every switch variant
 REAL_VARIANTS: tuple[tuple[str, Mapping[str, bool], Mapping[str, float]], ...] = (

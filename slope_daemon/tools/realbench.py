@@ -1,9 +1,10 @@
 """The real-drive benchmark: ``slope-daemon benchmark --real MANIFEST``.
 
 Each drive of the manifest (:mod:`.manifest`) is run once per estimator profile through the daemon's own
-pipeline: a CAN log by :func:`.replay.run_replay` (what ``slope-daemon replay`` runs), a recorded table as
-the CAN frames :func:`.signaltable.encode_frames` makes of it, through :func:`.replay.estimates` (the same
-loop). The published estimates are aligned with the reference by :func:`.evaluate.align` (the counted
+pipeline by :func:`.drives.replay_drive`, the per-log replay of ``slope-daemon batch`` (a CAN log exactly as
+``slope-daemon replay`` runs it, a recorded table as the CAN frames :func:`.signaltable.encode_frames`
+makes of it, through the same loop), the cases spread by the batch runner (:func:`.runner.run_map`).
+The published estimates are aligned with the reference by :func:`.evaluate.align` (the counted
 samples of ``slope-daemon evaluate``: known reference, after the first VALID row, usable rows at most
 0.1 s away); masked times count as unknown. ``error = estimate - reference`` (deg); the calibration is the
 config's (none in the development configs: uncalibrated).
@@ -25,10 +26,8 @@ the drives' lags weighted by their samples.
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,11 +38,11 @@ from slope_daemon.errors import UsageError
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Estimate
 from slope_daemon.tools.benchmark import columns
+from slope_daemon.tools.drives import reference_of, replay_drive
 from slope_daemon.tools.evaluate import align, evaluate
 from slope_daemon.tools.manifest import DriveSpec, Manifest
-from slope_daemon.tools.reference import Table, load_reference
-from slope_daemon.tools.replay import estimates, run_replay
-from slope_daemon.tools.signaltable import apply_masks, encode_frames, read_recorded
+from slope_daemon.tools.reference import Table
+from slope_daemon.tools.runner import progress_map
 
 FloatArray = NDArray[np.float64]
 PROFILES = ("default", "paper-fixed", "plain-kf")
@@ -64,33 +63,9 @@ class DriveRun:
     lag_s: float
 
 
-def reference_of(drive: DriveSpec) -> Table:
-    """The drive's reference (``t``, ``slope_deg``), masked."""
-    if drive.reference is not None:
-        cols = dict(load_reference(drive.reference).columns)
-    else:
-        assert drive.table is not None and drive.format is not None
-        rec = read_recorded(drive.table, drive.format)
-        cols = {"t": rec.signals.t_s, "slope_deg": rec.reference_deg}
-    t = np.asarray(cols["t"], dtype=np.float64)
-    return {"t": t, "slope_deg": apply_masks(t, np.asarray(cols["slope_deg"], dtype=np.float64), drive.masks)}
-
-
-class _Discard(io.TextIOBase):
-    def write(self, s: str) -> int:
-        return len(s)
-
-
 def drive_estimates(drive: DriveSpec, cfg: Config) -> list[Estimate]:
     """What the daemon publishes for the drive with ``cfg``."""
-    channel = drive.channel_of(cfg)
-    if drive.log is not None:
-        rows: list[Estimate] = []
-        run_replay(cfg, drive.log, _Discard(), channel, rows.append)  # type: ignore[arg-type]
-        return rows
-    assert drive.table is not None and drive.format is not None
-    frames = encode_frames(read_recorded(drive.table, drive.format).signals, cfg, channel)
-    return list(estimates(build_pipeline(cfg), frames))
+    return replay_drive(drive, cfg).rows
 
 
 def valid_rows(est: Table, ref: Table) -> tuple[int, int]:
@@ -125,11 +100,8 @@ def run_case(case: tuple[DriveSpec, str]) -> DriveRun:
 
 
 def run_all(cases: Sequence[tuple[DriveSpec, str]], jobs: int = 2) -> list[DriveRun]:
-    """Every (drive, profile), in ``jobs`` worker processes (the benchmark's pattern)."""
-    if jobs <= 1 or len(cases) <= 1:
-        return [run_case(c) for c in cases]
-    with ProcessPoolExecutor(max_workers=min(jobs, len(cases))) as pool:
-        return list(pool.map(run_case, cases))
+    """Every (drive, profile), in ``jobs`` worker processes, with the progress display on stderr."""
+    return progress_map("benchmark --real", run_case, cases, jobs)
 
 
 def stats(runs: Sequence[DriveRun]) -> dict[str, float]:

@@ -43,6 +43,7 @@ from slope_daemon.errors import LogError
 from slope_daemon.estimation.paper import R1
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.tools.evaluate import Metrics, evaluate, load_truth
+from slope_daemon.tools.progress import Progress
 from slope_daemon.tools.replay import segmented_estimates
 from slope_daemon.units import G_MPS2
 
@@ -187,7 +188,12 @@ def run_tune(cfg: Config, log_path: Path, truth_path: Path | None = None, channe
     truth = load_truth(truth_path) if truth_path is not None else None
     (pv, pa), (nv, na) = variances(samples)
     raw = raw_slope(samples)
-    outcomes = [replay_setting(cfg, vehicle, frames, s, truth, raw, segment) for s in settings(cfg.filter)]
+    grid = settings(cfg.filter)
+    outcomes = []
+    with Progress("tune", len(grid)) as bar:  # on stderr: a bar on a terminal, else a line a minute
+        for s in grid:
+            outcomes.append(replay_setting(cfg, vehicle, frames, s, truth, raw, segment))
+            bar.advance(frames=len(frames))
     lines = [
         f"tune: {log_path} ({read.frames} frames, {len(samples.t_speed_s)} speed, "
         f"{len(samples.t_accel_s)} accel samples, {span_s:.1f} s{where})",

@@ -1,0 +1,110 @@
+"""The one way the offline tools run a set of independent jobs: in this process, on N local worker
+processes, or on a Dask distributed cluster.
+
+:func:`run_map` returns the results in the order of the jobs and calls ``on_done`` as each one finishes
+(in the order they finish), which is where a progress display ticks. A job that raises propagates its
+exception, unless ``on_crash`` turns it into a result (``batch``: a worker process that died is that
+job's error line, not the end of the run). Ctrl-C cancels the jobs not started and returns at once.
+
+Dask (``scheduler``: the address of a running ``dask scheduler``, e.g. ``tcp://10.0.0.5:8786``) is imported
+only then: the optional extra ``slope-daemon[cluster]``. The job function and its arguments are pickled
+to the workers, which need this package installed and the files the jobs name at the same paths.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from typing import Any, TypeVar
+
+from slope_daemon.errors import UsageError
+from slope_daemon.tools.progress import PLAIN_EVERY_S, Progress
+
+T = TypeVar("T")
+R = TypeVar("R")
+CLUSTER_EXTRA = "pip install 'slope-daemon[cluster]'"
+CONNECT_TIMEOUT_S = 30.0
+
+
+def run_map(fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1, *, scheduler: str | None = None,
+            on_done: Callable[[int, R], None] | None = None,
+            on_crash: Callable[[T, BaseException], R] | None = None) -> list[R]:
+    """``[fn(j) for j in jobs]`` on ``workers`` processes (1: in this process) or on the Dask cluster at
+    ``scheduler``."""
+    if workers < 1:
+        raise UsageError(f"--jobs: expected at least 1 worker process, got {workers}")
+    if scheduler is not None:
+        return _dask_map(fn, jobs, scheduler, on_done, on_crash)
+    results: dict[int, R] = {}
+
+    def finish(i: int, get: Callable[[], R]) -> None:
+        try:
+            r = get()
+        except Exception as exc:
+            if on_crash is None:
+                raise
+            r = on_crash(jobs[i], exc)
+        results[i] = r
+        if on_done is not None:
+            on_done(i, r)
+
+    if workers == 1 or len(jobs) <= 1:
+        for i, job in enumerate(jobs):
+            finish(i, lambda job=job: fn(job))  # type: ignore[misc]
+        return [results[i] for i in range(len(jobs))]
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)))  # no idle workers forked
+    try:
+        futures: dict[Future[R], int] = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            finish(futures[fut], fut.result)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+    return [results[i] for i in range(len(jobs))]
+
+
+def _dask_map(fn: Callable[[T], R], jobs: Sequence[T], scheduler: str,
+              on_done: Callable[[int, R], None] | None,
+              on_crash: Callable[[T, BaseException], R] | None) -> list[R]:
+    try:  # typed as Any: the extra may be absent where mypy runs, and distributed is not fully typed
+        distributed: Any = importlib.import_module("distributed")
+    except ImportError as exc:
+        raise UsageError(f"--scheduler: Dask distributed is not installed ({CLUSTER_EXTRA})") from exc
+    try:
+        client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise UsageError(f"--scheduler: cannot reach a Dask scheduler at {scheduler!r}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from exc
+    results: dict[int, R] = {}
+    futures: list[Any] = []
+    try:
+        futures = client.map(fn, list(jobs), pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in distributed.as_completed(futures):
+            i = index[fut.key]
+            try:
+                r: R = fut.result()
+            except Exception as exc:
+                if on_crash is None:
+                    raise
+                r = on_crash(jobs[i], exc)
+            results[i] = r
+            if on_done is not None:
+                on_done(i, r)
+    except BaseException:
+        client.cancel(futures)
+        raise
+    finally:
+        client.close()
+    return [results[i] for i in range(len(jobs))]
+
+
+def progress_map(label: str, fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1,
+                 frames_of: Callable[[R], int] | None = None,
+                 plain_every_s: float = PLAIN_EVERY_S) -> list[R]:
+    """:func:`run_map` with a :class:`.progress.Progress` on stderr (``benchmark``, ``tune``)."""
+    with Progress(label, len(jobs), plain_every_s=plain_every_s) as bar:
+        return run_map(fn, jobs, workers,
+                       on_done=lambda _i, r: bar.advance(frames=frames_of(r) if frames_of else 0))
