@@ -94,8 +94,15 @@ class OutputError(SlopeError):
     exit_code = 11
 
 
+class BatchError(SlopeError):
+    """``slope-daemon batch``: some logs failed (each one's error is its line in the summary); the others
+    are done and written."""
+
+    exit_code = 12
+
+
 EXIT_CODES: dict[str, int] = {
     cls.__name__: cls.exit_code
     for cls in (UsageError, ConfigError, DbcError, SignalError, UnitError, IdCollisionError, BusError,
-                LogError, CalibrationError, OutputError)
+                LogError, CalibrationError, OutputError, BatchError)
 }
