@@ -7,6 +7,7 @@ code of its :mod:`~slope_daemon.errors` class; a traceback means a bug.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,7 +21,7 @@ from slope_daemon.outputs import atomic_output, check_outputs, writes_through
 from slope_daemon.service.signals import STARTUP
 
 COMMANDS = ("run", "replay", "simulate", "evaluate", "demo", "check", "calibrate", "tune", "bench",
-            "benchmark")
+            "benchmark", "batch")
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -251,6 +252,23 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from slope_daemon.errors import BatchError
+    from slope_daemon.tools.batch import Settings, markdown, run_batch
+
+    cliargs.stdout()  # where the summary goes: known before any log runs
+    if args.config is not None or args.preset or args.dbc:
+        load(args)  # the command line's own layers: one line before any log runs (exit 3-6)
+    settings = Settings(args.config, args.preset, tuple(args.dbc or ()), args.profile)
+    run = run_batch(args.source, args.out, settings, jobs=args.jobs, scheduler=args.scheduler,
+                    compare_dir=args.compare)
+    cliargs.print_result(markdown(run))
+    if run.failed:
+        raise BatchError(f"batch: {len(run.failed)} of {len(run.results)} logs failed (each one's error is "
+                         f"its line in {args.out / 'summary.csv'}); the others are done: run again to resume")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="slope-daemon", description="Road-slope estimator for CAN gateways")
     parser.add_argument("--version", action="version", version=f"slope-daemon {__version__}")
@@ -360,6 +378,23 @@ def build_parser() -> argparse.ArgumentParser:
                    "flat drive: median and worst decile per scenario (--seeds does not apply)")
     p.add_argument("--fleet-seed", type=cliargs.SEED, default=1, help="which fleet (default 1)")
     p.set_defaults(func=_cmd_benchmark)
+
+    p = sub.add_parser("batch", help="replay every log of a folder or manifest (resumable, on every core or "
+                       "a Dask cluster): estimates per log and one summary table")
+    p.add_argument("source", type=cliargs.path, metavar="MANIFEST_OR_DIR",
+                   help="a folder of logs, or a manifest TOML (README 'Batch replay')")
+    _config_args(p)
+    p.add_argument("--out", type=cliargs.path, required=True,
+                   help="folder for the estimates (LOG.csv, LOG.json) and summary.csv")
+    p.add_argument("--jobs", type=cliargs.integer(1, cliargs.JOBS_MAX),
+                   default=min(os.cpu_count() or 1, cliargs.JOBS_MAX),
+                   help=f"local worker processes (default: every core; at most {cliargs.JOBS_MAX})")
+    p.add_argument("--scheduler", type=cliargs.name, metavar="ADDRESS",
+                   help="run on this Dask scheduler's workers instead (e.g. tcp://10.0.0.5:8786; needs the "
+                   "'cluster' extra)")
+    p.add_argument("--compare", type=cliargs.path, metavar="DIR",
+                   help="a previous run's --out: per log, how much the estimate changed")
+    p.set_defaults(func=_cmd_batch)
     return parser
 
 
