@@ -52,7 +52,7 @@ class Progress:
         self.frames = 0
         self.weight = 0.0
         self.start = clock()
-        self._shown = -math.inf  # when the last line was written
+        self._shown = -math.inf if self.tty or plain_every_s <= 0 else self.start  # the last line's time
         self._width = 0  # of the last terminal line (to blank its rest)
 
     def advance(self, n: int = 1, frames: int = 0, weight: float | None = None, note: str = "",

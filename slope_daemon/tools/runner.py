@@ -82,7 +82,7 @@ def _dask_map(fn: Callable[[T], R], jobs: Sequence[T], scheduler: str,
     try:
         futures = client.map(fn, list(jobs), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
-        for fut in distributed.as_completed(futures):
+        for fut in distributed.as_completed(futures, loop=client.loop):
             i = index[fut.key]
             try:
                 r: R = fut.result()
