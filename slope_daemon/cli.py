@@ -258,7 +258,9 @@ def _cmd_batch(args: argparse.Namespace) -> int:
 
     cliargs.stdout()  # where the summary goes: known before any log runs
     if args.config is not None or args.preset or args.dbc:
-        load(args)  # the command line's own layers: one line before any log runs (exit 3-6)
+        from slope_daemon.pipeline.core import build_pipeline
+
+        build_pipeline(load(args))  # the command line's config and DBC: one line before any log (exit 3-6)
     settings = Settings(args.config, args.preset, tuple(args.dbc or ()), args.profile)
     run = run_batch(args.source, args.out, settings, jobs=args.jobs, scheduler=args.scheduler,
                     compare_dir=args.compare)

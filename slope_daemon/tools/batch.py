@@ -22,6 +22,7 @@ import csv
 import dataclasses
 import io
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,7 +33,7 @@ from slope_daemon.outputs import atomic_output
 from slope_daemon.tools.batchjob import BatchJob, LogResult, crashed, run_job
 from slope_daemon.tools.manifest import DriveSpec, load_manifest
 from slope_daemon.tools.progress import Progress
-from slope_daemon.tools.runner import run_map
+from slope_daemon.tools.runner import check_scheduler, run_map
 
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4")  # not .csv: references and estimates are CSV too
 REFERENCE_SUFFIXES = (".reference.csv", ".truth.csv")
@@ -72,10 +73,10 @@ def _reference(log: Path) -> Path | None:
 def discover(source: Path, settings: Settings, out_dir: Path | None = None) -> list[DriveSpec]:
     """The drives of a folder or a manifest (see the module docstring)."""
     if source.is_dir():
-        skip = out_dir.resolve() if out_dir is not None else None
+        skip = os.path.realpath(out_dir) + os.sep if out_dir is not None else None  # realpath: no raise
         logs = [p for p in sorted(source.rglob("*")) if p.suffix.lower() in LOG_SUFFIXES and p.is_file()
                 and not any(part.startswith(".") for part in p.relative_to(source).parts)
-                and (skip is None or skip not in p.resolve().parents)]
+                and (skip is None or not os.path.realpath(p).startswith(skip))]
         if not logs:
             raise LogError(f"{source}: no logs in this folder (files ending in {', '.join(LOG_SUFFIXES)}; "
                            "list other files in a manifest)")
@@ -99,13 +100,15 @@ def run_batch(source: Path, out_dir: Path, settings: Settings = Settings(), jobs
               scheduler: str | None = None, compare_dir: Path | None = None,
               progress: Progress | None = None) -> BatchRun:
     """Every log of ``source`` (see the module docstring); the summary CSV written to ``out_dir``."""
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"--out: {out_dir}: cannot create the folder: {exc.strerror}") from exc
+    if scheduler is not None:
+        check_scheduler(scheduler)
     if compare_dir is not None and not compare_dir.is_dir():
         raise LogError(f"--compare: {compare_dir}: no such folder")
-    drives = discover(source, settings, out_dir)
+    drives = discover(source, settings, out_dir)  # its errors before anything is written
+    try:  # the folder, not its parents (like every output: a missing folder is not created)
+        out_dir.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out: {out_dir}: cannot create the folder: {exc.strerror}") from exc
     work = [BatchJob(d, out_dir, settings.profile, compare_dir) for d in drives]
     sizes = [_size(d) for d in drives]
     bar = progress or Progress("batch", len(work), total_weight=sum(sizes) or len(work), plain_every_s=0)

@@ -14,6 +14,7 @@ to the workers, which need this package installed and the files the jobs name at
 from __future__ import annotations
 
 import importlib
+import re
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from typing import Any, TypeVar
@@ -25,6 +26,17 @@ T = TypeVar("T")
 R = TypeVar("R")
 CLUSTER_EXTRA = "pip install 'slope-daemon[cluster]'"
 CONNECT_TIMEOUT_S = 30.0
+_ADDRESS = re.compile(r"([a-z]+://)?[A-Za-z0-9._-]{1,253}:[0-9]{1,5}|\[[0-9A-Fa-f:.]+\]:[0-9]{1,5}")
+
+
+def check_scheduler(address: str) -> str:
+    """``address`` if it has the form of a Dask scheduler's (``[tcp://]host:port``), else a UsageError: a
+    mistyped one is refused at once, not after the connection timeout."""
+    host = address.split("://", 1)[-1]
+    if not _ADDRESS.fullmatch(address) and not _ADDRESS.fullmatch(host):
+        raise UsageError(f"--scheduler: {address!r} is not a scheduler address ([tcp://]host:port, e.g. "
+                         "tcp://10.0.0.5:8786)")
+    return address
 
 
 def run_map(fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1, *, scheduler: str | None = None,
@@ -35,6 +47,7 @@ def run_map(fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1, *, schedu
     if workers < 1:
         raise UsageError(f"--jobs: expected at least 1 worker process, got {workers}")
     if scheduler is not None:
+        check_scheduler(scheduler)
         return _dask_map(fn, jobs, scheduler, on_done, on_crash)
     results: dict[int, R] = {}
 
