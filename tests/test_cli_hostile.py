@@ -52,14 +52,20 @@ BASE: dict[str, tuple[list[str], int]] = {
     "bench": (["bench", "--quick"], 0),
     "benchmark": (["benchmark", "--seeds", "1", "--scenarios", "demo", "--profiles", "paper-fixed",
                    "--no-calibration", "--jobs", "1"], 0),
+    "batch": (["batch", "logs", "--out", "bout", "--jobs", "1"], 0),
 }
 SLOW = {"bench"}  # only command lines argparse refuses are run
 # what an unreadable one gives (benchmark --real: the manifest, a config-like TOML)
-INPUT_CODES = {"log": 9, "config": 3, "dbc": 4, "truth": 9, "reference": 9, "estimates": 9, "real": 3}
+INPUT_CODES = {"log": 9, "config": 3, "dbc": 4, "truth": 9, "reference": 9, "estimates": 9, "real": 3,
+               "source": 3, "compare": 9}  # batch: a manifest is config-like; --compare a folder of CSVs
 OUTPUTS = {("replay", "out"), ("calibrate", "out"), ("simulate", "log"), ("simulate", "truth"),
-           ("benchmark", "plot")}
+           ("benchmark", "plot"), ("batch", "out")}
 NAME_CODES = {"preset": 3, "bustype": 8, "scenario": 2, "scenarios": 2, "profiles": 2,
-              "drives": 2}  # unknown names (benchmark --drives without --real: a usage error)
+              "drives": 2, "scheduler": 2}  # unknown names (benchmark --drives without --real: usage)
+# batch takes folders: its source (a folder of logs or a manifest), --out and --compare. An empty folder
+# of logs is exit 9; "/" and "." are folders it would read or write (all of them), not hostile values.
+FOLDER_CODES = {("source", "directory"): 9, ("source", "root"): None, ("source", "dot"): None,
+                ("compare", "directory"): None, ("compare", "root"): None, ("compare", "dot"): None}
 CHANNEL_CODES = {"replay": 9, "calibrate": 9, "tune": 9, "check": 0}  # no frame on that channel
 COUNTS = {"seeds", "jobs", "fleet"}  # integers that must be >= 1 (a seed may be 0)
 
@@ -120,13 +126,17 @@ def _input_code(dest: str, kind: str) -> int | None:
         return 2
     if dest == "config" and kind == "empty file":
         return None  # an empty TOML file is a valid config
+    if (dest, kind) in FOLDER_CODES:
+        return FOLDER_CODES[(dest, kind)]
     return INPUT_CODES[dest]
 
 
-def _output_code(dest: str, kind: str) -> int | None:
+def _output_code(cmd: str, dest: str, kind: str) -> int | None:
     """The code for an output path of ``kind`` (None: one that can be written, not an error here)."""
     if kind == "empty":
         return 2
+    if cmd == "batch" and kind in ("directory", "root", "dot"):
+        return 0 if kind == "directory" else None  # an output folder (batch writes into "/" or "." too)
     if kind in ("devnull", "junk", "empty file"):
         return None  # an existing file or a device that can be written (overwriting: section 1's tests)
     if dest == "plot":
@@ -225,7 +235,7 @@ def _value_cases(cmd: str, action: argparse.Action, rng: random.Random) -> Itera
                 yield kind, _path_value(kind, rng), code
     elif fam == "output":
         for kind in (*PATH_KINDS, "empty"):
-            code = _output_code(action.dest, kind)
+            code = _output_code(cmd, action.dest, kind)
             if code is not None:  # a missing name is a new file: its folder must be missing
                 yield kind, _path_value(kind, rng) + ("/x" if kind == "missing" else ""), code
         yield "parent is a file", "junk.bin/x", PLOT_CODE if action.dest == "plot" else 11
@@ -349,8 +359,10 @@ def verdict(case: Case, code: int, err: str, before: Snapshot, after: Snapshot, 
         changed = {k for k in set(after) | set(before) if after.get(k) != before.get(k)}
         named = [cwd / a.split("=", 1)[-1] for a in case.argv]
         written = {str(p) for path in named for p in (path, *path.parents)}  # and the folders above
-        if changed - written:
-            return f"succeeded but changed other files: {sorted(changed - written)[:4]}"
+        inside = tuple(f"{path}{os.sep}" for path in named if os.path.isdir(path))  # an output folder's files
+        other = {k for k in changed - written if not k.startswith(inside)}
+        if other:
+            return f"succeeded but changed other files: {sorted(other)[:4]}"
     return None
 
 
@@ -368,6 +380,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
     (root / "adir").mkdir()
     (root / "junk.bin").write_bytes(b"garbage\x00\xff\xfe\n" * 20)
     (root / "empty.txt").write_bytes(b"")
+    (root / "logs").mkdir()  # batch's folder of logs
+    write_candump(drive.frames[:1200], root / "logs" / "tiny.log", "can0")
     os.symlink("loop2", root / "loop1")
     os.symlink("loop1", root / "loop2")
     return World(root)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -46,6 +47,7 @@ CASES = {
     9: ["replay", "{tmp}/none.log", "--out", "{tmp}/est.csv"],
     10: ["calibrate", "{log}", "--out", "{tmp}/cal.toml"],
     11: ["replay", "{log}", "--out", "{tmp}/a-file/est.csv"],
+    12: ["batch", "{tmp}/logs", "--out", "{tmp}/batch-out", "--jobs", "1"],  # one of its two logs is broken
 }
 CONFIGS = {
     "no-message.toml": "[speed]\nmessage = 'NoSuchMessage'\nsignal = 'X'\n",
@@ -61,6 +63,9 @@ def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for name, text in CONFIGS.items():
         (tmp / name).write_text(text, encoding="utf-8")
     (tmp / "a-file").write_text("not a directory", encoding="utf-8")
+    (tmp / "logs").mkdir()
+    shutil.copy(tmp / "drive.log", tmp / "logs" / "good.log")
+    (tmp / "logs" / "broken.log").write_text("not a candump line\n", encoding="utf-8")
     return tmp
 
 
