@@ -87,7 +87,7 @@ def job_key(drive: DriveSpec, cfg: Config) -> dict[str, str]:
     """What a stored result must have been made with to be used again (see the module docstring)."""
     source = drive.log if drive.log is not None else drive.table
     assert source is not None
-    h = hashlib.sha256(repr(dataclasses.replace(cfg, dbc_files=(), source="")).encode())
+    h = hashlib.sha256(repr(dataclasses.replace(cfg, dbc_files=(), source="", input_sources=())).encode())
     h.update(f"\0channel={drive.channel_of(cfg)}\0".encode())
     for dbc in cfg.dbc_files:
         _sha256(dbc, h)

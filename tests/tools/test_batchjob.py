@@ -26,7 +26,7 @@ def drive(tmp_path: Path) -> DriveSpec:
     dbc = tmp_path / "car.dbc"
     shutil.copy(resources.dbc_path("example_vehicle.dbc"), dbc)
     cfg = tmp_path / "car.toml"
-    cfg.write_text('[dbc]\nfiles = ["car.dbc"]\n')
+    cfg.write_text('[dbc]\nfiles = ["car.dbc"]\n[speed]\ntimeout_periods = 10\n')  # input_sources: this path
     return DriveSpec(name="a", config=cfg, log=tmp_path / "a.log", reference=tmp_path / "a.truth.csv")
 
 
