@@ -17,7 +17,7 @@ import importlib
 import re
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 from slope_daemon.errors import UsageError
 from slope_daemon.tools.progress import PLAIN_EVERY_S, Progress
@@ -46,26 +46,15 @@ def run_map(fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1, *, schedu
     ``scheduler``."""
     if workers < 1:
         raise UsageError(f"--jobs: expected at least 1 worker process, got {workers}")
+    collect = _Collect(jobs, on_done, on_crash)
     if scheduler is not None:
         check_scheduler(scheduler)
-        return _dask_map(fn, jobs, scheduler, on_done, on_crash)
-    results: dict[int, R] = {}
-
-    def finish(i: int, get: Callable[[], R]) -> None:
-        try:
-            r = get()
-        except Exception as exc:
-            if on_crash is None:
-                raise
-            r = on_crash(jobs[i], exc)
-        results[i] = r
-        if on_done is not None:
-            on_done(i, r)
-
+        return _dask_map(fn, jobs, scheduler, collect)
+    finish = collect.finish
     if workers == 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):
             finish(i, lambda job=job: fn(job))  # type: ignore[misc]
-        return [results[i] for i in range(len(jobs))]
+        return collect.results()
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)))  # no idle workers forked
     try:
         futures: dict[Future[R], int] = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
@@ -75,12 +64,33 @@ def run_map(fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1, *, schedu
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
-    return [results[i] for i in range(len(jobs))]
+    return collect.results()
 
 
-def _dask_map(fn: Callable[[T], R], jobs: Sequence[T], scheduler: str,
-              on_done: Callable[[int, R], None] | None,
-              on_crash: Callable[[T, BaseException], R] | None) -> list[R]:
+class _Collect(Generic[T, R]):
+    """The results by job index as they finish; ``on_crash`` for a job that raised, then ``on_done``."""
+
+    def __init__(self, jobs: Sequence[T], on_done: Callable[[int, R], None] | None,
+                 on_crash: Callable[[T, BaseException], R] | None) -> None:
+        self.jobs, self.on_done, self.on_crash = jobs, on_done, on_crash
+        self.done: dict[int, R] = {}
+
+    def finish(self, i: int, get: Callable[[], R]) -> None:
+        try:
+            r = get()
+        except Exception as exc:
+            if self.on_crash is None:
+                raise
+            r = self.on_crash(self.jobs[i], exc)
+        self.done[i] = r
+        if self.on_done is not None:
+            self.on_done(i, r)
+
+    def results(self) -> list[R]:
+        return [self.done[i] for i in range(len(self.jobs))]
+
+
+def _dask_map(fn: Callable[[T], R], jobs: Sequence[T], scheduler: str, collect: _Collect[T, R]) -> list[R]:
     try:  # typed as Any: the extra may be absent where mypy runs, and distributed is not fully typed
         distributed: Any = importlib.import_module("distributed")
     except ImportError as exc:
@@ -90,28 +100,18 @@ def _dask_map(fn: Callable[[T], R], jobs: Sequence[T], scheduler: str,
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise UsageError(f"--scheduler: cannot reach a Dask scheduler at {scheduler!r}: "
                          f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from exc
-    results: dict[int, R] = {}
     futures: list[Any] = []
     try:
         futures = client.map(fn, list(jobs), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         for fut in distributed.as_completed(futures, loop=client.loop):
-            i = index[fut.key]
-            try:
-                r: R = fut.result()
-            except Exception as exc:
-                if on_crash is None:
-                    raise
-                r = on_crash(jobs[i], exc)
-            results[i] = r
-            if on_done is not None:
-                on_done(i, r)
+            collect.finish(index[fut.key], fut.result)
     except BaseException:
         client.cancel(futures)
         raise
     finally:
         client.close()
-    return [results[i] for i in range(len(jobs))]
+    return collect.results()
 
 
 def progress_map(label: str, fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1,

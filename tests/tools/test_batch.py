@@ -8,7 +8,7 @@ from __future__ import annotations
 import csv
 import shutil
 import textwrap
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -155,15 +155,6 @@ def test_a_manifest_error_or_a_bad_command_line_config_stops_before_any_log(arch
     empty.mkdir()
     assert main(["batch", str(empty), "--out", str(tmp_path / "o")]) == 9
     assert "no logs in this folder" in capsys.readouterr().err
-
-
-@pytest.fixture(scope="module")
-def cluster() -> Iterator[str]:
-    distributed = pytest.importorskip("distributed", reason="dask distributed is not installed (the "
-                                      "'cluster' extra: pip install 'slope-daemon[cluster]')")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp",
-                                  host="127.0.0.1", dashboard_address=None) as c:
-        yield str(c.scheduler_address)
 
 
 def test_on_a_dask_cluster_the_same_outputs(archive: Path, tmp_path: Path, cluster: str,

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterator
 
 import pytest
 
@@ -62,16 +61,6 @@ def test_without_the_cluster_extra_one_line(monkeypatch: pytest.MonkeyPatch) -> 
     with pytest.raises(UsageError, match=r"--scheduler: Dask distributed is not installed \(pip install "
                                          r"'slope-daemon\[cluster\]'\)"):
         run_map(_square, [1], scheduler="tcp://127.0.0.1:1")
-
-
-@pytest.fixture(scope="module")
-def cluster() -> Iterator[str]:
-    """A real Dask scheduler with 2 in-process workers on the loopback."""
-    distributed = pytest.importorskip("distributed", reason="dask distributed is not installed (the "
-                                      "'cluster' extra: pip install 'slope-daemon[cluster]')")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp",
-                                  host="127.0.0.1", dashboard_address=None) as c:
-        yield str(c.scheduler_address)
 
 
 def test_on_a_dask_cluster_the_same_results(cluster: str) -> None:
