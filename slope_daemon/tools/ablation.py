@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 from slope_daemon.config import CalibrationConfig
@@ -35,6 +34,7 @@ from slope_daemon.tools.benchmark import (
 )
 from slope_daemon.tools.calibrate import sim_calibrator
 from slope_daemon.tools.evaluate import Metrics, evaluate
+from slope_daemon.tools.runner import progress_map
 
 FITTED, NO_OFFSET, UNCALIBRATED = "fitted", "no offset", "none"
 
@@ -151,10 +151,6 @@ def run_ablation(seeds: int = 5, jobs: int = 2, scenarios: Sequence[str] = SUITE
     by_label = {v.label: v for v in variants}
     work: list[Job] = [(c.scenario, c.seed, by_label[c.profile].switches,
                         variant_calibration(by_label[c.profile], fitted[c.seed])) for c in cases]
-    if jobs <= 1:
-        results = [_run(w) for w in work]
-    else:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:
-            results = list(pool.map(_run, work, chunksize=4))
+    results = progress_map("benchmark --ablation", _run, work, jobs)  # progress on stderr
     # summarise groups by (scenario, Case.profile): here the profile field carries the variant's label
     return markdown(summarise(cases, results), scenarios, variants, seeds)

@@ -14,7 +14,6 @@ drives, and the offset-removed RMSE per drive.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 
 from slope_daemon.config import Config
 from slope_daemon.errors import UsageError
@@ -23,6 +22,7 @@ from slope_daemon.tools.benchmark import columns
 from slope_daemon.tools.drives import reference_of
 from slope_daemon.tools.manifest import DriveSpec, Manifest
 from slope_daemon.tools.realbench import DriveRun, _f, drive_estimates, pools, score, stats
+from slope_daemon.tools.runner import progress_map
 
 # (label, FilterConfig switches, calibration fields): the default and every switch variant
 REAL_VARIANTS: tuple[tuple[str, Mapping[str, bool], Mapping[str, float]], ...] = (
@@ -70,9 +70,5 @@ def run_real_ablation(manifest: Manifest, jobs: int = 2) -> str:
     if jobs < 1:
         raise UsageError(f"--jobs: expected at least 1 worker process, got {jobs}")
     work: list[Job] = [(d, label, sw, cal) for label, sw, cal in REAL_VARIANTS for d in manifest.drives]
-    if jobs <= 1:
-        runs = [run_job(w) for w in work]
-    else:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:
-            runs = list(pool.map(run_job, work))
+    runs = progress_map("benchmark --real --ablation", run_job, work, jobs)  # progress on stderr
     return markdown(manifest, [label for label, _, _ in REAL_VARIANTS], runs)
