@@ -28,6 +28,9 @@ class Estimator(Protocol):
     """
 
     profile: str
+    # what the (calibrated) accelerometer reads per m/s^2 of specific force a + g sin(slope) in this
+    # estimator's model: 1, or default's 1 + g K (the body's pitch under the load transfer)
+    accel_gain: float
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
         """A vehicle-speed sample (m/s) taken at ``t_s``."""

@@ -12,8 +12,10 @@ acceleration dv/dt m/s^2, ``s = sin(slope)``, its rate ``c = ds/dt`` 1/s) on the
 Every sample predicts the state to its own time (``dt`` from the timestamps, clamped) and updates with what
 arrived:
 
-* speed ``z_v = v`` (times the calibrated tyre scale); accelerometer ``z_a = a + g*s`` after removing the
-  calibrated offset and the body pitch of the calibrated suspension model (``g*cos(i)*theta``);
+* speed ``z_v = v`` (times the calibrated tyre scale); accelerometer ``z_a = (1 + g K) (a + g s)`` after
+  removing the calibrated offset: the body pitches with the load transfer of the tyres' force ``a + g s``
+  (``h_a``); a calibrated pitch mode's dynamic rest, ``g cos(i) (theta - K f)``, is taken off ``z`` (the
+  mode driven by the predicted ``f = a + g s``, started settled at the force it reads);
 * process noise in physical units: white jerk ``q_jerk`` (m^2/s^5) integrated over ``dt`` (the discrete
   constant-acceleration ``Q``); the road's slope a random walk while moving (``q_slope_per_s``, per metre at
   a crawl, per second above it, falling with the speed: see :mod:`.model`), sized on real drives; with the
@@ -143,7 +145,7 @@ class DefaultEstimator(Estimator):
     sigma_valid_rad = math.radians(1.0)  # INIT until the slope sigma is below this
 
     def __init__(self, cfg: FilterConfig, cal: CalibrationConfig, model: DefaultModel | None = None, *,
-                 accel_period_s: float | None = None) -> None:
+                 accel_period_s: float | None = None, speed_period_s: float | None = None) -> None:
         model = DefaultModel() if model is None else model
         self.offset = float(cal.accel_offset_mps2)
         offset_sigma = float(cal.accel_offset_sigma_mps2) / G_MPS2  # as a slope sine
@@ -180,10 +182,13 @@ class DefaultEstimator(Estimator):
         nominal_s = accel_period_s if accel_period_s is not None and known else NOMINAL_PERIOD_S
         self.frames_a = FramePeriod(SamplePeriod(nominal_s, model.gap_s, PERIOD_MEMORY), PERIOD_BLOCK)
         self.period = self.frames_a.period  # the accelerometer's measured period
-        # the speed's: a property of the input, kept through resets (until measured, the accelerometer's)
-        self.frames_v = FramePeriod(SamplePeriod(nominal_s, model.gap_s, PERIOD_MEMORY), SPEED_PERIOD_BLOCK)
+        # the speed's: a property of the input, kept through resets (until measured, the expected one, else
+        # the accelerometer's)
+        nominal_v = speed_period_s if speed_period_s is not None and speed_period_s > 0.0 else nominal_s
+        self.frames_v = FramePeriod(SamplePeriod(nominal_v, model.gap_s, PERIOD_MEMORY), SPEED_PERIOD_BLOCK)
         self.speed_period = self.frames_v.period
-        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * nominal_s)
+        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * nominal_v)
+        self.accel_gain = self.h_a.item(A)  # what the accelerometer reads per m/s^2 of a + g s (1 + g K)
         self.reset()
 
     def _set_period(self, period_s: float) -> None:
@@ -423,6 +428,11 @@ class DefaultEstimator(Estimator):
         P[A, A] = sa2
         P[S, S] = sa2 / G_MPS2**2 + INIT_SLOPE_VAR
         P[A, S] = P[S, A] = -sa2 / G_MPS2
+        # the pitch mode settled at the force it reads (a + g s = z / (1 + g K)): from 0, its dynamic rest
+        # would start at -K f on a slope and decay at the mode's own pace, past the convergence latch
+        f = z / self.h_a.item(A)
+        self.pitch.reset(f)
+        self.pitch_f = f
         self.have_accel = True
 
     # -- output -----------------------------------------------------------------------------------------

@@ -31,15 +31,16 @@ if TYPE_CHECKING:
     from slope_daemon.config import CalibrationConfig, FilterConfig
 
 
-def make_estimator(cfg: FilterConfig, cal: CalibrationConfig,
-                   accel_period_s: float | None = None) -> Estimator:
+def make_estimator(cfg: FilterConfig, cal: CalibrationConfig, accel_period_s: float | None = None,
+                   speed_period_s: float | None = None) -> Estimator:
     """The estimator of ``cfg.profile`` (``paper``, ``paper-fixed``, ``default`` or ``plain-kf``).
     ``accel_period_s``: the accelerometer's expected period (configured or from the DBC; None: not known),
-    the paper's and ``default``'s starting point for their sample period until they have measured it."""
+    the paper's and ``default``'s starting point for their sample period until they have measured it;
+    ``speed_period_s`` the same for the speed (``default``: when the speed is stale)."""
     if cfg.profile in ("paper", "paper-fixed"):
         return PaperEstimator(cfg, adaptive=cfg.profile == "paper", accel_period_s=accel_period_s)
     if cfg.profile == "default":
-        return DefaultEstimator(cfg, cal, accel_period_s=accel_period_s)
+        return DefaultEstimator(cfg, cal, accel_period_s=accel_period_s, speed_period_s=speed_period_s)
     if cfg.profile == "plain-kf":
         return PlainKalmanEstimator()
     raise ValueError(f"unknown estimator profile {cfg.profile!r}")

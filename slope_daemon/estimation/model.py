@@ -22,7 +22,7 @@ under-states. Measured on the real drives (KITTI urban at 5-12 m/s, the RAV4 at 
 drives"): a per-metre random walk that suits the one is 2-3x off for the other; a per-second one falling as
 1/v^2 suits both (1/v: KITTI the same, the RAV4 0.56 instead of 0.47 deg).
 Measurements: speed ``z_v = v(t - delay) ~ v - delay * a`` (:meth:`DefaultModel.h_v`), accelerometer
-``z_a = a + g s`` (:meth:`DefaultModel.h_a`).
+``z_a = (1 + g K) (a + g s)`` with the body's static pitch under the load transfer (:meth:`DefaultModel.h_a`).
 """
 
 from __future__ import annotations

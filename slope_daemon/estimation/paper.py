@@ -95,6 +95,7 @@ class PaperEstimator(Estimator):
 
     def __init__(self, cfg: FilterConfig, adaptive: bool = True, accel_period_s: float | None = None) -> None:
         self.profile = "paper" if adaptive else "paper-fixed"
+        self.accel_gain = 1.0
         self.adaptive = adaptive
         self.cfg = cfg
         self.T_s = cfg.period_s  # the paper's T (eq. 4): the sample period its tuning is defined at, s

@@ -64,6 +64,7 @@ class PlainKalmanEstimator(Estimator):
     """``plain-kf``: the 3-state filter of the module docstring."""
 
     profile = "plain-kf"
+    accel_gain = 1.0
 
     def __init__(self) -> None:
         self.kf = KalmanFilter(3, 2)

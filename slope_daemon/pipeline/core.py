@@ -146,8 +146,8 @@ class Pipeline:
             elif accel:
                 mon = self.accel
                 mon.on_sample(t, value)
-                self.stuck.on_accel(t, self.accel_sign * value - self.accel_offset_mps2, self._gravity_mps2,
-                                   mon.period_s)
+                force = (self.accel_sign * value - self.accel_offset_mps2) / estimator.accel_gain  # a + g s
+                self.stuck.on_accel(t, force, self._gravity_mps2, mon.period_s)
                 stats.samples["accel"] += 1
                 if estimator.on_accel(t, value):
                     if stale:
@@ -258,7 +258,8 @@ def build_pipeline(cfg: Config, vehicle: VehicleDbc | None = None) -> Pipeline:
     if vehicle is None:
         vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
     decoder = build_decoder(cfg, vehicle)
-    estimator = make_estimator(cfg.filter, cfg.calibration, decoder.period_s(Kind.ACCEL))
+    estimator = make_estimator(cfg.filter, cfg.calibration, decoder.period_s(Kind.ACCEL),
+                               decoder.period_s(Kind.SPEED))
     return Pipeline(decoder, estimator, cfg.output.period_ms / 1000.0,
                     (cfg.speed.timeout_periods, cfg.accel.timeout_periods),
                     accel_offset_mps2=cfg.calibration.accel_offset_mps2,

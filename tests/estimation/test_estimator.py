@@ -553,3 +553,39 @@ def test_a_slow_speed_signal_beside_a_fast_accelerometer_is_not_missing() -> Non
     for k in range(1000, 1030):
         e.on_accel(0.01 * k + 0.005, G_MPS2 * math.sin(0.02))
     assert e.estimate(10.295).reason == "speed missing"
+
+
+def test_a_dynamic_pitch_mode_starts_settled_on_a_ramp() -> None:
+    """A calibrated body mode (0.6 Hz, damping 0.1) driven by a + g s: at start-up on a steady 12 deg ramp the
+    accelerometer reads the settled (1 + g K) g sin(slope). The mode starts settled at the force it reads;
+    from rest it rang at its own slow pace, past the convergence latch (0.5 deg wrong while VALID)."""
+    k = 0.0066
+    e = make("default", pitch_gain_rad_per_mps2=k, pitch_freq_hz=0.6, pitch_damping=0.1)
+    slope = math.radians(12.0)
+    reading = (1.0 + G_MPS2 * k) * G_MPS2 * math.sin(slope)
+    worst = 0.0
+    for i in range(1000):  # 10 s at 15 m/s
+        t = 0.01 * i
+        if i % 2 == 0:
+            e.on_speed(t, 15.0)
+        if e.on_accel(t + 0.005, reading):
+            est = e.estimate(t + 0.005)
+            if est.status is Status.VALID:
+                worst = max(worst, abs(est.slope_rad - slope))
+    assert math.degrees(worst) < 0.05
+
+
+def test_the_expected_speed_period_holds_until_the_speed_is_measured() -> None:
+    """A 5 Hz speed whose period the DBC gives: not "speed missing" at convergence, before its first block
+    of frames is measured (0.8 s); from the accelerometer's period it was, at 0.5-0.6 s."""
+    e = DefaultEstimator(FilterConfig(), CalibrationConfig(pitch_gain_rad_per_mps2=0.0), accel_period_s=0.01,
+                         speed_period_s=0.2)
+    reasons = []
+    for k in range(200):
+        t = 0.01 * k
+        if k % 20 == 0:
+            e.on_speed(t, 10.0)
+        e.on_accel(t + 0.005, G_MPS2 * math.sin(0.02))
+        reasons.append(e.estimate(t + 0.005).reason)
+    assert "speed missing" not in reasons
+    assert e.speed_stale_s == pytest.approx(0.5)

@@ -26,6 +26,7 @@ class FakeEstimator(Estimator):
     ``sigma_at(t)`` (0.002 rad), and the status and reason ``status_at(t)`` (converged: VALID)."""
 
     profile = "fake"
+    accel_gain = 1.0
 
     def __init__(self, slope_at: Callable[[float], float] = lambda t: 0.05,
                  sigma_at: Callable[[float], float] = lambda t: 0.002,
