@@ -11,7 +11,12 @@ import math
 import numpy as np
 
 from slope_daemon.calibration.inputs import GRID_DT_S, MIN_FIT_S, Grade, Samples, prepare, with_road
-from slope_daemon.calibration.result import FLAT_LIMIT_MPS2, USELESS_OFFSET_SIGMA_MPS2, CalibrationFit
+from slope_daemon.calibration.result import (
+    FLAT_LIMIT_MPS2,
+    USELESS_OFFSET_SIGMA_MPS2,
+    CalibrationFit,
+    road_scale,
+)
 from slope_daemon.calibration.signal import pitch_mode
 from slope_daemon.calibration.solver import (
     FREQ_RANGE_HZ,
@@ -55,12 +60,16 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     are high-passed alike (:func:`.signal.highpass`) so that the integrated accelerometer noise does not
     dominate. The pitch mode is kept only when the data determine it (its frequency at least
     :data:`DYNAMICS_MIN_SNR` of its sigmas, inside the searched range); else the pitch is static.
+    The body pitches under the load transfer of ``a + g sin(grade)`` (the estimator's
+    :meth:`.model.DefaultModel.h_a`), so the mode is driven by the whole accelerometer: ``(1 + g K H)^-1``
+    of it is ``a + g sin(grade)``, and the road enters ``c v - s Y`` at gain 1.
     ``grade``: a reference grade; its road term ``R = integral g sin(grade)`` is known and taken off
-    (``Y - s R``). A gain on it (``a_meas`` reading ``(1 + gamma) g sin(grade)``: the body pitching under a
-    climb's drive force, a slow term that passes the pitch mode unchanged, ``-gamma (1 - kappa) R``) is
-    fitted too, and kept when :data:`ROAD_GAIN_MIN_SNR` and :func:`_speed_scale_range` allow.
-    ``there_and_back``: the road's slope profile is fitted too (:func:`with_road`); a slow slope passes the
-    pitch mode unchanged, so its columns enter as ``-g (1 - kappa) slope_j``.
+    (``Y - s R``; the mode still sees the whole ``Y``). A gain on it beyond the load transfer (``a_meas``
+    reading ``(1 + g K + gamma) g sin(grade)``: a suspension that pitches otherwise under a climb, or the
+    reference's scale; a slow term that passes the inverse as ``-gamma (1 - kappa) R``) is fitted too, and
+    kept when :data:`ROAD_GAIN_MIN_SNR` and :func:`_speed_scale_range` allow.
+    ``there_and_back``: the road's slope profile is fitted too (:func:`with_road`), its columns entering as
+    ``-g slope_j``.
     """
     data = prepare(samples, grade)
     if there_and_back:
@@ -85,7 +94,8 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
         with_gain = solution(dataclasses.replace(data, extra=data.ref_int), sign, c, found, delay_s is None)
         gamma, gamma_sigma = float(with_gain.values[5]), float(with_gain.sigma[5])
         lo_c, hi_c = _speed_scale_range()
-        applied = abs(gamma) >= ROAD_GAIN_MIN_SNR * gamma_sigma and lo_c <= c / (1.0 + gamma) <= hi_c
+        scaled = c * road_scale(gamma, float(with_gain.values[1]))
+        applied = abs(gamma) >= ROAD_GAIN_MIN_SNR * gamma_sigma and lo_c <= scaled <= hi_c
         if applied:
             sol = with_gain
     offset, gain, f, z, d, _ = sol.values.tolist()
@@ -103,9 +113,10 @@ def fit(samples: Samples, speed_scale: float = 1.0, delay_s: float | None = None
     road_deg = math.nan
     if data.road_acc is not None:
         hY = mode_per_segment(data, data.pitch_input, sol.fixed["fp"], sol.fixed["zp"])
-        slopes = -road_coef(data, hY, d, sign, c, sol.coef) / (
-            G_MPS2 * (1.0 - (-sign * sol.coef[0])))  # rad at each knot
-        road = G_MPS2 * (data.road_acc @ slopes)
+        # rad at each knot: the road enters the velocity domain at gain 1 (the pitch mode is driven by the
+        # whole accelerometer, road included), the acceleration domain at 1 + g K (the body pitches under it)
+        slopes = -road_coef(data, hY, d, sign, c, sol.coef) / G_MPS2
+        road = G_MPS2 / (1.0 - (-sign * sol.coef[0])) * (data.road_acc @ slopes)
         road_deg = math.degrees(float(np.max(np.abs(slopes))))
     if applied and data.ref_acc is not None:
         road = gamma * data.ref_acc

@@ -21,6 +21,15 @@ def _deg(mps2: float) -> float:
     return math.degrees(mps2 / G_MPS2)
 
 
+
+def road_scale(road_gain: float, pitch_gain_rad_per_mps2: float) -> float:
+    """The scale that takes a road gain ``gamma`` out of an accelerometer reading
+    ``(1 + g K) a + (1 + g K + gamma) g sin(grade)``: ``(1 + g K) / (1 + g K + gamma)``. With both inputs and
+    the offset multiplied by it, the estimator's model ``(1 + g K H) (a + g sin(grade)) + b`` holds exactly
+    (its ``a`` from the speed scaled alike)."""
+    lift = 1.0 + G_MPS2 * pitch_gain_rad_per_mps2
+    return lift / (lift + road_gain)
+
 @dataclass(frozen=True)
 class CalibrationFit:
     """The fitted car, how well the data supports it, and the 1-sigma of each fitted parameter (NaN: not
@@ -60,11 +69,9 @@ class CalibrationFit:
 
     @property
     def accel_scale_factor(self) -> float:
-        """What the accelerometer's configured scale is multiplied by: ``1 / (1 + road_gain)`` when the
-        road gain is applied (else 1). The accelerometer then reads the grade at gain 1, and its response to
-        dv/dt stays consistent when the speed scale is divided alike: with both inputs and the offset
-        divided by ``1 + road_gain`` the estimator's model (``(1 + g K H) (a + g sin(grade)) + b``) holds."""
-        return 1.0 / (1.0 + self.road_gain) if self.road_gain_applied else 1.0
+        """What the accelerometer's configured scale is multiplied by when the road gain is applied (else 1):
+        :func:`road_scale`."""
+        return road_scale(self.road_gain, self.pitch_gain_rad_per_mps2) if self.road_gain_applied else 1.0
 
     def calibration(self) -> CalibrationConfig:
         k = self.accel_scale_factor

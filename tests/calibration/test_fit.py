@@ -13,7 +13,7 @@ import pytest
 
 from slope_daemon.calibration.fit import OFFSET_SIGMA_FLOOR_MPS2, fit
 from slope_daemon.calibration.inputs import Grade, decode_frames
-from slope_daemon.calibration.result import FLAT_LIMIT_MPS2, CalibrationFit
+from slope_daemon.calibration.result import FLAT_LIMIT_MPS2, CalibrationFit, road_scale
 from slope_daemon.config import load_config
 from slope_daemon.sim import draw_car, messages, scenarios, simulate
 from slope_daemon.sim import road as rd
@@ -97,15 +97,17 @@ def test_the_road_gain_of_a_body_that_does_not_pitch_under_a_climb_is_found_and_
     """The model's body pitches under the tyres' force a + g sin(slope) (the load transfer); this simulated
     one under a alone (grade_load_factor 0, as if its suspension geometry cancelled the rest): its
     accelerometer reads g K g sin(slope) less than the model's, which the fit finds as a road gain of
-    -g K and writes as scales of 1 / (1 - g K)."""
+    -g K and writes as scales of (1 + g K) / (1 + g K + gamma) = 1 + g K."""
     sim, result = _fit_hills(1, grade_load_factor=0.0)
     truth = -G_MPS2 * sim.car.pitch_gain_rad_per_mps2
     assert result.road_gain == pytest.approx(truth, abs=0.01)
     assert result.road_gain_applied and -result.road_gain > 5.0 * result.road_gain_sigma
-    assert result.accel_scale_factor == pytest.approx(1.0 / (1.0 + result.road_gain))
+    k = road_scale(result.road_gain, result.pitch_gain_rad_per_mps2)
+    assert result.accel_scale_factor == pytest.approx(k)
+    assert result.accel_scale_factor == pytest.approx(1.0 - truth, abs=0.01)  # 1 + g K of the car
     cal = result.calibration()
     assert cal.speed_scale == pytest.approx(result.accel_scale_factor, abs=1e-5)
-    assert cal.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2 / (1.0 + truth), abs=0.005)
+    assert cal.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2 * (1.0 - truth), abs=0.005)
     assert "road gain" in result.format() and "applied" in result.format()
 
 
