@@ -57,7 +57,7 @@ from slope_daemon.service.link import BusLink
 from slope_daemon.service.reload import RELOAD_TIMEOUT_S, Reloader, Runtime, Spawn, carry_over, daemon_thread
 from slope_daemon.service.sdnotify import SdNotifier
 from slope_daemon.service.status import ForeignSender, Snapshot, StatusReporter
-from slope_daemon.service.txhealth import TxHealth
+from slope_daemon.service.txhealth import TX_FAIL_PERIODS, TxHealth
 
 log = logging.getLogger(__name__)
 
@@ -186,7 +186,10 @@ class Service(BusLink):
         """The output failing for good (see :mod:`.txhealth`): reported, and the bus reopened when due."""
         rt = self.runtime
         assert rt is not None
-        limit = rt.config.output.tx_fail_s if rt.config is not None else OutputConfig().tx_fail_s
+        out = rt.config.output if rt.config is not None else OutputConfig()
+        # at least TX_FAIL_PERIODS output periods: with a slow output (period_ms up to 1000) one routine
+        # drop (a full queue, ENOBUFS once) would otherwise be "failing for good"
+        limit = max(out.tx_fail_s, TX_FAIL_PERIODS * out.period_ms / 1000.0)
         reopen = self.tx.check(now, limit, self.retry_s)
         if self.tx.episodes != self.stats.tx_fail:
             self.stats.tx_fail = self.tx.episodes

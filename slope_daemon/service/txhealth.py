@@ -27,6 +27,7 @@ import math
 log = logging.getLogger(__name__)
 
 TX_FAIL_REPORT_S = 60.0  # while the output fails: an ERROR line at most this often, s
+TX_FAIL_PERIODS = 3.0  # the limit is at least this many output periods (the loop: max(tx_fail_s, this * T))
 
 
 class TxHealth:

@@ -217,6 +217,18 @@ def test_the_configured_limit_applies_and_short_failures_stay_quiet(
     assert len(messages(caplog, "ERROR", "no frame sent for 0.3 s")) == 1
 
 
+def test_a_slow_output_is_not_failing_for_one_routine_drop(
+        channel: str, caplog: pytest.LogCaptureFixture) -> None:
+    """With a 0.5 s output period the limit is at least 3 periods (1.5 s), not tx_fail_s = 0.3 s: one
+    dropped frame is routine, not an output that fails for good (0.3 s after the last frame out it was)."""
+    caplog.set_level(logging.INFO)
+    svc, buses, _n, _c = run_failing(channel, ENOBUFS, 0.9, 1.4, 4.0, tx_fail_s=0.3, period_ms=500.0)
+    assert svc.stats.tx_fail == 0 and len(buses) == 1 and not messages(caplog, "ERROR", "output")
+    assert svc.stats.tx_dropped >= 1
+    svc, buses, _n, _c = run_failing(channel, ENOBUFS, 1.0, 3.5, 4.5, tx_fail_s=0.3, period_ms=500.0)
+    assert svc.stats.tx_fail == 1
+
+
 @pytest.mark.parametrize("listen_only", [False, True])
 def test_an_absent_interface_is_a_failing_output_but_not_in_listen_only(
         channel: str, listen_only: bool, caplog: pytest.LogCaptureFixture) -> None:
