@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from slope_daemon.errors import LogError, OutputError
+from slope_daemon.errors import ConfigError, LogError, OutputError
 from slope_daemon.outputs import atomic_output
 from slope_daemon.tools.batchjob import BatchJob, LogResult, crashed, run_job
 from slope_daemon.tools.manifest import DriveSpec, load_manifest
@@ -38,6 +38,7 @@ from slope_daemon.tools.runner import check_scheduler, run_map
 LOG_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4")  # not .csv: references and estimates are CSV too
 REFERENCE_SUFFIXES = (".reference.csv", ".truth.csv")
 SUMMARY = "summary.csv"
+RESERVED = "summary"  # the drive name whose CSV would be the summary's
 CSV_HEAD = ("log", "state", "frames", "duration_s", "valid_pct", "slope_p5_deg", "slope_p50_deg",
             "slope_p95_deg", "drops", "ref_n", "ref_bias_deg", "ref_rmse_deg", "ref_rmse_bias_deg",
             "ref_p95_deg", "ref_max_deg", "ref_within_2sigma_pct", "ref_lag_s", "cmp_n", "cmp_rms_deg",
@@ -83,6 +84,9 @@ def discover(source: Path, settings: Settings, out_dir: Path | None = None) -> l
         return [DriveSpec(name=p.relative_to(source).as_posix(), config=settings.config, log=p,
                           reference=_reference(p), dbc=settings.dbc, preset=settings.preset) for p in logs]
     drives = load_manifest(source, batch=True).drives
+    if any(d.name == RESERVED for d in drives):  # its CSV would be the summary's
+        raise ConfigError(f"{source}: drive {RESERVED!r}: name: reserved for the summary table in batch "
+                          f"({SUMMARY}); rename the drive")
     return [d if d.config is not None else
             dataclasses.replace(d, config=settings.config, preset=settings.preset, dbc=d.dbc or settings.dbc)
             for d in drives]

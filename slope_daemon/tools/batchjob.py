@@ -9,7 +9,10 @@ run (Ctrl-C, a worker that died, a full disk) leaves every finished log as it wa
 Resuming: a log is skipped, its stored result used, when its JSON's key matches: the SHA-256 of the log
 (or table) file, of the effective config (every value after the layers, without file paths) with the
 contents of its DBC files and the channel read, of the reference file with its masks, and the package
-version. Any change of these runs it again. A failed log stores nothing, so it is tried again.
+version with a hash of the package's own code (:func:`code_hash`: a change of the filter between two runs
+of the same version runs every log again). Any change of these runs it again. A failed log stores
+nothing, so it is tried again. The old JSON goes before a log's CSV is replaced, so a run that stops in
+between never pairs an old key with a new CSV.
 
 A log that fails (unreadable, a bad config or DBC, no signals, a reference that does not fit) is a result
 with its one-line error (:mod:`slope_daemon.errors`), never an exception: the run goes on.
@@ -18,8 +21,10 @@ with its one-line error (:mod:`slope_daemon.errors`), never an exception: the ru
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -83,6 +88,22 @@ def _sha256(path: Path, h: Any = None) -> str:
     return str(h.hexdigest())
 
 
+log = logging.getLogger(__name__)
+
+
+@functools.cache
+def code_hash() -> str:
+    """SHA-256 (16 hex digits) of the package's Python files and data it ships (DBC, presets, cycles),
+    by path within the package: what a result was computed by, whatever the version string says."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and p.suffix in (".py", ".dbc", ".toml", ".csv") and "__pycache__" not in p.parts:
+            h.update(p.relative_to(root).as_posix().encode() + b"\0")
+            _sha256(p, h)
+    return h.hexdigest()[:16]
+
+
 def job_key(drive: DriveSpec, cfg: Config) -> dict[str, str]:
     """What a stored result must have been made with to be used again (see the module docstring)."""
     source = drive.log if drive.log is not None else drive.table
@@ -94,7 +115,7 @@ def job_key(drive: DriveSpec, cfg: Config) -> dict[str, str]:
     ref = hashlib.sha256(repr(drive.masks).encode())
     if drive.reference is not None:
         _sha256(drive.reference, ref)
-    return {"version": __version__, "log": _sha256(source), "config": h.hexdigest(),
+    return {"version": f"{__version__}+{code_hash()}", "log": _sha256(source), "config": h.hexdigest(),
             "reference": ref.hexdigest() if has_reference(drive) else ""}
 
 
@@ -163,6 +184,7 @@ def _run(job: BatchJob, cfg: Config, key: dict[str, str]) -> LogResult:
     source = drive.log if drive.log is not None else drive.table
     assert source is not None
     t0 = time.process_time()
+    json_path.unlink(missing_ok=True)  # before the CSV changes: no old key may stand beside a new CSV
     with atomic_output(csv_path, [source]) as out:
         replay = replay_drive(drive, cfg, out)
         result = describe(drive, replay, ref, cfg.filter.profile, source.stat().st_size)
@@ -193,7 +215,8 @@ def run_job(job: BatchJob) -> LogResult:
     except OSError as exc:
         return LogResult(name, "failed", error=f"{exc.filename or name}: {exc.strerror or exc}",
                          exit_code=OutputError.exit_code)
-    except Exception as exc:  # a bug with one log must not end the run: its line says so
+    except Exception as exc:  # a bug with one log must not end the run: its line says so, the log has it all
+        log.exception("batch: %s: internal error (a bug)", name)
         return LogResult(name, "failed", error=f"internal error (a bug): {type(exc).__name__}: {exc}",
                          exit_code=EXIT_BUG)
 

@@ -54,7 +54,7 @@ else:  # pragma: no cover - exercised on 3.10 only
 TOP_KEYS = ("data_dir", "drive")
 DRIVE_KEYS = ("name", "group", "log", "table", "format", "config", "dbc", "channel", "reference", "masks",
               "pooled", "plot", "note")
-_NAME = re.compile(r"[A-Za-z0-9._-]{1,64}")
+_NAME = re.compile(r"(?!\.+$)[A-Za-z0-9._-]{1,64}")  # not only dots (".", "..": folders)
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ def _drive(doc: object, i: int, path: Path, data: Path, batch: bool = False) -> 
         raise ConfigError(f"{where}: name: missing required key")
     name = _typed(doc["name"], str, f"{where}: name", "a name (a string)")
     if not _NAME.fullmatch(name):
-        raise ConfigError(f"{where}: name: {name!r}: 1-64 letters, digits, '.', '_' or '-'")
+        raise ConfigError(f"{where}: name: {name!r}: 1-64 letters, digits, '.', '_' or '-', not only dots")
     where = f"{path}: drive {name!r}"
     for key in doc:
         if key not in DRIVE_KEYS:

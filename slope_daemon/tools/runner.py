@@ -4,7 +4,10 @@ processes, or on a Dask distributed cluster.
 :func:`run_map` returns the results in the order of the jobs and calls ``on_done`` as each one finishes
 (in the order they finish), which is where a progress display ticks. A job that raises propagates its
 exception, unless ``on_crash`` turns it into a result (``batch``: a worker process that died is that
-job's error line, not the end of the run). Ctrl-C cancels the jobs not started and returns at once.
+job's error line, not the end of the run). A local worker that dies breaks its whole pool, and every job
+not finished then fails with it; so the jobs that had not started go to a new pool, and those that had
+started are run again each alone, where only the one that kills its worker fails. Ctrl-C cancels the
+jobs not started and returns at once.
 
 Dask (``scheduler``: the address of a running ``dask scheduler``, e.g. ``tcp://10.0.0.5:8786``) is imported
 only then: the optional extra ``slope-daemon[cluster]``. The job function and its arguments are pickled
@@ -14,9 +17,11 @@ to the workers, which need this package installed and the files the jobs name at
 from __future__ import annotations
 
 import importlib
+import multiprocessing
 import re
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Generic, TypeVar
 
 from slope_daemon.errors import UsageError
@@ -55,16 +60,64 @@ def run_map(fn: Callable[[T], R], jobs: Sequence[T], workers: int = 1, *, schedu
         for i, job in enumerate(jobs):
             finish(i, lambda job=job: fn(job))  # type: ignore[misc]
         return collect.results()
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)))  # no idle workers forked
+    pending = list(range(len(jobs)))
+    while pending:
+        broken, started = _pool_run(fn, jobs, pending, workers, collect)
+        for i in [i for i in broken if i in started]:  # each alone: only a job that kills its worker fails
+            for j in _pool_run(fn, jobs, [i], 1, collect)[0]:
+                finish(j, _raiser(BrokenProcessPool(f"a worker process died running job {j}")))
+        pending = [i for i in broken if i not in started]
+        if pending and not started:  # broken before any job started (workers that cannot start): no retry
+            for i in pending:
+                finish(i, _raiser(BrokenProcessPool("the worker processes could not start")))
+            pending = []
+    return collect.results()
+
+
+_STARTED: Any = None  # in a worker process: the queue it reports the jobs it starts on
+
+
+def _init_worker(started: Any) -> None:
+    global _STARTED
+    _STARTED = started
+
+
+def _tracked(fn: Callable[[T], R], i: int, job: T) -> R:
+    _STARTED.put(i)
+    return fn(job)
+
+
+def _raiser(exc: BaseException) -> Callable[[], Any]:
+    def get() -> Any:
+        raise exc
+    return get
+
+
+def _pool_run(fn: Callable[[T], R], jobs: Sequence[T], todo: list[int], workers: int,
+              collect: _Collect[T, R]) -> tuple[list[int], set[int]]:
+    """``jobs[todo]`` on a pool of ``workers`` processes (no idle ones forked), each finished one handed to
+    ``collect``. Returns the jobs not finished because the pool broke (a worker died), and which jobs had
+    started."""
+    started = multiprocessing.get_context().SimpleQueue()
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_init_worker,
+                               initargs=(started,))
+    broken: list[int] = []
     try:
-        futures: dict[Future[R], int] = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+        futures: dict[Future[R], int] = {pool.submit(_tracked, fn, i, jobs[i]): i for i in todo}
         for fut in as_completed(futures):
-            finish(futures[fut], fut.result)
+            if isinstance(fut.exception(), BrokenProcessPool):
+                broken.append(futures[fut])
+            else:
+                collect.finish(futures[fut], fut.result)
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
-    return collect.results()
+    ran = set()
+    while not started.empty():
+        ran.add(started.get())
+    started.close()
+    return sorted(broken), ran
 
 
 class _Collect(Generic[T, R]):

@@ -155,6 +155,12 @@ def test_a_manifest_error_or_a_bad_command_line_config_stops_before_any_log(arch
     empty.mkdir()
     assert main(["batch", str(empty), "--out", str(tmp_path / "o")]) == 9
     assert "no logs in this folder" in capsys.readouterr().err
+    log = next(archive.rglob("*.log"))
+    for name, said in (("summary", "reserved for the summary table"), (".", "not only dots"),
+                       ("..", "not only dots")):  # out/summary.csv, or the CSV beside --out
+        bad.write_text(f"[[drive]]\nname = '{name}'\nlog = '{log}'\n")
+        assert main(["batch", str(bad), "--out", str(tmp_path / "o")]) == 3, name
+        assert said in capsys.readouterr().err
 
 
 def test_on_a_dask_cluster_the_same_outputs(archive: Path, tmp_path: Path, cluster: str,

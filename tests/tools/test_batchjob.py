@@ -54,7 +54,16 @@ def test_the_key_follows_contents_not_paths(drive: DriveSpec, tmp_path: Path,
         f.write("\n")
     assert job_key(drive, drive.load_config(None))["log"] != key["log"]
     monkeypatch.setattr(batchjob, "__version__", "9.9.9")
-    assert job_key(drive, drive.load_config(None))["version"] == "9.9.9"
+    assert job_key(drive, drive.load_config(None))["version"] == f"9.9.9+{batchjob.code_hash()}"
+
+
+def test_the_key_follows_the_code_not_only_the_version(drive: DriveSpec,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """A change of the filter between two runs of the same version string must run every log again."""
+    key = job_key(drive, drive.load_config(None))
+    assert len(batchjob.code_hash()) == 16 and key["version"].endswith(batchjob.code_hash())
+    monkeypatch.setattr(batchjob, "code_hash", lambda: "0123456789abcdef")
+    assert job_key(drive, drive.load_config(None))["version"] != key["version"]
 
 
 def _estimates(path: Path, rows: list[tuple[float, float, str]]) -> Path:
@@ -89,6 +98,16 @@ def test_a_stored_result_that_is_not_ours_is_run_again(drive: DriveSpec, tmp_pat
     json_path.write_text(json.dumps(doc))
     assert run_job(job).state == "done"
     json_path.write_text("{ not json")
+    assert run_job(job).state == "done"
+    def half_written(*args: object, **kwargs: object) -> None:  # the run stops after the CSV, before the JSON
+        raise KeyboardInterrupt
+
+    json_path.write_text(json.dumps({**doc, "key": job_key(drive, drive.load_config(None))}))  # a good key
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(batchjob.json, "dump", half_written)
+        with pytest.raises(KeyboardInterrupt):
+            run_job(BatchJob(dataclasses.replace(drive, masks=((1.0, 2.0),)), tmp_path / "out"))
+    assert not json_path.exists()  # the old key went before the CSV changed: never paired with it
     assert run_job(job).state == "done"
     csv_path.unlink()  # the estimates gone: the result alone is not enough
     again = run_job(job)

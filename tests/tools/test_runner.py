@@ -45,10 +45,12 @@ def test_a_failing_job_raises_unless_on_crash_makes_it_a_result(workers: int) ->
     assert got == [1, -99, 4]
 
 
-def test_a_worker_process_that_dies_is_a_result_for_its_jobs() -> None:
-    got = run_map(_die, [1, 2, 3, 4], 2, on_crash=lambda job, exc: -job)
-    assert -2 in got  # the job that killed its worker
-    assert all(g == j or g == -j for g, j in zip(got, [1, 2, 3, 4], strict=True))
+def test_a_worker_process_that_dies_fails_only_its_own_job() -> None:
+    """The pool breaks and every unfinished job with it; the others are run again (those that had started
+    each alone), so only the job that kills its worker is a crash, however many were queued."""
+    jobs = list(range(1, 21))
+    got = run_map(_die, jobs, 2, on_crash=lambda job, exc: -job)
+    assert got == [-2 if j == 2 else j for j in jobs]
 
 
 def test_no_worker_is_a_usage_error() -> None:
