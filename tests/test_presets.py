@@ -20,7 +20,7 @@ from slope_daemon import resources
 from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log
-from slope_daemon.config import ValidRule, load_config, load_preset
+from slope_daemon.config import CalibrationConfig, ValidRule, load_config, load_preset
 from slope_daemon.tools.replay import run_replay
 
 # preset -> (real DBC, speed (id, signals), accel (id, signal), validity rule)
@@ -40,7 +40,17 @@ PRESETS = {
 SIGN_UNCONFIRMED = ("toyota", "vw", "honda", "subaru", "mazda", "hyundai-canfd")
 
 KONA_LOGS = ("230112-7-2019-pcan-ccan-power-off-on-ready-off.csv", "DERIVED_kona_ev_2019_parked.candump.log")
-KONA_SLOPE_DEG = math.degrees(math.asin(0.69 / 9.81))
+KONA_SLOPE_DEG = math.degrees(math.asin(0.69 / 9.81))  # what the accelerometer reads, as a slope
+
+
+def kona_slope_deg(profile: str) -> float:
+    """The slope the Kona's parked reading means to ``profile``: the paper's reads it as it is; ``default``
+    takes off the uncalibrated body's pitch under the slope's load transfer, a gain 1 + g K on the reading
+    (a parked car on a slope is held by its tyres' force m g sin(slope), like one accelerating)."""
+    if profile != "default":
+        return KONA_SLOPE_DEG
+    gain = 1.0 + 9.80665 * CalibrationConfig().pitch_gain_rad_per_mps2
+    return math.degrees(math.asin(math.sin(math.radians(KONA_SLOPE_DEG)) / gain))
 
 
 def test_presets_are_package_data() -> None:
@@ -142,9 +152,9 @@ def test_kona_ev_parked_gives_four_degrees_and_never_a_flagged_sample(
     t_valid = float(valid[0]["t"])
     settled = [float(r["slope_deg"]) for r in valid if float(r["t"]) >= t_valid + 1.0]
     assert len(settled) >= 200
-    assert min(settled) > KONA_SLOPE_DEG - 0.3 and max(settled) < KONA_SLOPE_DEG + 0.3, (min(settled),
-                                                                                          max(settled))
-    assert sum(settled) / len(settled) == pytest.approx(KONA_SLOPE_DEG, abs=0.15)
+    expected = kona_slope_deg(profile)
+    assert min(settled) > expected - 0.3 and max(settled) < expected + 0.3, (min(settled), max(settled))
+    assert sum(settled) / len(settled) == pytest.approx(expected, abs=0.15)
 
 
 # --- every preset end to end: a synthetic parked car on a 3 deg slope, encoded with the real DBC -----------

@@ -26,6 +26,7 @@ import can
 from slope_daemon.bench import stages as st
 from slope_daemon.bench import system as sy
 from slope_daemon.bench.timing import Timing, cpu_ns
+from slope_daemon.tools.progress import Progress
 
 RATES_HZ = {"accel": 100.0, "speed": 50.0, "output": 100.0}  # the example vehicle and the output period
 FLOOD_FPS = 2000.0  # frames/s of other IDs on a loaded bus
@@ -158,6 +159,7 @@ def run_bench(quick: bool = False) -> str:
     msgs = st.input_frames(max(z.stage_frames, z.loop_frames))
     stage = msgs[:z.stage_frames]
     v: dict[str, tuple[float, str, str, str]] = {}
+    bar = Progress("bench", 3)  # on stderr: the stages, the daemon subprocess, the replay (minutes in all)
 
     with _section(r, "Stages and per-frame path (us per call)", TIMING_HEADER):
         d_ours, d_cant = st.decode_stage(stage)
@@ -217,7 +219,9 @@ def run_bench(quick: bool = False) -> str:
     flood_pct = flood_cpu.mean_us * FLOOD_FPS / 1e6 * 100.0
     v["cpu flood virtual"] = (flood_pct, "points (virtual bus, software filter)", "", "")
 
+    bar.advance(frames=z.stage_frames + 2 * z.loop_frames)
     proc = sy.process_figures(_child_frames(msgs), _output_id(), run_s=z.run_s)
+    bar.advance()
     v["rss"] = (proc.rss_mb, "MB VmRSS (daemon subprocess, after running)", "<= 60",
                 _verdict(proc.rss_mb <= 60))
     v["hwm"] = (proc.hwm_mb, "MB VmHWM (peak)", "<= 60", _verdict(proc.hwm_mb <= 60))
@@ -231,6 +235,8 @@ def run_bench(quick: bool = False) -> str:
     v["startup cpu"] = (proc.first_frame_cpu_s, "s CPU time of the child up to its first frame", "", "")
 
     rep = sy.replay_figures(z.replay_drive_s)
+    bar.advance(frames=rep.frames)
+    bar.close()
     fps = rep.ours_fps
     v["replay frames/s"] = (fps, f"frames/s ({rep.frames} frames, {rep.drive_s:.0f} s drive, "
                             f"{rep.rows} rows)", ">= 50000", _verdict(fps >= 50000))

@@ -83,6 +83,7 @@ from slope_daemon.calibration.write import config_toml
 from slope_daemon.config import CalibrationConfig, Config, load_config
 from slope_daemon.errors import CalibrationError, ConfigError, LogError
 from slope_daemon.outputs import atomic_output, check_outputs
+from slope_daemon.tools.progress import Progress
 from slope_daemon.tools.reference import load_reference, require_overlap
 
 
@@ -117,15 +118,18 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     inputs = [log_path, *inputs, *([reference] if reference is not None else [])]
     check_outputs([out_path], inputs)
     grade = load_grade(reference) if reference is not None else None  # refused before the log is read
-    samples = decode_log(cfg, log_path, channel)
-    if grade is not None and reference is not None:
-        require_grade_overlap(grade, samples, reference, log_path)
-    result = fit(samples, speed_scale=cfg.calibration.speed_scale, grade=grade)
-    if (grade is None and result.flat_rms_mps2 > FLAT_LIMIT_MPS2
-            and looks_there_and_back(prepare(samples))):
-        back = fit(samples, speed_scale=cfg.calibration.speed_scale, there_and_back=True)
-        if not back.problems:
-            result = back
+    with Progress("calibrate", 2) as bar:  # on stderr: decoding the log, then the fit (a long drive: minutes)
+        samples = decode_log(cfg, log_path, channel)
+        bar.advance(frames=len(samples.t_speed_s) + len(samples.t_accel_s))
+        if grade is not None and reference is not None:
+            require_grade_overlap(grade, samples, reference, log_path)
+        result = fit(samples, speed_scale=cfg.calibration.speed_scale, grade=grade)
+        if (grade is None and result.flat_rms_mps2 > FLAT_LIMIT_MPS2
+                and looks_there_and_back(prepare(samples))):
+            back = fit(samples, speed_scale=cfg.calibration.speed_scale, there_and_back=True)
+            if not back.problems:
+                result = back
+        bar.advance()
     report = f"calibrate: {log_path}\n{result.format()}"
     if result.problems:
         raise CalibrationError(f"{log_path}: cannot calibrate: {'; '.join(result.problems)}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 import sys
 from dataclasses import replace
@@ -99,6 +100,25 @@ def test_config_scale_minus_one_on_a_normal_log_gives_sign_minus_one(tmp_path: P
     assert cfg.filter.profile == "paper"
     # decoded = -(f + b): the estimator's sign * decoded - offset = f with the offset b of the sensor frame
     assert cfg.calibration.accel_offset_mps2 == pytest.approx(sim.car.accel_offset_mps2, abs=0.004)
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_calibration_shows_its_progress_on_a_terminal(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """On a terminal, stderr shows the decoding (with its frames) and the fit as a progress line."""
+    sim = simulate("flat-calibration", 1)
+    log = tmp_path / "flat.log"
+    write_candump(sim.frames, log, "can0")
+    err = _Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    run_calibrate(load_config(), log, tmp_path / "cal.toml", "can0")
+    shown = err.getvalue()
+    assert "calibrate" in shown and "1/2" in shown and "2/2" in shown and "frames" in shown
+    assert shown.endswith("\n")
 
 
 def test_written_config_loads_back_with_the_fit_and_is_used(tmp_path: Path) -> None:
