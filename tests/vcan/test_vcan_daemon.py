@@ -130,7 +130,10 @@ def test_live_tracking_matches_offline_replay(drive: Drive) -> None:
     t_live = np.array([o.t for o in live]) - offset
     s_live = np.array([o.slope_deg for o in live])
     off = drive.offline
-    ok = off["status"] == "valid"
+    # like with like: every offline row from its first VALID on, as healthy() takes the live ones (since
+    # issue 15 an uncertain slope is DEGRADED in between; VALID rows alone left holes to interpolate over)
+    first = off["t"][off["status"] == "valid"][0]
+    ok = (off["t"] >= first) & np.isin(off["status"], ["valid", "degraded"])
     t_from = log_start(drive.log) + 5.0
     live_rmse = rmse_vs_truth(t_live, s_live, drive.truth, t_from)
     off_rmse = rmse_vs_truth(off["t"][ok], off["slope_deg"][ok], drive.truth, t_from)
