@@ -2,8 +2,9 @@
 
 ``python -m slope_daemon.tools.soak --seconds 600`` runs the real :class:`Service` (built by
 :func:`build_runtime`, the objects ``slope-daemon run`` runs) on python-can's ``virtual`` bus, in this
-process, with two more threads: the car, which plays a simulated drive in real time with every frame sent
-``--rate`` times within its own period (accelerometer every 1 ms, speed every 2 ms at 10x), and a consumer
+process, with two more threads: the car, which plays a simulated drive in real time, its sensors sampled
+``--rate`` times faster than a real car's (accelerometer every 1 ms, speed every 2 ms at 10x, each frame a
+new sample), and a consumer
 that checks every ROAD_SLOPE frame's CRC and alive counter. Every ``--sample-s`` the main thread reads the
 process's resident memory, open file descriptors and threads from ``/proc/self``.
 
@@ -16,7 +17,9 @@ counter; no gap after the warm-up between two output frames longer than ``--max-
 periods. Gaps are measured on the frames' timestamps, taken when the service sends (by the virtual bus in
 the service's thread; on SocketCAN the kernel's), so they are the service's, not the consumer's. A gap
 while the car was late by more than a period too (the machine gave these processes no CPU) is reported as
-starved; ``--strict`` fails on those too.
+starved; ``--strict`` fails on those too. Those stamps are wall-clock times: a gap that a step of the wall
+clock made (:class:`~slope_daemon.tools.soakresult.WallSteps`) is reported apart and not judged. In process,
+the published statuses are broken down by reason.
 """
 
 from __future__ import annotations
@@ -25,16 +28,12 @@ import argparse
 import contextlib
 import dataclasses
 import itertools
-import math
 import os
-import statistics
 import subprocess
 import sys
 import threading
 import time
-from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import can
@@ -42,127 +41,36 @@ import can
 from slope_daemon import sim
 from slope_daemon.canio.encode import FrameChecker
 from slope_daemon.config import load_config
-from slope_daemon.records import Status
+from slope_daemon.records import Estimate, Status
 from slope_daemon.service.daemon import build_runtime
 from slope_daemon.service.loop import Service
+from slope_daemon.sim.params import SensorParams
 from slope_daemon.sim.writer import Frame
+from slope_daemon.tools.soakresult import Gaps, SoakResult, WallSteps, proc_sample
 
 SCENARIO = "demo"
 BATCH_S = 0.005  # the car sends what is due within this together, s
 START_WAIT_S = 120.0  # longest wait for the service's first frame, s
 
 
-@dataclass(frozen=True)
-class Sample:
-    t_s: float  # since the start
-    rss_kib: int
-    fds: int
-    threads: int
-    backlog: int = -1  # frames waiting in the service's receive queue (virtual bus only; -1: unknown)
-
-
-def proc_sample(t_s: float, pid: str = "self") -> Sample:
-    """A process's resident memory, open descriptors and threads (Linux ``/proc/PID``)."""
-    fields = {}
-    with open(f"/proc/{pid}/status", encoding="ascii") as fh:
-        for line in fh:
-            key, _, value = line.partition(":")
-            fields[key] = value.split()[0] if value.split() else ""
-    return Sample(t_s, int(fields["VmRSS"]), len(os.listdir(f"/proc/{pid}/fd")), int(fields["Threads"]))
-
-
-def faster(frames: Sequence[Frame], rate_x: int) -> list[Frame]:
-    """Every frame ``rate_x`` times within its message's own period (the median spacing of that ID)."""
-    by_id: dict[int, list[float]] = {}
-    for t, fid, _d in frames:
-        by_id.setdefault(fid, []).append(t)
-    period = {fid: statistics.median(b - a for a, b in itertools.pairwise(ts)) for fid, ts in by_id.items()
-              if len(ts) > 1}
-    out = [(t + j * period.get(fid, 0.01) / rate_x, fid, data)
-           for t, fid, data in frames for j in range(rate_x)]
-    out.sort(key=lambda f: f[0])
-    return out
-
-
-@dataclass
-class SoakResult:
-    seconds: float  # wall clock run
-    rate_x: int
-    period_s: float  # output period
-    warmup_s: float
-    frames_in: int = 0  # as the service counted them
-    frames_out: int = 0  # as the consumer received them
-    samples: list[Sample] = field(default_factory=list)
-    gaps: list[tuple[float, float]] = field(default_factory=list)  # (t since start, gap s) over the limit
-    starved: list[tuple[float, float]] = field(default_factory=list)  # of those, while the car was late too
-    max_gap_s: float = 0.0
-    gap_p999_s: float = 0.0
-    car_late_max_s: float = 0.0
-    crc_errors: int = 0
-    lost: int = 0
-    repeated: int = 0
-    statuses: Counter[str] = field(default_factory=Counter)
-    cpu_share: float = 0.0  # CPU time of this process / wall time
-    load: tuple[float, float] = (0.0, 0.0)  # 1-minute load average at the start and at the end
-    stale_unpublished: int = 0  # frames that came too late to be published (the pipeline's count)
-
-    def after_warmup(self) -> list[Sample]:
-        return [s for s in self.samples if s.t_s >= self.warmup_s]
-
-    def problems(self, max_rss_growth_kib: int, strict: bool = False) -> list[str]:
-        out = []
-        late = self.after_warmup()
-        if len(late) < 2:
-            out.append(f"too few samples after the warm-up ({len(late)})")
-        else:
-            for name in ("fds", "threads"):
-                seen = sorted({getattr(s, name) for s in late})
-                if len(seen) > 1:
-                    out.append(f"{name} changed after the warm-up: {seen}")
-            growth = late[-1].rss_kib - min(s.rss_kib for s in late)
-            if growth > max_rss_growth_kib:
-                out.append(f"resident memory grew {growth} KiB after the warm-up "
-                           f"(limit {max_rss_growth_kib})")
-        if self.crc_errors or self.lost or self.repeated:
-            out.append(f"frames: {self.crc_errors} CRC errors, {self.lost} lost, {self.repeated} repeated")
-        judged = [g for g in self.gaps if g[0] >= self.warmup_s and (strict or g not in self.starved)]
-        for t, gap in judged[:5]:
-            out.append(f"output gap {gap * 1e3:.1f} ms at {t:.1f} s")
-        if self.frames_out == 0:
-            out.append("no output at all")
-        return out
-
-    def report(self) -> str:
-        late = self.after_warmup() or self.samples[-1:]
-        rss = [s.rss_kib for s in late]
-        out_rate = self.frames_out / self.seconds if self.seconds > 0 else 0.0
-        return "\n".join([
-            f"soak: {self.seconds:.0f} s at {self.rate_x}x the input rate: {self.frames_in} frames in "
-            f"({self.frames_in / self.seconds:.0f}/s), {self.frames_out} out ({out_rate:.1f}/s)",
-            f"after the {self.warmup_s:.0f} s warm-up ({len(late)} samples): RSS {min(rss)}-{max(rss)} KiB "
-            f"(last - first {rss[-1] - rss[0]:+d}), fds {sorted({s.fds for s in late})}, threads "
-            f"{sorted({s.threads for s in late})}, receive backlog at most "
-            f"{max(s.backlog for s in late)} frames",
-            f"output gaps: max {self.max_gap_s * 1e3:.1f} ms, 99.9th percentile "
-            f"{self.gap_p999_s * 1e3:.1f} ms; {len(self.gaps)} over the limit ({len(self.starved)} while the "
-            f"car was starved too, {sum(t < self.warmup_s for t, _g in self.gaps)} in the warm-up; the car "
-            f"was late by {self.car_late_max_s * 1e3:.0f} ms at worst)",
-            f"CPU: this process {self.cpu_share:.0%} of one core; load average {self.load[0]:.1f} at the "
-            f"start, {self.load[1]:.1f} at the end ({os.cpu_count()} CPUs); stale frames not published "
-            f"{self.stale_unpublished}",
-            f"frames: {self.crc_errors} CRC errors, {self.lost} lost, {self.repeated} repeated counters; "
-            f"status {dict(self.statuses)}",
-        ])
+def drive_frames(rate_x: int, seed: int) -> list[Frame]:
+    """The soak's drive with its sensors sampled ``rate_x`` times faster than the simulator's defaults
+    (accelerometer every 1 ms, wheel speeds every 2 ms at 10x): every frame a new sample, as a faster bus
+    would carry them, not the same frame repeated."""
+    base = SensorParams()
+    fast = dataclasses.replace(base, accel_period_s=base.accel_period_s / rate_x,
+                               speed_period_s=base.speed_period_s / rate_x)
+    return sim.simulate(SCENARIO, seed, sensor_params=fast).frames
 
 
 class _Car(threading.Thread):
-    """Plays the drive (looped) at ``rate_x`` times its frame rate; records when it was late by more than
-    ``late_s`` (only then: the soak's own memory must stay flat too)."""
+    """Plays the drive (looped) in real time; records when it was late by more than ``late_s`` (only then:
+    the soak's own memory must stay flat too)."""
 
-    def __init__(self, bus: can.BusABC, frames: Sequence[Frame], rate_x: int, stop: threading.Event,
+    def __init__(self, bus: can.BusABC, frames: Sequence[Frame], stop: threading.Event,
                  late_s: float) -> None:
         super().__init__(name="soak-car", daemon=True)
-        self.bus, self.frames, self.stop, self.late_s = bus, faster(frames, rate_x), stop, late_s
+        self.bus, self.frames, self.stop, self.late_s = bus, frames, stop, late_s
         self.late: list[list[float]] = []  # [first, last] monotonic time of each run of late frames
         self.late_max_s = 0.0
         self.sent = 0
@@ -208,11 +116,15 @@ def run_soak(seconds: float, *, rate_x: int = 10, seed: int = 1, sample_s: float
     period_s = cfg.output.period_ms / 1000.0
     warm = warmup_s if warmup_s is not None else min(60.0, 0.2 * seconds)
     res = SoakResult(seconds, rate_x, period_s, warm)
-    drive = sim.simulate(SCENARIO, seed)
+    frames = drive_frames(rate_x, seed)
     # virtual: the car's frames keep their stamps (SocketCAN stamps them itself)
     extra: dict[str, Any] = {"preserve_timestamps": True} if iface is None else {}
     peer = can.Bus(interface=interface, channel=channel, receive_own_messages=False, **extra)
-    svc = Service(lambda: runtime)
+
+    def published(est: Estimate) -> None:  # in the service's thread
+        res.reasons[f"{est.status.word}: {est.reason}" if est.reason else est.status.word] += 1
+
+    svc = Service(lambda: runtime, on_publish=published)
     proc: subprocess.Popen[bytes] | None = None
     pid = "self"
     if iface is not None:  # the real daemon process; this one is the car and the consumer
@@ -220,7 +132,7 @@ def run_soak(seconds: float, *, rate_x: int = 10, seed: int = 1, sample_s: float
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         pid = str(proc.pid)
     stop = threading.Event()
-    car = _Car(peer, drive.frames, rate_x, stop, period_s)
+    car = _Car(peer, frames, stop, period_s)
     errors: list[BaseException] = []
 
     def serve() -> None:
@@ -230,14 +142,16 @@ def run_soak(seconds: float, *, rate_x: int = 10, seed: int = 1, sample_s: float
             errors.append(exc)
 
     checker = FrameChecker()
-    gaps = _Gaps(max_gap_periods * period_s)
+    gaps = Gaps(max_gap_periods * period_s)
+    steps = WallSteps()  # looked at by the consumer only
 
     def consume() -> None:
         while not stop.is_set():
             msg = peer.recv(0.1)
+            steps.look()
             if msg is not None and msg.arbitration_id == runtime.encoder.frame_id and len(msg.data) == 8:
                 f = checker.check(bytes(msg.data))
-                gaps.add(msg.timestamp)
+                gaps.add(msg.timestamp, time.time() - time.monotonic())
                 res.statuses[Status(f.status).word if f.status <= Status.FAULT else "reserved"] += 1
 
     loop = threading.Thread(target=serve, name="soak-service", daemon=True)
@@ -290,52 +204,8 @@ def run_soak(seconds: float, *, rate_x: int = 10, seed: int = 1, sample_s: float
     res.stale_unpublished = runtime.pipeline.stats.stale_unpublished
     res.frames_in, res.frames_out = (svc.stats.frames_in if proc is None else car.sent), gaps.n
     res.crc_errors, res.lost, res.repeated = checker.crc_errors, checker.lost_frames, checker.repeated
-    gaps.judge(res, car, t0)
+    gaps.judge(res, car.late, car.late_max_s, t0, steps.steps)
     return res
-
-
-class _Gaps:
-    """The spacing of the output frames' stamps, in constant memory: a 1 ms histogram to 2 s, the maximum,
-    and the gaps over ``limit_s`` (rare, kept)."""
-
-    BINS = 2000
-
-    def __init__(self, limit_s: float) -> None:
-        self.limit_s = limit_s
-        self.n = 0
-        self.last = math.nan
-        self.max_s = 0.0
-        self.hist = [0] * (self.BINS + 1)
-        self.over: list[tuple[float, float]] = []  # (wall stamp of the frame before, gap s)
-
-    def add(self, stamp: float) -> None:
-        self.n += 1
-        gap = stamp - self.last
-        self.last = stamp
-        if not gap >= 0.0:  # the first frame (NaN) or a stamp going back
-            return
-        self.max_s = max(self.max_s, gap)
-        self.hist[min(self.BINS, int(gap * 1000.0))] += 1
-        if gap > self.limit_s:
-            self.over.append((stamp - gap, gap))
-
-    def quantile_s(self, q: float) -> float:
-        total, seen = sum(self.hist), 0
-        for i, count in enumerate(self.hist):
-            seen += count
-            if seen >= q * total:
-                return (i + 1) / 1000.0
-        return 0.0
-
-    def judge(self, res: SoakResult, car: _Car, t0: float) -> None:
-        """Into ``res``: the gaps, and which of them the car shared (wall stamps to the monotonic clock)."""
-        wall_to_mono = time.monotonic() - time.time()
-        res.max_gap_s, res.gap_p999_s, res.car_late_max_s = self.max_s, self.quantile_s(0.999), car.late_max_s
-        for a, gap in self.over:
-            start = a + wall_to_mono
-            res.gaps.append((start - t0, gap))
-            if any(first - 0.05 <= start + gap and start <= last + 0.05 for first, last in car.late):
-                res.starved.append(res.gaps[-1])
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,52 +9,31 @@ are exact.
 from __future__ import annotations
 
 import itertools
+import statistics
 
 import pytest
 
-from slope_daemon.tools.soak import Sample, SoakResult, faster, main, run_soak
+from slope_daemon.pipeline.schedule import BURST
+from slope_daemon.tools.soak import drive_frames, main, run_soak
 
 RUN_S = 20.0
 WARMUP_S = 6.0
 
 
-def made_up(**kw: object) -> SoakResult:
-    res = SoakResult(seconds=100.0, rate_x=10, period_s=0.01, warmup_s=20.0, frames_in=150_000,
-                     frames_out=10_000)
-    res.samples = [Sample(float(t), 50_000, 6, 5) for t in range(0, 101, 10)]
-    for k, v in kw.items():
-        setattr(res, k, v)
-    return res
+def test_the_drive_at_ten_times_the_rate_is_new_samples_not_repeats() -> None:
+    frames = drive_frames(10, 1)
+    by_id: dict[int, list[tuple[float, bytes]]] = {}
+    for t, fid, data in frames:
+        by_id.setdefault(fid, []).append((t, data))
+    accel, speed = sorted(by_id.values(), key=len, reverse=True)[:2]  # Accelerometer, then WheelSpeeds
 
+    def spacing_s(stream: list[tuple[float, bytes]]) -> float:
+        return statistics.median(b[0] - a[0] for a, b in itertools.pairwise(stream))
 
-def test_the_judgement() -> None:
-    assert made_up().problems(2048) == []
-    flat = [Sample(float(t), 50_000 + (900 if t < 20 else 0), 7 if t < 20 else 6, 5)
-            for t in range(0, 101, 10)]
-    assert made_up(samples=flat).problems(2048) == []  # the warm-up may move
-    grows = [Sample(float(t), 50_000 + 40 * t, 6, 5) for t in range(0, 101, 10)]
-    assert made_up(samples=grows).problems(2048) == ["resident memory grew 3200 KiB after the warm-up "
-                                                      "(limit 2048)"]
-    leaks = [Sample(float(t), 50_000, 6 + (t >= 90), 5 + (t >= 50)) for t in range(0, 101, 10)]
-    assert made_up(samples=leaks).problems(2048) == ["fds changed after the warm-up: [6, 7]",
-                                                     "threads changed after the warm-up: [5, 6]"]
-    assert made_up(crc_errors=1, lost=2).problems(2048) == ["frames: 1 CRC errors, 2 lost, 0 repeated"]
-    gaps = [(5.0, 0.2), (40.0, 0.05), (60.0, 0.08)]  # one in the warm-up, one while the car starved too
-    res = made_up(gaps=gaps, starved=[(60.0, 0.08)])
-    assert res.problems(2048) == ["output gap 50.0 ms at 40.0 s"]
-    assert res.problems(2048, strict=True) == ["output gap 50.0 ms at 40.0 s", "output gap 80.0 ms at 60.0 s"]
-    assert made_up(frames_out=0).problems(2048) == ["no output at all"]
-
-
-def test_faster_sends_every_frame_rate_times_within_its_own_period() -> None:
-    frames = [(i * 0.01, 0x130, b"a") for i in range(5)] + [(i * 0.02, 0x1A4, b"s") for i in range(3)]
-    out = faster(sorted(frames), 10)
-    assert len(out) == 80
-    assert [t for t, _f, _d in out] == sorted(t for t, _f, _d in out)
-    acc = [t for t, fid, _d in out if fid == 0x130]
-    spd = [t for t, fid, _d in out if fid == 0x1A4]
-    assert [b - a for a, b in itertools.pairwise(acc)] == pytest.approx([0.001] * 49)
-    assert [b - a for a, b in itertools.pairwise(spd)] == pytest.approx([0.002] * 29)
+    assert spacing_s(accel) == pytest.approx(0.001, rel=0.05)
+    assert spacing_s(speed) == pytest.approx(0.002, rel=0.05)
+    repeated = sum(a[1] == b[1] for a, b in itertools.pairwise(accel))
+    assert repeated < 0.01 * len(accel)  # each frame its own sample (its counter moves at least)
 
 
 def test_a_short_soak_of_the_live_service_at_ten_times_the_input_rate() -> None:
@@ -68,7 +47,9 @@ def test_a_short_soak_of_the_live_service_at_ten_times_the_input_rate() -> None:
     assert (res.crc_errors, res.lost, res.repeated) == (0, 0, 0), report
     # the inputs really came at a multiple of the real rate (150 frames/s), the output stayed at its period
     assert res.frames_in > 3 * 150 * res.seconds, report
-    assert 0.3 * 100 * res.seconds < res.frames_out <= 100 * res.seconds + 5, report
+    # at most: one per period, the schedule's saved-up tokens, and the frames before the clock started (the
+    # wait for the first one looks every 50 ms)
+    assert 0.3 * 100 * res.seconds < res.frames_out <= 100 * res.seconds + BURST + 5, report
     assert res.max_gap_s < 2.0, report  # generous; the judged bound is the long run's (README "Tests")
     assert res.statuses["valid"] > 0.3 * res.frames_out, report
 
