@@ -33,15 +33,19 @@ class Status(enum.IntEnum):
     @property
     def word(self) -> str:
         """The lowercase word used in CSV and logs (``init``, ``valid``, ``input_timeout``, ...)."""
-        return self.name.lower()
+        return _WORDS[self]
 
 
-@dataclass(frozen=True, slots=True)
-class Estimate:
+_WORDS = {s: s.name.lower() for s in Status}  # Status.word, made once (per row in a CSV)
+
+
+class Estimate(NamedTuple):
     """One published estimate.
 
     ``t`` is in the time base of the input frames (kernel timestamps live, the log's own timestamps in
     replay), seconds. ``speed_mps`` and ``accel_mps2`` are the latest decoded inputs (NaN when none yet).
+    A named tuple, not a frozen dataclass: one or two are made per publish, and a frozen dataclass's
+    ``__init__`` (an ``object.__setattr__`` per field) cost three times as much (3.7 against 1.1 us here).
     """
 
     t: float

@@ -106,6 +106,7 @@ LOST_SPEED_MPS = 1e3
 INIT_SIN_LIMIT = 0.5  # the first accelerometer sample's slope sine is clamped to this
 INIT_SLOPE_VAR = 1e-6  # ... and its variance is the acceleration's share plus this (sine^2)
 Z_V, Z_A = 0, 1  # the filter's measurement slots (its y[j], S[j]): speed, accelerometer
+_PSS = S * DIM_X + S  # P[S, S] in the filter's flat P (KalmanFilter.Pm)
 
 
 def _samples(window_s: float, period_s: float) -> int:
@@ -249,11 +250,11 @@ class DefaultEstimator(Estimator):
             self.reset()
             self.t = self.t_start = t
             return True
-        self._fill(kf.F, kf.Q, dt, kf.x.item(V))  # the model's F and Q for dt at the speed v
+        self._fill(kf.Fm, kf.Qm, dt, kf.xm[V])  # the model's F and Q for dt at the speed v
         kf.predict()  # x = F x, P = F P F^T + Q
         # the body pitches with the load transfer of the tyres' force a + g s (model.h_a): its static part
         # is in h_a, the mode's dynamic rest (theta - K f: 0 for a static pitch) is taken off z
-        f = kf.x.item(A) + G_MPS2 * kf.x.item(S)
+        f = kf.xm[A] + G_MPS2 * kf.xm[S]
         self.pitch_f = f
         self._pitch_step(dt, f)
         self.t = t
@@ -298,7 +299,7 @@ class DefaultEstimator(Estimator):
             if self.t_zero != self.t_zero:
                 self.t_zero = t_s
             if self.dropout_handling:
-                xv = kf.x.item(V)
+                xv = kf.xm[V]
                 dropout = model.dropout_mps
                 if not self.have_speed:  # uniform in [0, dropout]: its mean and variance
                     kf.x[V] = 0.5 * dropout
@@ -319,14 +320,14 @@ class DefaultEstimator(Estimator):
         elif kf.update_row(self.h_v, v, r_v, Z_V, self.gate_speed):
             fast = v - self.cusum_drift_from_mps
             self.cusum.drift = self.cusum_drift + self.cusum_drift_per_mps * (fast if fast > 0.0 else 0.0)
-            if self.cusum.push(kf.y.item(Z_V) / math.sqrt(kf.S.item(Z_V))):
+            if self.cusum.push(kf.ym[Z_V] / math.sqrt(kf.Sm[Z_V])):
                 # innovations biased: the grade changed. Let the slope and its rate move, and the speed
                 # error that piled up go into the speed (not into an overshoot of the slope)
                 kf.P[S, S] += self.step_var
                 kf.P[C, C] += self.step_rate_var
-                kf.P[V, V] += self.step_speed_gain * kf.y.item(Z_V) ** 2
+                kf.P[V, V] += self.step_speed_gain * kf.ym[Z_V] ** 2
         else:
-            kf.P[V, V] += kf.y.item(Z_V) ** 2  # a jump the model did not expect: trust the sensor
+            kf.P[V, V] += kf.ym[Z_V] ** 2  # a jump the model did not expect: trust the sensor
             kf.update_row(self.h_v, v, r_v, Z_V)
         self.have_speed = True
 
@@ -343,8 +344,8 @@ class DefaultEstimator(Estimator):
         self.t_accel = t_s
         kf = self.kf
         model = self.model
-        x = kf.x
-        s = x.item(S)
+        x = kf.xm  # the state's numbers (a memoryview: x[S] is x_s)
+        s = x[S]
         c2 = 1.0 - s * s  # cos^2(slope); remove offset and the pitch mode's dynamic rest (see _advance)
         g_cos = G_MPS2 * math.sqrt(c2) if c2 > 0.0 else 0.0
         pitch = self.pitch
@@ -353,7 +354,7 @@ class DefaultEstimator(Estimator):
         if zero == zero:  # speed reads 0: standing or creeping? (the quiet window runs only meanwhile)
             var = self.quiet.push(z)
             self.standstill = (t_s - zero >= model.standstill_s and var < self.quiet_var
-                               and abs(x.item(A)) < A_STILL_MPS2)
+                               and abs(x[A]) < A_STILL_MPS2)
         else:
             self.standstill = False
         if not self.have_accel:  # first sample: a + g*s = z is known, the split is not
@@ -379,10 +380,10 @@ class DefaultEstimator(Estimator):
             # re-opened the gate: the slope stayed wrong and DEGRADED for as long as it lasted (12 s for a
             # 12 deg error in the tests). y and S are the update's own (S - ring: the innovation variance
             # with the sensor's R)
-            y = kf.y.item(Z_A)
-            outlier = hold and not y * y <= self.gate_a * (kf.S.item(Z_A) - ring)
+            y = kf.ym[Z_A]
+            outlier = hold and not y * y <= self.gate_a * (kf.Sm[Z_A] - ring)
             self.rejects = self.rejects + 1 if outlier else 0
-            s_new = x.item(S)
+            s_new = x[S]
             # an average in time, not per sample: frames stamped in pairs (USB adapters)
             if 0.0 < dt_a < RATE_MAX_DT_S:
                 # must not turn filter noise over a tiny dt into a large rate
@@ -391,18 +392,18 @@ class DefaultEstimator(Estimator):
             self.s_prev = s_new
         else:
             self.rejects += 1
-            kick = kf.y.item(Z_A) ** 2
+            kick = kf.ym[Z_A] ** 2
             self.kick_var = kick if kick > ring else ring  # a new kick, or the ringing of the last one
             self.t_bump = t_s
         if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
-            kf.P[A, A] += kf.y.item(Z_A) ** 2
+            kf.P[A, A] += kf.ym[Z_A] ** 2
             if not accepted:
                 kf.update_row(self.h_a, z, r, Z_A)  # with the sensor's own noise, also within a hold
             elif ring > 0.0:  # used already with the hold's r_used: only the rest of its information, as
                 kf.update_row(self.h_a, z, r * r_used / ring, Z_A)  # 1/r = 1/r_used + 1/r_rest
             self.rejects = 0
-        p_ss = kf.P.item(S, S)
-        if not (abs(x.item(S)) < LOST_SIN and abs(x.item(V)) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):
+        p_ss = kf.Pm[_PSS]
+        if not (abs(x[S]) < LOST_SIN and abs(x[V]) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):
             # numerically lost: a slope variance that is not positive (rounding in a nearly singular P,
             # e.g. standstill updates right after a reset with one implausible accelerometer sample) would
             # hold INIT "converging" at sigma 1 rad for good; start again instead
@@ -444,9 +445,9 @@ class DefaultEstimator(Estimator):
     def estimate(self, t_s: float) -> Estimate:
         """The estimate at ``t_s`` (a pure read: the state does not change, however often it is asked)."""
         kf = self.kf
-        s = finite_or(kf.x.item(S), 0.0, SLOPE_LIMIT_SIN)
+        s = finite_or(kf.xm[S], 0.0, SLOPE_LIMIT_SIN)
         slope = math.asin(s)
-        p_ss = kf.P.item(S, S)
+        p_ss = kf.Pm[_PSS]
         var = p_ss / (1.0 - s * s) if p_ss == p_ss and p_ss > 0.0 else SIGMA_LIMIT_RAD**2
         lag = self.lag_s * self.s_rate  # while the grade changes the estimate lags: say so
         var += lag * lag

@@ -18,6 +18,10 @@ with ``F^T`` gives ``(F x)^T`` and ``P F^T`` together, and one rank-1 subtractio
 and ``P = (I - K H) P``. ``x`` and ``P`` stay ordinary ndarrays (views into that array): read them and write
 into them (``kf.x[0] = v``, ``kf.P[:] = P0``) as before, but do not rebind them.
 
+Single numbers go through flat memoryviews of the same memory (``xm``, ``Pm``, ``Fm``, ``Qm``, ``ym``,
+``Sm``; ``Pm[i * dim_x + j]`` is ``P[i, j]``): a float read or written through one is the same 8 bytes as
+``P.item(i, j)`` or ``P[i, j] = v``, at a third of the cost (the index is not parsed into a numpy index).
+
 The paper's model (Guan et al. 2024, eq. 3-4): ``x = [v, a_senx, i]`` (speed m/s, accelerometer reading m/s^2,
 slope rad), ``z = [v, a_senx]``::
 
@@ -49,6 +53,13 @@ def paper_F(T_s: float, g_mps2: float = G_MPS2) -> FloatArray:
 def paper_H() -> FloatArray:
     """The paper's measurement matrix ``H`` (eq. 4): speed and accelerometer are measured directly."""
     return np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def _floats(a: FloatArray) -> memoryview[float]:
+    """A flat memoryview of ``a``'s own memory (C-contiguous: never a copy), one float per item."""
+    if not a.flags.c_contiguous:
+        raise ValueError("a flat view needs a C-contiguous array")
+    return memoryview(a.data).cast("B").cast("d")
 
 
 class KalmanFilter:
@@ -89,8 +100,23 @@ class KalmanFilter:
         self._Kcol: FloatArray = self._Kx.reshape(n + 1, 1)
         self._KHP: FloatArray = np.empty((n + 1, n))  # [-y S^-1 H P ; K H P]
         self._Hrows: list[FloatArray] = list(self.H)  # row views of H, for update()
-        self._xPcol: list[FloatArray] = [self._xP[:, i] for i in range(n)]  # [x_i ; P e_i] per state i
+        self._xPcol: list[FloatArray] = [self._xP[:, i : i + 1] for i in range(n)]  # [x_i ; P e_i], (n+1, 1)
+        # S^-1 as a 1x1 matrix: a column times it is one multiplication per element, as np.multiply by the
+        # number would do, without the ufunc's conversion of a Python float (0.8 us less per update here)
+        self._invS: FloatArray = np.ones((1, 1))
+        self._invSm = _floats(self._invS)
+        self._HxPHtcol: FloatArray = self._HxPHt.reshape(n + 1, 1)
         self._Prow: list[FloatArray] = [self._xP[i + 1 : i + 2] for i in range(n)]  # e_i^T P, shape (1, n)
+        # flat memoryviews of the same memory, for single numbers (module docstring)
+        self._xPm = _floats(self._xP)  # [x ; P] row-major: x_i at i, P_ij at (i + 1) n + j
+        self.xm = self._xPm[:n]  # x_i
+        self.Pm = self._xPm[n:]  # P_ij at i n + j
+        self.Fm = _floats(self.F)  # F_ij at i n + j
+        self.Qm = _floats(self.Q)  # Q_ij at i n + j
+        self.ym = _floats(self.y)
+        self.Sm = _floats(self.S)
+        self._HxPHtm = _floats(self._HxPHt)
+        self._Kxm = _floats(self._Kx)
 
     def __setattr__(self, name: str, value: object) -> None:
         if name in _ARRAYS and name in self.__dict__:
@@ -108,7 +134,7 @@ class KalmanFilter:
         self._xP.dot(self._Ft, out=self._xPFt)  # [x^T ; P] F^T = [(F x)^T ; P F^T]
         self.F.dot(self._PFt, out=self.P)  # P = F P F^T
         np.add(self.P, self.Q, self.P)  # P = F P F^T + Q
-        np.copyto(self.x, self._Fx)  # x = F x
+        self.x[...] = self._Fx  # x = F x
 
     def update(self, z: FloatArray) -> None:
         """Measurement update with all rows of ``H`` and noise ``diag(R)``, one scalar row at a time."""
@@ -126,13 +152,15 @@ class KalmanFilter:
         HxPHt = self._HxPHt
         xP.dot(h, out=HxPHt)  # [x^T ; P] H^T = [H x ; P H^T]
         S = float(h.dot(self._PHt)) + r  # S = H P H^T + R
-        y = z - HxPHt.item(0)  # y = z - H x
-        self.y[j] = y
-        self.S[j] = S
+        HxPHtm = self._HxPHtm
+        y = z - HxPHtm[0]  # y = z - H x
+        self.ym[j] = y
+        self.Sm[j] = S
         if not y * y <= gate * S:  # y^T S^-1 y > chi2 gate (or NaN)
             return False
-        HxPHt[0] = -y  # [-y ; P H^T]
-        np.multiply(HxPHt, 1.0 / S, self._Kx)  # [-y S^-1 ; K = P H^T S^-1]
+        HxPHtm[0] = -y  # [-y ; P H^T]
+        self._invSm[0] = 1.0 / S  # S^-1
+        self._HxPHtcol.dot(self._invS, out=self._Kcol)  # [-y S^-1 ; K = P H^T S^-1]
         self._Kcol.dot(self._HP, out=self._KHP)  # [-y S^-1 H P ; K H P]
         np.subtract(xP, self._KHP, xP)  # x = x + K y; P = (I - K H) P
         return True
@@ -143,15 +171,17 @@ class KalmanFilter:
         Same equations, storage in ``y[j]``/``S[j]`` and gating as :meth:`update_row`.
         """
         xP = self._xP
-        S = xP.item(i + 1, i) + r  # S = H P H^T + R = P_ii + r
-        y = z - xP.item(0, i)  # y = z - H x = z - x_i
-        self.y[j] = y
-        self.S[j] = S
+        xPm = self._xPm
+        S = xPm[(i + 1) * self.dim_x + i] + r  # S = H P H^T + R = P_ii + r
+        y = z - xPm[i]  # y = z - H x = z - x_i
+        self.ym[j] = y
+        self.Sm[j] = S
         if not y * y <= gate * S:  # y^T S^-1 y > chi2 gate (or NaN)
             return False
         S_inv = 1.0 / S  # S^-1
-        np.multiply(self._xPcol[i], S_inv, self._Kx)  # [x_i S^-1 ; K = P H^T S^-1] (P H^T = column i of P)
-        self._Kx[0] = -y * S_inv  # [-y S^-1 ; K]
+        self._invSm[0] = S_inv
+        self._xPcol[i].dot(self._invS, out=self._Kcol)  # [x_i S^-1 ; K = P H^T S^-1] (P H^T = column i of P)
+        self._Kxm[0] = -y * S_inv  # [-y S^-1 ; K]
         self._Kcol.dot(self._Prow[i], out=self._KHP)  # [-y S^-1 H P ; K H P] (H P = row i of P)
         np.subtract(xP, self._KHP, xP)  # x = x + K y; P = (I - K H) P
         return True

@@ -40,8 +40,15 @@ FloatArray = NDArray[np.float64]
 
 V, A, S, C = 0, 1, 2, 3  # state indices: speed, acceleration, sin(slope), its rate
 DIM_X = 4
-# the entries fill() writes, as index pairs made once ("F[V, A]" would build the tuple per sample)
-_VV, _VA, _AV, _AA, _SS, _SC, _CS, _CC = (V, V), (V, A), (A, V), (A, A), (S, S), (S, C), (C, S), (C, C)
+# the entries fill() writes, as flat row-major indices of a DIM_X x DIM_X matrix (KalmanFilter.Fm, .Qm)
+
+
+def _at(i: int, j: int) -> int:
+    return i * DIM_X + j
+
+
+_VV, _VA, _AV, _AA = _at(V, V), _at(V, A), _at(A, V), _at(A, A)
+_SS, _SC, _CS, _CC = _at(S, S), _at(S, C), _at(C, S), _at(C, C)
 
 
 @dataclass(frozen=True)
@@ -108,11 +115,12 @@ class DefaultModel:
         """The covariance at start-up (speed 1 m/s, acceleration 2 m/s^2, slope sine 0.2 std)."""
         return np.diag([1.0, 2.0**2, 0.2**2, self.init_rate_var])
 
-    def fill(self, F: FloatArray, Q: FloatArray, dt: float, v: float) -> None:
+    def fill(self, F: memoryview[float], Q: memoryview[float], dt: float, v: float) -> None:
         """Write the ``dt`` entries of ``F`` and all of ``Q`` for a step ``dt`` (s) at speed ``v`` (m/s).
 
-        ``F`` must hold the identity elsewhere (only ``F[v, a]`` and ``F[s, c]`` depend on ``dt``) and ``Q``
-        zeros outside the two 2x2 blocks written here."""
+        ``F`` and ``Q`` are the filter's matrices as flat row-major buffers (``KalmanFilter.Fm``, ``.Qm``:
+        ``F[i * DIM_X + j]`` is ``F_ij``). ``F`` must hold the identity elsewhere (only ``F[v, a]`` and
+        ``F[s, c]`` depend on ``dt``) and ``Q`` zeros outside the two 2x2 blocks written here."""
         av = v if v > 0.0 else -v
         moving = av / self.v_slope_mps
         shape = moving if moving < 1.0 else moving**-self.slope_speed_power  # per metre at a crawl, then less

@@ -200,7 +200,7 @@ def _interval(model: DefaultModel, h_v: FloatArray, h_a: FloatArray, ts: FloatAr
     for k in range(n):
         dt = max(float(ts[k] - t_prev), 0.0)
         t_prev = float(ts[k])
-        model.fill(kf.F, kf.Q, dt, kf.x.item(V))  # the model's F and Q for dt at the speed v
+        model.fill(kf.Fm, kf.Qm, dt, kf.xm[V])  # the model's F and Q for dt at the speed v
         kf.predict()  # x = F x, P = F P F^T + Q
         Fs[k], xp[k], Pp[k] = kf.F, kf.x, kf.P
         rows: list[tuple[FloatArray, float, float, float]] = []  # (h, z, r, gate)

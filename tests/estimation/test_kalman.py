@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.estimation.kalman import KalmanFilter, paper_F, paper_H
+from slope_daemon.estimation.kalman import KalmanFilter, _floats, paper_F, paper_H
 from slope_daemon.units import G_MPS2
 
 
@@ -287,3 +287,44 @@ def test_rebinding_h_keeps_the_joint_update_right() -> None:
     ref.update(z)
     np.testing.assert_array_equal(kf.x, ref.x)
     np.testing.assert_array_equal(kf.P, ref.P)
+
+
+def test_the_flat_views_are_the_arrays_own_numbers() -> None:
+    """xm, Pm, Fm, Qm, ym, Sm read and write the same 8 bytes as the arrays, through steps, in-place writes
+    and whole-array assignment; an array that is not C-contiguous cannot be viewed flat."""
+    rng = np.random.default_rng(5)
+    n = 4
+    kf = KalmanFilter(n, 2)
+    kf.P = random_spd(rng, n, 0.5)
+    kf.x[:] = rng.normal(size=n)
+    kf.Fm[0 * n + 1] = 0.01  # F[0, 1] = dt, as DefaultModel.fill writes it
+    kf.Qm[2 * n + 2] = 1e-4
+    assert kf.F[0, 1] == 0.01 and kf.Q[2, 2] == 1e-4
+    kf.F = np.eye(n) + 0.02 * rng.normal(size=(n, n))  # copied in: the views stay the filter's
+    for _ in range(20):
+        kf.predict()
+        kf.update_row(rng.normal(size=n), float(rng.normal()), 0.5, 1)
+        kf.update_state(2, float(rng.normal()), 0.3, 0)
+        assert list(kf.xm) == kf.x.tolist()
+        assert list(kf.Pm) == kf.P.reshape(-1).tolist()
+        assert list(kf.Fm) == kf.F.reshape(-1).tolist()
+        assert (list(kf.ym), list(kf.Sm)) == (kf.y.tolist(), kf.S.tolist())
+    kf.xm[3] = 2.5
+    kf.Pm[3 * n + 3] = 7.0
+    assert kf.x[3] == 2.5 and kf.P[3, 3] == 7.0
+    with pytest.raises(ValueError, match="C-contiguous"):
+        _floats(np.eye(n)[:, 1])
+
+
+def test_a_column_times_a_1x1_matrix_is_np_multiply_by_the_number_bit_for_bit() -> None:
+    """The gain K = P H^T S^-1 is made by a product with S^-1 as a 1x1 matrix (cheaper than the ufunc's
+    conversion of a Python float): each element one multiplication, the same bits as np.multiply."""
+    rng = np.random.default_rng(9)
+    inv = np.ones((1, 1))
+    out = np.empty((5, 1))
+    for _ in range(5000):
+        col = (rng.standard_normal(5) * 10.0 ** rng.uniform(-12, 6, 5)).reshape(5, 1)
+        s_inv = 1.0 / float(10.0 ** rng.uniform(-9, 9))
+        inv[0, 0] = s_inv
+        col.dot(inv, out=out)
+        assert out.tobytes() == np.multiply(col, s_inv).tobytes()
