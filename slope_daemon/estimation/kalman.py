@@ -42,7 +42,9 @@ from numpy.typing import NDArray
 from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
-_ARRAYS = frozenset(("x", "P", "F", "Q", "H", "R"))  # the model's arrays: assigned by copying into them
+# the arrays that steps and views use: assigned by copying into them (a rebinding would leave the steps'
+# views and the flat memoryviews on the old array)
+_ARRAYS = frozenset(("x", "P", "F", "Q", "H", "R", "y", "S", "K"))
 
 
 def paper_F(T_s: float, g_mps2: float = G_MPS2) -> FloatArray:
@@ -100,12 +102,7 @@ class KalmanFilter:
         self._Kcol: FloatArray = self._Kx.reshape(n + 1, 1)
         self._KHP: FloatArray = np.empty((n + 1, n))  # [-y S^-1 H P ; K H P]
         self._Hrows: list[FloatArray] = list(self.H)  # row views of H, for update()
-        self._xPcol: list[FloatArray] = [self._xP[:, i : i + 1] for i in range(n)]  # [x_i ; P e_i], (n+1, 1)
-        # S^-1 as a 1x1 matrix: a column times it is one multiplication per element, as np.multiply by the
-        # number would do, without the ufunc's conversion of a Python float (0.8 us less per update here)
-        self._invS: FloatArray = np.ones((1, 1))
-        self._invSm = _floats(self._invS)
-        self._HxPHtcol: FloatArray = self._HxPHt.reshape(n + 1, 1)
+        self._xPcol: list[FloatArray] = [self._xP[:, i] for i in range(n)]  # [x_i ; P e_i] per state i
         self._Prow: list[FloatArray] = [self._xP[i + 1 : i + 2] for i in range(n)]  # e_i^T P, shape (1, n)
         # flat memoryviews of the same memory, for single numbers (module docstring)
         self._xPm = _floats(self._xP)  # [x ; P] row-major: x_i at i, P_ij at (i + 1) n + j
@@ -159,8 +156,7 @@ class KalmanFilter:
         if not y * y <= gate * S:  # y^T S^-1 y > chi2 gate (or NaN)
             return False
         HxPHtm[0] = -y  # [-y ; P H^T]
-        self._invSm[0] = 1.0 / S  # S^-1
-        self._HxPHtcol.dot(self._invS, out=self._Kcol)  # [-y S^-1 ; K = P H^T S^-1]
+        np.multiply(HxPHt, 1.0 / S, self._Kx)  # [-y S^-1 ; K = P H^T S^-1]
         self._Kcol.dot(self._HP, out=self._KHP)  # [-y S^-1 H P ; K H P]
         np.subtract(xP, self._KHP, xP)  # x = x + K y; P = (I - K H) P
         return True
@@ -179,8 +175,7 @@ class KalmanFilter:
         if not y * y <= gate * S:  # y^T S^-1 y > chi2 gate (or NaN)
             return False
         S_inv = 1.0 / S  # S^-1
-        self._invSm[0] = S_inv
-        self._xPcol[i].dot(self._invS, out=self._Kcol)  # [x_i S^-1 ; K = P H^T S^-1] (P H^T = column i of P)
+        np.multiply(self._xPcol[i], S_inv, self._Kx)  # [x_i S^-1 ; K = P H^T S^-1] (P H^T = column i of P)
         self._Kxm[0] = -y * S_inv  # [-y S^-1 ; K]
         self._Kcol.dot(self._Prow[i], out=self._KHP)  # [-y S^-1 H P ; K H P] (H P = row i of P)
         np.subtract(xP, self._KHP, xP)  # x = x + K y; P = (I - K H) P

@@ -17,8 +17,9 @@ counter; no gap after the warm-up between two output frames longer than ``--max-
 periods. Gaps are measured on the frames' timestamps, taken when the service sends (by the virtual bus in
 the service's thread; on SocketCAN the kernel's), so they are the service's, not the consumer's. A gap
 while the car was late by more than a period too (the machine gave these processes no CPU) is reported as
-starved; ``--strict`` fails on those too. Those stamps are wall-clock times: a gap that a step of the wall
-clock made (:class:`~slope_daemon.tools.soakresult.WallSteps`) is reported apart and not judged. In process,
+starved; ``--strict`` fails on those too. Those stamps are wall-clock times, so each gap is measured on the
+monotonic clock (the step of the wall clock between two frames taken off, :mod:`.soakresult`); a gap of the
+stamps that only a step made is reported apart. In process,
 the published statuses are broken down by reason.
 """
 
@@ -46,7 +47,7 @@ from slope_daemon.service.daemon import build_runtime
 from slope_daemon.service.loop import Service
 from slope_daemon.sim.params import SensorParams
 from slope_daemon.sim.writer import Frame
-from slope_daemon.tools.soakresult import Gaps, SoakResult, WallSteps, proc_sample
+from slope_daemon.tools.soakresult import Gaps, SoakResult, proc_sample, wall_offset_s
 
 SCENARIO = "demo"
 BATCH_S = 0.005  # the car sends what is due within this together, s
@@ -143,15 +144,13 @@ def run_soak(seconds: float, *, rate_x: int = 10, seed: int = 1, sample_s: float
 
     checker = FrameChecker()
     gaps = Gaps(max_gap_periods * period_s)
-    steps = WallSteps()  # looked at by the consumer only
 
     def consume() -> None:
         while not stop.is_set():
             msg = peer.recv(0.1)
-            steps.look()
             if msg is not None and msg.arbitration_id == runtime.encoder.frame_id and len(msg.data) == 8:
                 f = checker.check(bytes(msg.data))
-                gaps.add(msg.timestamp, time.time() - time.monotonic())
+                gaps.add(msg.timestamp, wall_offset_s())
                 res.statuses[Status(f.status).word if f.status <= Status.FAULT else "reserved"] += 1
 
     loop = threading.Thread(target=serve, name="soak-service", daemon=True)
@@ -204,7 +203,7 @@ def run_soak(seconds: float, *, rate_x: int = 10, seed: int = 1, sample_s: float
     res.stale_unpublished = runtime.pipeline.stats.stale_unpublished
     res.frames_in, res.frames_out = (svc.stats.frames_in if proc is None else car.sent), gaps.n
     res.crc_errors, res.lost, res.repeated = checker.crc_errors, checker.lost_frames, checker.repeated
-    gaps.judge(res, car.late, car.late_max_s, t0, steps.steps)
+    gaps.judge(res, car.late, car.late_max_s, t0)
     return res
 
 

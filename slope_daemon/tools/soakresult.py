@@ -3,8 +3,10 @@
 Output gaps are measured on the ROAD_SLOPE frames' stamps. Those are wall-clock times (the virtual bus's
 ``time.time()`` at the send, SocketCAN's ``CLOCK_REALTIME`` kernel stamp), so a step of the machine's wall
 clock (a VM resumed and resynchronised, an NTP step) shows as a gap, or a burst, that the service did not
-make. :class:`WallSteps` watches the wall clock against the monotonic one; a gap across a step is judged by
-what is left of it once the step is taken off, and reported apart.
+make, and a step back can hide a real gap. So the consumer reads the wall clock against the monotonic one
+(:func:`wall_offset_s`) at every frame, and :class:`Gaps` measures each gap on the monotonic clock: the
+stamps' gap less the step of the wall clock between the two frames. A gap of the stamps that only a step
+made is reported apart.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-WALL_STEP_S = 0.002  # a change of wall minus monotonic time larger than this between two looks is a step, s
+WALL_STEP_S = 0.005  # a change of wall minus monotonic time larger than this between two frames is a step, s
+CLEAN_READ_S = 0.0005  # a wall-clock reading is kept when the two monotonic reads around it are this close, s
 
 
 @dataclass(frozen=True)
@@ -49,7 +52,8 @@ class SoakResult:
     samples: list[Sample] = field(default_factory=list)
     gaps: list[tuple[float, float]] = field(default_factory=list)  # (t since start, gap s) over the limit
     starved: list[tuple[float, float]] = field(default_factory=list)  # of those, while the car was late too
-    stepped: list[tuple[float, float, float]] = field(default_factory=list)  # of those, (t, gap, wall step)
+    # gaps of the stamps over the limit that only a wall step made: (t since start, stamps' gap s, step s)
+    stepped: list[tuple[float, float, float]] = field(default_factory=list)
     wall_steps: list[tuple[float, float]] = field(default_factory=list)  # (t since start, step s)
     max_gap_s: float = 0.0
     gap_p999_s: float = 0.0
@@ -67,11 +71,9 @@ class SoakResult:
         return [s for s in self.samples if s.t_s >= self.warmup_s]
 
     def judged_gaps(self, strict: bool = False) -> list[tuple[float, float]]:
-        """The gaps over the limit that are the service's: after the warm-up, not while the car was
-        starved too (unless ``strict``), and not only made by a step of the wall clock."""
-        stepped = {(t, gap) for t, gap, _s in self.stepped}
-        return [g for g in self.gaps if g[0] >= self.warmup_s and (strict or g not in self.starved)
-                and g not in stepped]
+        """The gaps over the limit that are the service's (on the monotonic clock): after the warm-up, and
+        not while the car was starved too (unless ``strict``)."""
+        return [g for g in self.gaps if g[0] >= self.warmup_s and (strict or g not in self.starved)]
 
     def problems(self, max_rss_growth_kib: int, strict: bool = False) -> list[str]:
         out = []
@@ -109,9 +111,9 @@ class SoakResult:
             f"{max(s.backlog for s in late)} frames",
             f"output gaps: max {self.max_gap_s * 1e3:.1f} ms, 99.9th percentile "
             f"{self.gap_p999_s * 1e3:.1f} ms; {len(self.gaps)} over the limit ({len(self.starved)} while the "
-            f"car was starved too, {len(self.stepped)} across a step of the wall clock, "
-            f"{sum(t < self.warmup_s for t, _g in self.gaps)} in the warm-up; the car was late by "
-            f"{self.car_late_max_s * 1e3:.0f} ms at worst)",
+            f"car was starved too, {sum(t < self.warmup_s for t, _g in self.gaps)} in the warm-up; the car "
+            f"was late by {self.car_late_max_s * 1e3:.0f} ms at worst); {len(self.stepped)} more of the "
+            f"stamps only made by a step of the wall clock",
             f"wall clock against the monotonic clock: {len(self.wall_steps)} steps ({steps})",
             f"CPU: this process {self.cpu_share:.0%} of one core; load average {self.load[0]:.1f} at the "
             f"start, {self.load[1]:.1f} at the end ({os.cpu_count()} CPUs); stale frames not published "
@@ -124,34 +126,28 @@ class SoakResult:
         return "\n".join(lines)
 
 
-class WallSteps:
-    """Steps of the wall clock against the monotonic clock, seen by looking at both now and then: each
-    look whose ``wall - monotonic`` moved by more than :data:`WALL_STEP_S` since the last records
-    ``(monotonic time of the look, step s)``. A step is placed between two looks, so looks should come
-    at least every half second."""
-
-    def __init__(self, wall: Callable[[], float] = time.time,
-                 monotonic: Callable[[], float] = time.monotonic) -> None:
-        self._wall, self._mono = wall, monotonic
-        self.steps: list[tuple[float, float]] = []
-        self.last_look = monotonic()
-        self._offset = wall() - self.last_look
-
-    def look(self) -> None:
-        mono = self._mono()
-        offset = self._wall() - mono
-        if abs(offset - self._offset) > WALL_STEP_S:
-            self.steps.append((mono, offset - self._offset))
-        self._offset, self.last_look = offset, mono
-
-    def to_mono(self, wall_s: float) -> float:
-        """A wall-clock stamp in the monotonic clock, by the offset of the latest look."""
-        return wall_s - self._offset
+def wall_offset_s(wall: Callable[[], float] = time.time,
+                  monotonic: Callable[[], float] = time.monotonic) -> float:
+    """Wall-clock minus monotonic time now, s: the wall clock read between two monotonic reads, against
+    their midpoint, read again (up to 3 times) when the thread was preempted between them (the reads then
+    differ by milliseconds, which would look like a step)."""
+    offset = math.nan
+    for _ in range(3):
+        m1 = monotonic()
+        w = wall()
+        m2 = monotonic()
+        offset = w - 0.5 * (m1 + m2)
+        if m2 - m1 <= CLEAN_READ_S:
+            break
+    return offset
 
 
 class Gaps:
-    """The spacing of the output frames' stamps, in constant memory: a 1 ms histogram to 2 s, the maximum,
-    and the gaps over ``limit_s`` (rare, kept)."""
+    """The spacing of the output frames on the monotonic clock, in constant memory: a 1 ms histogram to 2 s,
+    the maximum, and the gaps over ``limit_s`` (rare, kept). Each frame comes with its wall stamp and the
+    wall clock's offset from the monotonic one when it was received (:func:`wall_offset_s`); a change of the
+    offset by more than :data:`WALL_STEP_S` between two frames is a step of the wall clock, taken off that
+    gap (smaller changes are reading noise: the gap is the stamps')."""
 
     BINS = 2000
 
@@ -159,22 +155,32 @@ class Gaps:
         self.limit_s = limit_s
         self.n = 0
         self.last = math.nan
+        self.last_offset = math.nan
         self.max_s = 0.0
         self.hist = [0] * (self.BINS + 1)
-        self.over: list[tuple[float, float, float]] = []  # (stamp of the frame before, gap s, wall offset)
+        self.over: list[tuple[float, float]] = []  # (monotonic time of the frame before, gap s)
+        self.stepped: list[tuple[float, float, float]] = []  # (the same, the stamps' gap s, wall step s)
+        self.steps: list[tuple[float, float]] = []  # (monotonic time of the frame after, wall step s)
 
     def add(self, stamp: float, wall_offset_s: float = 0.0) -> None:
-        """One frame's wall stamp; ``wall_offset_s``, wall minus monotonic time as last looked at, is
-        kept with a gap over the limit (to place it on the monotonic clock as it was then)."""
+        """One frame's wall stamp, and wall minus monotonic time when it was received."""
         self.n += 1
-        gap = stamp - self.last
-        self.last = stamp
+        stamps_gap = stamp - self.last
+        step = wall_offset_s - self.last_offset
+        step = step if abs(step) > WALL_STEP_S else 0.0  # (NaN for the first frame: 0)
+        self.last, self.last_offset = stamp, wall_offset_s
+        if step:
+            self.steps.append((stamp - wall_offset_s, step))
+        gap = stamps_gap - step  # on the monotonic clock
         if not gap >= 0.0:  # the first frame (NaN) or a stamp going back
             return
         self.max_s = max(self.max_s, gap)
         self.hist[min(self.BINS, int(gap * 1000.0))] += 1
+        start = stamp - wall_offset_s - gap  # the frame before, on the monotonic clock
         if gap > self.limit_s:
-            self.over.append((stamp - gap, gap, wall_offset_s))
+            self.over.append((start, gap))
+        elif stamps_gap > self.limit_s:
+            self.stepped.append((start, stamps_gap, step))
 
     def quantile_s(self, q: float) -> float:
         total, seen = sum(self.hist), 0
@@ -184,18 +190,13 @@ class Gaps:
                 return (i + 1) / 1000.0
         return 0.0
 
-    def judge(self, res: SoakResult, late: list[list[float]], late_max_s: float, t0: float,
-              steps: list[tuple[float, float]], step_slack_s: float = 0.6) -> None:
-        """Into ``res``: the gaps (on the monotonic clock since ``t0``), which of them the car shared
-        (``late``: its [first, last] monotonic times of late frames), and which a wall step made: a step
-        within ``step_slack_s`` of the gap, with the gap less the step within the limit."""
+    def judge(self, res: SoakResult, late: list[list[float]], late_max_s: float, t0: float) -> None:
+        """Into ``res``: the gaps (since the monotonic ``t0``), which of them the car shared (``late``: its
+        [first, last] monotonic times of late frames), the stamps' gaps only a wall step made, the steps."""
         res.max_gap_s, res.gap_p999_s, res.car_late_max_s = self.max_s, self.quantile_s(0.999), late_max_s
-        res.wall_steps = [(t - t0, s) for t, s in steps]
-        for a, gap, offset in self.over:
-            start = a - offset
+        res.wall_steps = [(t - t0, s) for t, s in self.steps]
+        res.stepped = [(t - t0, gap, s) for t, gap, s in self.stepped]
+        for start, gap in self.over:
             res.gaps.append((start - t0, gap))
             if any(first - 0.05 <= start + gap and start <= last + 0.05 for first, last in late):
                 res.starved.append(res.gaps[-1])
-            near = [s for t, s in steps if start - step_slack_s <= t <= start + gap + step_slack_s]
-            if near and gap - sum(near) <= self.limit_s:
-                res.stepped.append((start - t0, gap, sum(near)))

@@ -259,7 +259,7 @@ def test_r_holds_variances_and_a_full_covariance_cannot_be_written_into_it() -> 
         kf.R[:] = np.array([[0.3, 0.1], [0.1, 2.0]])
 
 
-@pytest.mark.parametrize("name", ["x", "P", "F", "Q", "H", "R"])
+@pytest.mark.parametrize("name", ["x", "P", "F", "Q", "H", "R", "y", "S", "K"])
 def test_assigning_an_array_copies_it_in_and_a_wrong_shape_is_refused(name: str) -> None:
     """filterpy style ``kf.R = ...`` must neither rebind (the steps hold views of the arrays) nor accept a
     shape the steps would read wrongly (a full R read as a vector)."""
@@ -315,16 +315,3 @@ def test_the_flat_views_are_the_arrays_own_numbers() -> None:
     with pytest.raises(ValueError, match="C-contiguous"):
         _floats(np.eye(n)[:, 1])
 
-
-def test_a_column_times_a_1x1_matrix_is_np_multiply_by_the_number_bit_for_bit() -> None:
-    """The gain K = P H^T S^-1 is made by a product with S^-1 as a 1x1 matrix (cheaper than the ufunc's
-    conversion of a Python float): each element one multiplication, the same bits as np.multiply."""
-    rng = np.random.default_rng(9)
-    inv = np.ones((1, 1))
-    out = np.empty((5, 1))
-    for _ in range(5000):
-        col = (rng.standard_normal(5) * 10.0 ** rng.uniform(-12, 6, 5)).reshape(5, 1)
-        s_inv = 1.0 / float(10.0 ** rng.uniform(-9, 9))
-        inv[0, 0] = s_inv
-        col.dot(inv, out=out)
-        assert out.tobytes() == np.multiply(col, s_inv).tobytes()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from slope_daemon.tools.soakresult import Gaps, Sample, SoakResult, WallSteps
+from slope_daemon.tools.soakresult import Gaps, Sample, SoakResult, wall_offset_s
 
 
 def made_up(**kw: object) -> SoakResult:
@@ -37,7 +37,7 @@ def test_the_judgement() -> None:
 
 
 class Clocks:
-    """A wall clock and a monotonic clock that the test moves; ``step`` moves the wall clock alone."""
+    """A wall clock and a monotonic clock that the test moves (``wall_minus_mono``: the wall clock alone)."""
 
     def __init__(self) -> None:
         self.mono, self.wall_minus_mono = 100.0, 1.7e9
@@ -49,53 +49,66 @@ class Clocks:
         return self.mono
 
 
-def run_output(clocks: Clocks, steps: WallSteps, gaps: Gaps, seconds: float, period_s: float = 0.01,
-               stall_at: float | None = None, stall_s: float = 0.0, step_at: float | None = None,
-               step_s: float = 0.0) -> None:
-    """Frames every ``period_s`` stamped by the wall clock, looked at by the consumer at each one."""
+Events = tuple[tuple[float, float], ...]
+
+
+def run_output(clocks: Clocks, gaps: Gaps, seconds: float, period_s: float = 0.01, stalls: Events = (),
+               steps: Events = ()) -> None:
+    """Frames every ``period_s`` stamped by the wall clock, the offset read by the consumer at each one;
+    ``stalls``: (at, s) the service sends nothing for s; ``steps``: (at, s) the wall clock jumps by s."""
     end = clocks.mono + seconds
+    stalls_left, steps_left = list(stalls), list(steps)
     while clocks.mono < end:
         clocks.mono += period_s
-        if stall_at is not None and clocks.mono >= stall_at:
-            clocks.mono += stall_s  # the service sent nothing meanwhile
-            stall_at = None
-        if step_at is not None and clocks.mono >= step_at:
-            clocks.wall_minus_mono += step_s  # the wall clock jumps, the service went on
-            step_at = None
-        steps.look()
-        gaps.add(clocks.wall(), clocks.wall() - clocks.monotonic())
+        if stalls_left and clocks.mono >= stalls_left[0][0]:
+            clocks.mono += stalls_left.pop(0)[1]
+        if steps_left and clocks.mono >= steps_left[0][0]:
+            clocks.wall_minus_mono += steps_left.pop(0)[1]
+        gaps.add(clocks.wall(), wall_offset_s(clocks.wall, clocks.monotonic))
+
+
+def judged(clocks: Clocks, **kw: object) -> SoakResult:
+    gaps, t0 = Gaps(0.03), clocks.mono
+    run_output(clocks, gaps, 100.0, **kw)  # type: ignore[arg-type]
+    res = made_up()
+    gaps.judge(res, [], 0.0, t0)
+    return res
 
 
 def test_a_step_of_the_wall_clock_is_not_taken_for_a_gap_of_the_service() -> None:
     clocks = Clocks()
-    steps, gaps = WallSteps(clocks.wall, clocks.monotonic), Gaps(0.03)
-    t0 = clocks.mono
-    run_output(clocks, steps, gaps, 100.0, step_at=t0 + 50.0, step_s=0.4)
-    assert steps.steps == [(pytest.approx(t0 + 50.0, abs=0.011), pytest.approx(0.4))]
-    res = made_up()
-    gaps.judge(res, [], 0.0, t0, steps.steps)
-    assert res.gaps == [(pytest.approx(50.0, abs=0.5), pytest.approx(0.41))]
-    assert res.stepped == [(*res.gaps[0], pytest.approx(0.4))]
+    res = judged(clocks, steps=((clocks.mono + 50.0, 0.4),))
+    assert res.wall_steps == [(pytest.approx(50.0, abs=0.011), pytest.approx(0.4))]
+    assert res.gaps == [] and res.stepped == [(pytest.approx(50.0, abs=0.02), pytest.approx(0.41),
+                                               pytest.approx(0.4))]
+    assert res.max_gap_s == pytest.approx(0.01, abs=1e-6)  # stamps near 1.7e9 s: 0.2 us resolution
     assert res.problems(2048) == []
-    assert "1 across a step of the wall clock" in res.report() and "+400.0 ms at 50.0 s" in res.report()
+    report = res.report()
+    assert "1 more of the stamps only made by a step" in report and "+400.0 ms at 50.0 s" in report
 
 
-def test_a_stall_of_the_service_is_a_gap_even_with_a_small_wall_step_beside_it() -> None:
+def test_a_stall_is_measured_on_the_monotonic_clock_whatever_the_wall_clock_does_meanwhile() -> None:
+    t = Clocks().mono
+    ahead = judged(Clocks(), stalls=((t + 40.0, 0.3),), steps=((t + 40.0, 0.02),))  # a step within it
+    assert ahead.problems(2048) == ["output gap 310.0 ms at 40.0 s"] and ahead.stepped == []
+    back = judged(Clocks(), stalls=((t + 40.0, 0.2),), steps=((t + 40.0, -0.15),))  # a step back hides 150 ms
+    assert back.problems(2048) == ["output gap 210.0 ms at 40.0 s"]
+    beside = judged(Clocks(), stalls=((t + 40.0, 0.1),), steps=((t + 40.5, 0.1),))  # a step 0.5 s after it
+    assert beside.problems(2048) == ["output gap 110.0 ms at 40.0 s"]
+    assert [round(g, 3) for _t, g, _s in beside.stepped] == [0.11]  # the step's own interval, apart
+
+
+def test_a_slew_or_a_preempted_reading_is_not_a_step() -> None:
     clocks = Clocks()
-    steps, gaps = WallSteps(clocks.wall, clocks.monotonic), Gaps(0.03)
-    t0 = clocks.mono
-    run_output(clocks, steps, gaps, 100.0, stall_at=t0 + 40.0, stall_s=0.3, step_at=t0 + 40.2, step_s=0.005)
-    res = made_up()
-    gaps.judge(res, [], 0.0, t0, steps.steps)
-    assert len(steps.steps) == 1 and res.stepped == []  # 0.315 s less a 5 ms step is still a gap
-    assert res.problems(2048) == ["output gap 315.0 ms at 40.0 s"]
-
-
-def test_a_slew_below_the_step_size_is_not_a_step() -> None:
-    clocks = Clocks()
-    steps = WallSteps(clocks.wall, clocks.monotonic)
+    gaps = Gaps(0.03)
     for _ in range(1000):
         clocks.mono += 0.01
         clocks.wall_minus_mono += 0.0005e-3  # 500 ppm, far above NTP's slew limit
-        steps.look()
-    assert steps.steps == []
+        gaps.add(clocks.wall(), wall_offset_s(clocks.wall, clocks.monotonic))
+    assert gaps.steps == []
+    reads = iter([10.0, 10.003, 10.0031, 10.0032])  # preempted for 3 ms between the first two reads
+
+    def mono() -> float:
+        return next(reads)
+
+    assert wall_offset_s(lambda: 1000.00315, mono) == pytest.approx(990.0, abs=1e-9)  # the second reading
