@@ -174,14 +174,14 @@ def _cmd_real_benchmark(args: argparse.Namespace) -> int:
     for given, option in ((args.scenarios, "--scenarios"), (args.no_calibration, "--no-calibration")):
         if given:
             raise UsageError(f"{option}: not with --real (the real drives are uncalibrated, per manifest)")
+    if args.drives:
+        manifest = manifest.select(tuple(args.drives.split(",")))
     if args.ablation:
         for given, option in ((args.profiles, "--profiles"), (args.plot, "--plot")):
             if given:
                 raise UsageError(f"{option}: not with --real --ablation (it runs default's variants)")
         from slope_daemon.tools.realablation import run_real_ablation
 
-        if args.drives:
-            manifest = manifest.select(tuple(args.drives.split(",")))
         cliargs.print_result(run_real_ablation(manifest, jobs=args.jobs))
         return 0
     profiles = tuple(args.profiles.split(",")) if args.profiles else REAL_PROFILES
@@ -191,8 +191,6 @@ def _cmd_real_benchmark(args: argparse.Namespace) -> int:
 
         require_matplotlib()
         check_outputs([args.plot], [args.real])  # before the drives run, not after
-    if args.drives:
-        manifest = manifest.select(tuple(args.drives.split(",")))
     cliargs.print_result(run_real_benchmark(manifest, profiles, jobs=args.jobs))
     if args.plot:
         from slope_daemon.tools.plot import plot_real
