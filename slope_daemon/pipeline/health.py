@@ -95,7 +95,8 @@ class StuckDetector:
             self._accel_value = accel_mps2
             self._accel_repeats = 0
             self._speed_at_accel_start = self._last_speed
-        self.accel_stuck = (self._accel_repeats >= repeats_for(ACCEL_STUCK_S, period_s)
+        repeats = self._accel_repeats  # 0 for a new value (the usual case): no repeats_for per sample then
+        self.accel_stuck = (repeats > 0 and repeats >= repeats_for(ACCEL_STUCK_S, period_s)
                             and abs(self._last_speed - self._speed_at_accel_start) > self.dv_mps)
         dt = t - self._last_accel_t
         if 0.0 < dt < MAX_INTEGRATION_GAP_S:
