@@ -21,7 +21,6 @@ def _deg(mps2: float) -> float:
     return math.degrees(mps2 / G_MPS2)
 
 
-
 def road_scale(road_gain: float, pitch_gain_rad_per_mps2: float) -> float:
     """The scale that takes a road gain ``gamma`` out of an accelerometer reading
     ``(1 + g K) a + (1 + g K + gamma) g sin(grade)``: ``(1 + g K) / (1 + g K + gamma)``. With both inputs and
@@ -29,6 +28,7 @@ def road_scale(road_gain: float, pitch_gain_rad_per_mps2: float) -> float:
     (its ``a`` from the speed scaled alike)."""
     lift = 1.0 + G_MPS2 * pitch_gain_rad_per_mps2
     return lift / (lift + road_gain)
+
 
 @dataclass(frozen=True)
 class CalibrationFit:

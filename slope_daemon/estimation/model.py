@@ -40,13 +40,13 @@ FloatArray = NDArray[np.float64]
 
 V, A, S, C = 0, 1, 2, 3  # state indices: speed, acceleration, sin(slope), its rate
 DIM_X = 4
-# the entries fill() writes, as flat row-major indices of a DIM_X x DIM_X matrix (KalmanFilter.Fm, .Qm)
 
 
 def _at(i: int, j: int) -> int:
     return i * DIM_X + j
 
 
+# the entries fill() writes, as flat row-major indices of a DIM_X x DIM_X matrix (KalmanFilter.Fm, .Qm)
 _VV, _VA, _AV, _AA = _at(V, V), _at(V, A), _at(A, V), _at(A, A)
 _SS, _SC, _CS, _CC = _at(S, S), _at(S, C), _at(C, S), _at(C, C)
 

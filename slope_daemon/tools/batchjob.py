@@ -48,6 +48,8 @@ PERCENTILES = (5.0, 50.0, 95.0)  # of the slope over the VALID rows
 METRICS = ("n", "bias", "rmse", "rmse_c", "p95", "max", "sigma2", "lag")  # of realbench.stats
 _CHUNK = 2**20
 
+log = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True)
 class BatchJob:
@@ -86,9 +88,6 @@ def _sha256(path: Path, h: Any = None) -> str:
     except OSError as exc:
         raise LogError(f"{path}: cannot read ({exc.strerror})") from exc
     return str(h.hexdigest())
-
-
-log = logging.getLogger(__name__)
 
 
 @functools.cache

@@ -16,10 +16,10 @@ import numpy as np
 
 from slope_daemon.config import Config
 from slope_daemon.pipeline.core import build_pipeline
-from slope_daemon.records import CSV_COLUMNS, Estimate, csv_row
+from slope_daemon.records import Estimate
 from slope_daemon.tools.manifest import DriveSpec
 from slope_daemon.tools.reference import Table, load_reference
-from slope_daemon.tools.replay import estimates, run_replay
+from slope_daemon.tools.replay import estimates, run_replay, write_csv
 from slope_daemon.tools.signaltable import apply_masks, encode_frames, read_recorded
 
 
@@ -51,10 +51,7 @@ def replay_drive(drive: DriveSpec, cfg: Config, out: TextIO | None = None) -> Dr
     if out is None:
         rows = list(estimates(pipeline, frames))
     else:
-        out.write(",".join(CSV_COLUMNS) + "\n")
-        for est in estimates(pipeline, frames):
-            rows.append(est)
-            out.write(csv_row(est) + "\n")
+        write_csv(out, estimates(pipeline, frames), rows.append)
     return DriveReplay(rows, len(frames), dict(pipeline.decoder.drops))
 
 

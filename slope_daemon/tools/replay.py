@@ -112,17 +112,25 @@ def _read_ahead(frames: Iterator[T], n: int = READ_AHEAD_FRAMES) -> Iterator[T]:
         yield from chunk
 
 
+def write_csv(out: TextIO, rows: Iterable[Estimate],
+              on_estimate: Callable[[Estimate], None] | None = None) -> int:
+    """Replay's estimate CSV to ``out``: the header, then one line per estimate (each also to
+    ``on_estimate``); the number of rows."""
+    out.write(",".join(CSV_COLUMNS) + "\n")
+    n = 0
+    for est in rows:
+        out.write(csv_row(est) + "\n")
+        n += 1
+        if on_estimate is not None:
+            on_estimate(est)
+    return n
+
+
 def run_replay(cfg: Config, log_path: Path, out: TextIO, channel: str | None = None,
                on_estimate: Callable[[Estimate], None] | None = None) -> ReplayResult:
     """Replay ``log_path`` and write the CSV to ``out``."""
     pipeline = build_pipeline(cfg)
     read = ReadStats()
-    out.write(",".join(CSV_COLUMNS) + "\n")
-    rows = 0
-    for est in estimates(pipeline, _read_ahead(read_log(log_path, read, channel))):
-        out.write(csv_row(est) + "\n")
-        rows += 1
-        if on_estimate is not None:
-            on_estimate(est)
+    rows = write_csv(out, estimates(pipeline, _read_ahead(read_log(log_path, read, channel))), on_estimate)
     require_frames(read, log_path, channel)
     return ReplayResult(rows, read, pipeline)
