@@ -31,6 +31,8 @@ from slope_daemon.service.reload import BUILD_SWITCH_S, Runtime, daemon_thread
 
 from .test_service import T0, FakeBus, FakeClock, Traffic, checked, make_service, one_bus, run_for, traffic
 
+# the console script of the environment these tests run in (the CI's venv, or a developer's)
+ENTRY = str(Path(sys.executable).with_name("slope-daemon"))
 FILLER_MESSAGES = 10_000
 
 
@@ -377,7 +379,7 @@ def test_process_reload_blocked_on_a_fifo_keeps_publishing_and_stops(which: str,
     toml.write_text(f'[dbc]\nfiles = ["{dbc}"]\n', encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     env.pop("NOTIFY_SOCKET", None)
-    proc = subprocess.Popen(["/work/venv/bin/slope-daemon", "--config", str(toml), "--bustype", "virtual",
+    proc = subprocess.Popen([ENTRY, "--config", str(toml), "--bustype", "virtual",
                              "--iface", channel, "--listen-only"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     try:

@@ -15,9 +15,8 @@ import pytest
 from slope_daemon import cli
 from slope_daemon.service.signals import STARTUP
 
-from .test_reload import write_large_dbc
+from .test_reload import ENTRY, write_large_dbc
 
-ENTRY = "/work/venv/bin/slope-daemon"
 WORKTREE = Path(__file__).resolve().parents[2]
 
 
