@@ -15,7 +15,7 @@ from typing import Any
 
 from slope_daemon import __version__, cliargs
 from slope_daemon.config import PROFILES, Config, load_config
-from slope_daemon.errors import EXIT_BUG, SlopeError, UsageError
+from slope_daemon.errors import EXIT_BUG, EXIT_OK, SlopeError, UsageError
 from slope_daemon.logsetup import setup_logging
 from slope_daemon.outputs import atomic_output, check_outputs, writes_through
 from slope_daemon.service.signals import STARTUP
@@ -439,6 +439,8 @@ def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.func is not _cmd_run:
         STARTUP.restore()  # the offline commands keep the usual signal behaviour
+        if STARTUP.stop_pending:  # a stop during start-up whose SystemExit was swallowed
+            return EXIT_OK
     setup_logging(args.log_level)
     try:
         code: int = args.func(args)

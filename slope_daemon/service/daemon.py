@@ -85,7 +85,11 @@ def signals_stop(svc: Service) -> Iterator[None]:
 
     old = {sig: signal.signal(sig, handler) for sig, handler in
            ((signal.SIGTERM, on_stop), (signal.SIGINT, on_stop), (signal.SIGHUP, on_hup))}
-    if STARTUP.take_hup():
+    stop, hup = STARTUP.hand_over()
+    if stop:  # its SystemExit was swallowed (see .signals): the service stops before its first turn
+        log.info("SIGTERM/SIGINT during start-up: stopping")
+        svc.signal_stop()
+    elif hup:
         log.info("SIGHUP during start-up: reloading the configuration now")
         svc.signal_reload()
     try:

@@ -6,6 +6,7 @@ import contextlib
 import os
 import signal
 import subprocess
+import sys
 import time
 import uuid
 from pathlib import Path
@@ -13,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from slope_daemon import cli
+from slope_daemon.service.daemon import signals_stop
 from slope_daemon.service.signals import STARTUP
 
 from .test_reload import ENTRY, write_large_dbc
@@ -103,3 +105,83 @@ def test_startup_remembers_a_sighup_for_the_service() -> None:
     finally:
         STARTUP.restore()
     assert signal.getsignal(signal.SIGHUP) is before
+
+
+class _Swallows:
+    """Raises the signal where Python swallows every exception: in ``__del__`` ("Exception ignored in")."""
+
+    def __init__(self, sig: signal.Signals) -> None:
+        self.sig = sig
+
+    def __del__(self) -> None:
+        signal.raise_signal(self.sig)  # the handler runs here, and its SystemExit is lost
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
+def test_a_swallowed_stop_is_raised_again(monkeypatch: pytest.MonkeyPatch, sig: signal.Signals) -> None:
+    """The flaky start-up case, made deterministic: the stop's SystemExit landed in importlib's module-lock
+    weakref callback, was printed as "Exception ignored" and the daemon ran on. It is delivered again."""
+    lost: list[object] = []
+    monkeypatch.setattr(sys, "unraisablehook", lost.append)
+    STARTUP.install()
+    try:
+        obj = _Swallows(sig)
+        del obj
+        assert len(lost) == 1 and isinstance(lost[0].exc_value, SystemExit)  # type: ignore[attr-defined]
+        assert STARTUP.stop_pending
+        with pytest.raises(SystemExit) as stopped:
+            time.sleep(30)  # cut short by the redelivery (REDELIVER_S), which raises in the main thread
+        assert stopped.value.code == 0
+    finally:
+        STARTUP.restore()
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # nothing left armed
+
+
+def test_the_service_takes_a_swallowed_stop_over(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stop lost during start-up and not yet redelivered when the service's handlers go in: the service
+    stops before its first turn, and the redelivery is cancelled (it would raise inside the loop)."""
+
+    class Svc:
+        stopped = reloaded = 0
+
+        def signal_stop(self) -> None:
+            self.stopped += 1
+
+        def signal_reload(self) -> None:
+            self.reloaded += 1
+
+    monkeypatch.setattr(sys, "unraisablehook", lambda _u: None)
+    svc = Svc()
+    STARTUP.install()
+    try:
+        obj = _Swallows(signal.SIGTERM)
+        del obj
+        signal.raise_signal(signal.SIGHUP)
+        with signals_stop(svc):  # type: ignore[arg-type]
+            assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+            assert (svc.stopped, svc.reloaded) == (1, 0)  # the stop wins over the SIGHUP
+            assert not STARTUP.stop_pending and not STARTUP.take_hup()
+    finally:
+        STARTUP.restore()
+
+
+def test_an_offline_command_exits_0_on_a_swallowed_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stop lost while the command line was parsed: the offline command does not start."""
+    ran: list[object] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda _u: None)
+    real_parser = cli.build_parser
+
+    def parser_then_lost_stop() -> object:
+        obj = _Swallows(signal.SIGTERM)
+        del obj
+        return real_parser()
+
+    monkeypatch.setattr(cli, "build_parser", parser_then_lost_stop)
+    monkeypatch.setattr(cli, "_cmd_evaluate", ran.append, raising=False)
+    code: int | str | None
+    try:
+        code = cli.main(["evaluate", "/nonexistent/a.csv", "/nonexistent/b.csv"])
+    except SystemExit as exc:  # the redelivery came first (a slow parse)
+        code = exc.code
+    assert (code, ran) == (0, [])
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
