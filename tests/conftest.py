@@ -7,7 +7,7 @@ import functools
 import math
 import re
 import textwrap
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 
 import numpy as np
@@ -66,10 +66,12 @@ OXTS_HEADER = ("frame,timestamp,t_s,lat,lon,alt,roll,pitch,yaw,vn,ve,vf,vl,vu,ax
 WriteOxts = Callable[..., Path]
 
 
-def _write_oxts(path: Path, n: int = 120, grade: float = 0.05, seed: int = 7) -> Path:
+def _write_oxts(path: Path, n: int = 120, grade: float = 0.05, seed: int = 7,
+                filled: Collection[int] = ()) -> Path:
     """A KITTI OXTS CSV (the layout of ../shared/data/real/kitti): 10 Hz, a steady ``grade`` (rise over
     run) driven from 10 m/s accelerating at 0.3 m/s^2; ``ax = dv/dt + g sin(atan(grade))`` plus a seeded
-    0.03 m/s^2 of vibration (which keeps the stuck-input detector quiet); the other fields 0."""
+    0.03 m/s^2 of vibration (which keeps the stuck-input detector quiet); ``posmode`` and ``velmode`` -1 (a
+    packet the recording filled in) on the rows ``filled``, else 0 like the other fields."""
     vibration = np.random.default_rng(seed).normal(0.0, 0.03, n)
     names = OXTS_HEADER.split(",")[3:]
     rows = [OXTS_HEADER]
@@ -77,6 +79,8 @@ def _write_oxts(path: Path, n: int = 120, grade: float = 0.05, seed: int = 7) ->
         vh = 10.0 + 0.03 * i  # horizontal speed, m/s
         ax = 0.3 + 9.81 * math.sin(math.atan(grade)) + vibration[i]
         vals = {"vn": 0.8 * vh, "ve": 0.6 * vh, "vu": grade * vh, "ax": ax}
+        if i in filled:
+            vals.update(posmode=-1.0, velmode=-1.0)
         fields = [str(i), f"2011-09-30 13:12:{i / 10:.3f}", f"{i / 10:.6f}"]
         rows.append(",".join(fields + [repr(float(vals.get(k, 0.0))) for k in names]))
     path.write_text("\n".join(rows) + "\n", encoding="utf-8")
@@ -85,7 +89,8 @@ def _write_oxts(path: Path, n: int = 120, grade: float = 0.05, seed: int = 7) ->
 
 @pytest.fixture
 def write_oxts() -> WriteOxts:
-    """``write_oxts(path, n=120, grade=0.05, seed=7)``: a synthetic KITTI OXTS CSV; returns its path."""
+    """``write_oxts(path, n=120, grade=0.05, seed=7, filled=())``: a synthetic KITTI OXTS CSV; returns its
+    path."""
     return _write_oxts
 
 

@@ -19,6 +19,16 @@ KITTI OXTS (``kitti-oxts``, see ``../shared/data/real/SOURCES.md``): speed along
 centred window of ``window_s`` (sum of ``vu`` over sum of ``hypot(vn, ve)``), NaN unless the window lies
 inside the drive and the car moves at ``>= min_speed_mps`` at every sample of it.
 
+A row with ``posmode`` and ``velmode`` both -1 (no GPS solution in that packet) was filled in by the
+recording, not measured: on the development drives every field of such a row is the straight line
+between its measured neighbours (to the float's precision), and 2011_09_30_drive_0028 starts with 1.4 s
+of them, a speed rising at exactly 0.554 m/s^2 beside an ``ax`` ramping from -0.2 to +0.4. A bus would have
+carried no frame for a packet that never came, so none is encoded (:attr:`SignalTable.measured`): the
+daemon sees the gap and its input timeouts, not the straight line. The reference is unknown at such a row;
+a window around a measured row may hold some, whose ``vu`` is the straight line between two measured
+packets (leaving out every such window too gave KITTI pooled 0.349 instead of 0.348, with 3 % fewer
+samples).
+
 Command line (writes ``NAME.candump.log``, ``NAME_reference.csv`` (``t_s,slope_deg``) and ``NAME.toml``, the
 config that replays the log, into ``--out-dir``)::
 
@@ -61,6 +71,7 @@ KITTI_COLUMNS = ("t", "vn", "ve", "vu", "ax")
 REFERENCE_WINDOW_S = 1.0
 REFERENCE_MIN_SPEED_MPS = 3.0
 TIME_EPS_S = 1e-6  # a sample this close to a window's edge is inside it (rounding of the times)
+FILLED_MODE = -1.0  # OXTS posmode and velmode of a packet the recording filled in
 
 
 @dataclass(frozen=True)
@@ -70,6 +81,7 @@ class SignalTable:
     t_s: FloatArray
     speed_mps: FloatArray
     accel_mps2: FloatArray
+    measured: NDArray[np.bool_] | None = None  # False: a row the recording filled in; no frame for it
 
     def period_s(self) -> float:
         """The median sample period."""
@@ -122,8 +134,16 @@ def read_kitti_oxts(path: str | Path) -> Recorded:
         raise LogError(f"{path}: t_s must increase from row to row (at least 2 rows)")
     vn, ve, vu = (np.asarray(cols[k], dtype=np.float64) for k in ("vn", "ve", "vu"))
     speed = np.sqrt(vn**2 + ve**2 + vu**2)
-    table = SignalTable(t, speed, np.asarray(cols["ax"], dtype=np.float64))
-    return Recorded(table, path_grade_deg(t, vn, ve, vu))
+    measured = None
+    if "posmode" in cols and "velmode" in cols:  # both -1: the packet was filled in (module docstring)
+        filled = (np.asarray(cols["posmode"], dtype=np.float64) == FILLED_MODE) & (
+            np.asarray(cols["velmode"], dtype=np.float64) == FILLED_MODE)
+        measured = ~filled
+    table = SignalTable(t, speed, np.asarray(cols["ax"], dtype=np.float64), measured)
+    grade = path_grade_deg(t, vn, ve, vu)
+    if measured is not None:
+        grade[~measured] = np.nan  # unknown where nothing was measured
+    return Recorded(table, grade)
 
 
 def read_recorded(path: str | Path, fmt: str) -> Recorded:
@@ -162,8 +182,8 @@ def _raw_columns(dec: InputDecoder, si: FloatArray, sna: bool) -> dict[str, NDAr
 
 
 def encode_frames(table: SignalTable, cfg: Config | None = None, channel: str = "can0") -> list[can.Message]:
-    """The table's rows as CAN frames of ``cfg``'s inputs (default: the built-in config, the example
-    vehicle's DBC), timestamps = ``table.t_s``, in time order (see the module docstring)."""
+    """The table's measured rows as CAN frames of ``cfg``'s inputs (default: the built-in config, the
+    example vehicle's DBC), timestamps = ``table.t_s``, in time order (see the module docstring)."""
     cfg = cfg if cfg is not None else load_config()
     check_channel(channel)
     vehicle = load_vehicle(cfg.dbc_files, [cfg.speed.message, cfg.accel.message])
@@ -180,6 +200,8 @@ def encode_frames(table: SignalTable, cfg: Config | None = None, channel: str = 
         encoders.append((msg, [(s.name, lists.get(s.name)) for s in msg.signals]))
     frames = []
     for i, t in enumerate(table.t_s.tolist()):
+        if table.measured is not None and not table.measured[i]:
+            continue  # filled in by the recording: no frame came
         for msg, signals in encoders:
             data = {name: 0 if values is None else values[i] for name, values in signals}
             frames.append(can.Message(timestamp=t, arbitration_id=msg.frame_id,

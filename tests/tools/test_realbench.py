@@ -165,8 +165,9 @@ def test_the_full_development_manifest_loads(data_dir: Path) -> None:
 
 def test_default_meets_its_real_drive_pins(data_dir: Path) -> None:
     """Issue 14's targets, pinned with some slack on the development drives (uncalibrated): measured
-    RAV4 0.430 deg offset-removed (max 2.04), KITTI pooled 0.360 (with the body's pitch under the load
-    transfer of a + g sin: before it 0.460 and 0.373); default no worse than plain-kf on any drive and the
+    RAV4 0.430 deg offset-removed (max 2.04), KITTI pooled 0.348 (0.360 before the converter left out the
+    packets the recording filled in; with the body's pitch under the load transfer of a + g sin: before it
+    0.460 and 0.373); default no worse than plain-kf on any drive and the
     truth inside ±2 sigma >= 90 % of the time on every drive. (The issue's KITTI target of 0.33 and the
     RAV4's max <= 2 are not met: see README "Real drives".)"""
     manifest = load_manifest(DEV)
@@ -181,4 +182,4 @@ def test_default_meets_its_real_drive_pins(data_dir: Path) -> None:
     rav4 = rb.stats([runs[("rav4-seg40", "default")]])
     assert rav4["rmse_c"] <= 0.44 and rav4["max_c"] <= 2.1
     kitti = [d.name for d in manifest.drives if d.group == "kitti" and d.pooled]
-    assert rb.stats([runs[(n, "default")] for n in kitti])["rmse_c"] <= 0.37
+    assert rb.stats([runs[(n, "default")] for n in kitti])["rmse_c"] <= 0.36

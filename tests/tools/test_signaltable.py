@@ -117,6 +117,36 @@ def test_read_kitti_oxts(tmp_path: Path, write_oxts: WriteOxts) -> None:
     assert ok.sum() == 110 and rec.reference_deg[ok] == pytest.approx(math.degrees(math.atan(0.05)))
 
 
+def test_a_filled_in_packet_is_no_frame(tmp_path: Path, write_oxts: WriteOxts) -> None:
+    """posmode = velmode = -1: the recording filled the packet in; the bus would have carried nothing."""
+    filled = set(range(40, 55)) | {80}
+    write_oxts(tmp_path / "d_oxts.csv", filled=filled)
+    rec = st.read_kitti_oxts(tmp_path / "d_oxts.csv")
+    assert rec.signals.measured is not None
+    assert np.flatnonzero(~rec.signals.measured).tolist() == sorted(filled)
+    assert np.isnan(rec.reference_deg[sorted(filled)]).all()
+    kept = np.isfinite(rec.reference_deg)
+    assert kept.sum() == 110 - len(filled) and rec.reference_deg[kept] == pytest.approx(math.degrees(
+        math.atan(0.05)))
+    frames = st.encode_frames(rec.signals)
+    assert len(frames) == 2 * (120 - len(filled))
+    stamps = {round(m.timestamp, 6) for m in frames}
+    assert not stamps & {round(float(rec.signals.t_s[i]), 6) for i in filled}
+    decoded = _decoded(frames)
+    assert len(decoded[Kind.SPEED]) == len(decoded[Kind.ACCEL]) == 120 - len(filled)
+
+
+def test_a_real_drive_starts_where_its_packets_do(data_dir: Path) -> None:
+    """2011_09_30_drive_0028's first 1.4 s are filled in (a speed rising at exactly 0.554 m/s^2 beside a
+    ramping ``ax``): its first frame is its first measured packet."""
+    rec = st.read_kitti_oxts(data_dir / "real" / "kitti" / "DERIVED_2011_09_30_drive_0028_oxts.csv")
+    frames = st.encode_frames(rec.signals)
+    assert rec.signals.measured is not None and not rec.signals.measured[:14].any()
+    assert frames[0].timestamp == pytest.approx(float(rec.signals.t_s[14])) and rec.signals.t_s[14] > 1.3
+    dv = np.diff(rec.signals.speed_mps[:14]) / np.diff(rec.signals.t_s[:14])
+    assert np.ptp(dv) < 0.01  # the straight line that was left out
+
+
 def test_export_writes_a_replayable_drive(tmp_path: Path, write_oxts: WriteOxts) -> None:
     write_oxts(tmp_path / "DERIVED_d_oxts.csv")
     out = tmp_path / "out"
