@@ -49,6 +49,7 @@ MAX_FRAME_ID = 0x1FFFFFFF  # a 29-bit extended CAN identifier
 RAW_RANGE = (-(2**63), 2**64 - 1)  # a signal's raw value: at most 64 bits, signed or unsigned
 MAX_INPUT_LIMIT_SI = 1000.0  # plausibility limits: 3600 km/h, 100 g; beyond any road vehicle's sensor
 PAPER_SCALE = (1e-6, 1e9)  # the paper's dimensionless p and R/Q multipliers (tune's grid: 0.01 .. 1e6)
+SPEED_DELAY_MIN_S, SPEED_DELAY_MAX_S = -0.2, 0.5  # [filter] speed_delay_s: an accelerometer 0.2 s late ..
 
 
 @dataclass(frozen=True)
@@ -108,8 +109,9 @@ class FilterConfig:
     alpha: float = field(default=0.2, metadata=between(1e-6, 1.0))  # paper eq. 5 low-pass
     window: int = field(default=100, metadata=between(2, 100_000))  # paper eq. 8 N, samples
     gain: float = field(default=1e4, metadata=between(*PAPER_SCALE))  # paper eq. 9 p
-    # default profile: how much the speed signal lags the accelerometer, s
-    speed_delay_s: float = field(default=0.0, metadata=between(0.0, 0.5))
+    # default profile: how much the speed signal lags the accelerometer, s (negative: the accelerometer is
+    # the later one, e.g. filtered in its ECU)
+    speed_delay_s: float = field(default=0.0, metadata=between(SPEED_DELAY_MIN_S, SPEED_DELAY_MAX_S))
     # paper-fixed profile: R = fixed_r_scale * R1 (the paper's R1 of eq. 7), Q = fixed_q_scale * I
     fixed_r_scale: float = field(default=1e4, metadata=between(*PAPER_SCALE))  # 1e4: R3
     fixed_q_scale: float = field(default=1.0, metadata=between(*PAPER_SCALE))  # 1: Q2 = I

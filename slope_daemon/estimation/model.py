@@ -108,7 +108,8 @@ class DefaultModel:
         return np.array([0.0, gain, G_MPS2 * gain, 0.0])
 
     def h_v(self, delay_s: float) -> FloatArray:
-        """The speed row for a speed signal ``delay_s`` late: ``z_v = v(t - delay) ~ v - delay * a``."""
+        """The speed row for a speed signal ``delay_s`` late: ``z_v = v(t - delay) ~ v - delay * a`` (a
+        negative ``delay_s``: an accelerometer ``-delay_s`` late; the state then runs on its time)."""
         return np.array([1.0, -delay_s, 0.0, 0.0])
 
     def p0(self) -> FloatArray:

@@ -23,14 +23,15 @@ from slope_daemon.calibration.result import FLAT_LIMIT_MPS2, USELESS_OFFSET_SIGM
 from slope_daemon.calibration.signal import gaussian, pitch_mode
 from slope_daemon.calibration.write import config_toml
 from slope_daemon.cli import main
-from slope_daemon.config import CalibrationConfig, Config, load_config
+from slope_daemon.config import SPEED_DELAY_MAX_S, SPEED_DELAY_MIN_S, CalibrationConfig, Config, load_config
 from slope_daemon.errors import CalibrationError, LogError
 from slope_daemon.estimation.prefilter import PitchModel
 from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump, write_truth
 from slope_daemon.sim import road as rd
 from slope_daemon.sim import vehicle as vh
+from slope_daemon.sim.params import SensorParams
 from slope_daemon.sim.scenarios import Plan
-from slope_daemon.tools.calibrate import run_calibrate, sim_calibrator
+from slope_daemon.tools.calibrate import run_calibrate, sim_calibrator, written_delay_s
 from slope_daemon.tools.evaluate import evaluate, load_estimates, load_truth
 from slope_daemon.units import G_MPS2
 
@@ -359,7 +360,7 @@ def test_calibrate_against_a_reference_writes_the_fit_and_the_speed_lag(
     out = tmp_path / "cal.toml"
     report = run_calibrate(load_config(), log, out, None, reference=ref)
     assert "a reference grade" in report and "road gain" in report
-    assert "speed_delay_s = " in report and "written (the lag, at least 0)" in report
+    assert "speed_delay_s = " in report and "written (the speed lags the accelerometer)" in report
     car = simulate("urban-bumps", 2).car
     cfg = load_config(out)
     assert cfg.calibration.accel_offset_mps2 == pytest.approx(car.accel_offset_mps2, abs=0.005)
@@ -370,6 +371,23 @@ def test_calibrate_against_a_reference_writes_the_fit_and_the_speed_lag(
     assert main(["calibrate", str(log), "--reference", str(ref), "--keep-speed-delay", "--out",
                  str(kept)]) == 0
     assert load_config(kept).filter.speed_delay_s == 0.0  # ... unless the config's is kept
+
+
+def test_an_accelerometer_later_than_the_speed_is_written_as_a_negative_lag(tmp_path: Path) -> None:
+    """The RAV4's accelerometer comes 45 ms after its speed (README "Calibration"): a lag below 0 is
+    written as it is (it was clipped to 0), and the estimator's speed row models it."""
+    sim = simulate("urban-bumps", 2, sensor_params=replace(SensorParams(), speed_delay_s=-0.04))
+    write_candump(sim.frames, tmp_path / "late.log", "can0")
+    write_truth(sim.truth, tmp_path / "late.csv")
+    report = run_calibrate(load_config(), tmp_path / "late.log", tmp_path / "cal.toml", None,
+                           reference=tmp_path / "late.csv")
+    assert "written (the accelerometer lags the speed)" in report
+    assert -0.045 <= load_config(tmp_path / "cal.toml").filter.speed_delay_s <= -0.025  # + sampling, latency
+
+
+def test_a_lag_beyond_the_key_is_clipped() -> None:
+    assert written_delay_s(-0.51234) == SPEED_DELAY_MIN_S and written_delay_s(0.9) == SPEED_DELAY_MAX_S
+    assert written_delay_s(-0.045123) == -0.0451
 
 
 @pytest.mark.parametrize(("content", "message"), [
