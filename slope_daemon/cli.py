@@ -437,10 +437,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     argv = _default_command(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
-    if args.func is not _cmd_run:
-        STARTUP.restore()  # the offline commands keep the usual signal behaviour
-        if STARTUP.stop_pending:  # a stop during start-up whose SystemExit was swallowed
-            return EXIT_OK
+    # the offline commands keep the usual signal behaviour; restore() says whether a stop came whose
+    # SystemExit was swallowed (see service/signals.py): then the command does not start
+    if args.func is not _cmd_run and STARTUP.restore():
+        return EXIT_OK
     setup_logging(args.log_level)
     try:
         code: int = args.func(args)

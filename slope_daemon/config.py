@@ -49,7 +49,8 @@ MAX_FRAME_ID = 0x1FFFFFFF  # a 29-bit extended CAN identifier
 RAW_RANGE = (-(2**63), 2**64 - 1)  # a signal's raw value: at most 64 bits, signed or unsigned
 MAX_INPUT_LIMIT_SI = 1000.0  # plausibility limits: 3600 km/h, 100 g; beyond any road vehicle's sensor
 PAPER_SCALE = (1e-6, 1e9)  # the paper's dimensionless p and R/Q multipliers (tune's grid: 0.01 .. 1e6)
-SPEED_DELAY_MIN_S, SPEED_DELAY_MAX_S = -0.2, 0.5  # [filter] speed_delay_s: an accelerometer 0.2 s late ..
+# [filter] speed_delay_s: from an accelerometer 0.1 s later than the speed to a speed 0.5 s late, s
+SPEED_DELAY_MIN_S, SPEED_DELAY_MAX_S = -0.1, 0.5
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from slope_daemon.calibration.solver import DELAY_EDGE_S, DELAY_RANGE_S
 from slope_daemon.calibration.uncertainty import SlowResidual
 from slope_daemon.config import CalibrationConfig
 from slope_daemon.units import G_MPS2
@@ -83,6 +84,17 @@ class CalibrationFit:
             pitch_damping=round(float(self.pitch_damping), 3),
             accel_sign=float(self.accel_sign), speed_scale=round(float(self.speed_scale * k), 5))
 
+    def _lag_text(self) -> str:
+        d = self.speed_delay_s
+        where = ("behind the accelerometer" if d >= 0.0 else
+                 "(the speed ahead: the accelerometer is the later one)")
+        text = f"{1000 * d:+.0f} +- {1000 * self.speed_delay_sigma_s:.0f} ms {where}"
+        lo, hi = DELAY_RANGE_S
+        if min(d - lo, hi - d) < DELAY_EDGE_S:  # the search does not see beyond its ends, and stops short
+            text += (f"; within {1000 * DELAY_EDGE_S:.0f} ms of the end of the searched {1000 * lo:+.0f} .. "
+                     f"{1000 * hi:+.0f} ms: the lag may be beyond")
+        return text
+
     def _road_rows(self) -> list[tuple[str, str]]:
         if self.mode == "there-and-back":
             return [("road", f"there-and-back, cancelled (fitted slopes up to {self.road_max_deg:.2f} deg)")]
@@ -127,8 +139,7 @@ class CalibrationFit:
              if self.road_gain_applied else
              f"{self.speed_scale:.4f} (kept: not separable from the pitch gain without a distance reference; "
              "the gain includes the tyre error)"),
-            ("speed lag", f"{1000 * self.speed_delay_s:+.0f} +- {1000 * self.speed_delay_sigma_s:.0f} ms "
-                          "behind the accelerometer"),
+            ("speed lag", self._lag_text()),
             ("residual RMS", f"{self.residual_rms_mps2:.4f} m/s^2"),
             ("R^2", f"{self.r2:.5f}"),
             ("excitation", f"{lo:+.2f} .. {hi:+.2f} m/s^2 (1st..99th percentile)"),

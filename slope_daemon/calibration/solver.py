@@ -19,7 +19,11 @@ from slope_daemon.units import G_MPS2
 
 FREQ_RANGE_HZ = (0.5, 4.0)
 DAMP_RANGE = (0.05, 0.95)
+# the lag searched: an accelerometer 50 ms late .. a speed 150 ms late. The fit's residual is not smooth in
+# the lag: on the RAV4 (speed at 41.5 Hz) a search down to -100 ms went to a second minimum at -75 ms, 30 ms
+# from the -45 ms one, and the estimator replays worse with it (calibrated RMSE 0.401 against 0.362 deg)
 DELAY_RANGE_S = (-0.05, 0.15)
+DELAY_EDGE_S = 0.01  # a lag fitted this close to an end may be beyond it (a true -90 ms fits as -48)
 STATIC = (0.0, 0.0)  # (f', zeta') of a static pitch: H' = 1
 NUMERIC_STEPS = {"d": 0.002, "fp": 0.01, "zp": 0.01}  # central differences of the residual (s, Hz, 1)
 

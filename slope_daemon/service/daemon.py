@@ -72,7 +72,8 @@ def _release(vehicle: VehicleDbc) -> None:
 @contextmanager
 def signals_stop(svc: Service) -> Iterator[None]:
     """While inside: SIGTERM/SIGINT stop ``svc``, SIGHUP reloads it (main thread only; else a no-op). A
-    SIGHUP during start-up (see :mod:`.signals`) reloads it once it runs."""
+    SIGHUP during start-up (see :mod:`.signals`) reloads it once it runs; a stop during start-up whose
+    ``SystemExit`` was swallowed stops it before it runs."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -103,6 +104,8 @@ def serve(svc: Service) -> int:
     """Run ``svc`` under the signal handlers: 0 after a stop, 1 (logged) after an internal error.
     A :class:`SlopeError` at start-up (bad config, DBC, bus type) propagates to the CLI."""
     with signals_stop(svc):
+        if svc.stopping:  # a stop taken over from the start-up: do not open the bus only to close it
+            return EXIT_OK
         try:
             svc.run()
         except SlopeError:

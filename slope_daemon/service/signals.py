@@ -10,10 +10,13 @@ offline commands get the previous handlers back as soon as the command line is p
 A ``SystemExit`` raised "wherever the main thread is" can land where Python swallows every exception: in a
 weakref callback (importlib's module locks have one), a ``__del__`` or a generator's finaliser, which print
 "Exception ignored in ..." and go on. A SIGTERM so lost left the daemon running (systemd would have killed
-it after ``TimeoutStopSec``). So a stop is also remembered (``stop_pending``) and delivered again every
-:data:`REDELIVER_S` (``SIGALRM``) until the start-up ends: the process exits, the offline command's
-:meth:`StartupSignals.restore` sees it, or the service takes it over (:meth:`StartupSignals.hand_over`) and
-stops at once.
+it after ``TimeoutStopSec``). So a stop is also remembered (``stop_pending``) and raised again every
+:data:`REDELIVER_S` until the start-up ends: the process exits, the offline command's
+:meth:`StartupSignals.restore` returns it, or the service takes it over (:meth:`StartupSignals.hand_over`)
+and stops before its first turn. The redelivery is a ``SIGALRM`` timer (a system call, safe inside a
+signal handler, where starting a thread or setting an Event could wait for a lock the interrupted code
+holds); SIGALRM and ``ITIMER_REAL`` are taken over only when a stop comes, and the caller's handler and
+timer (less the time it was held) are given back by :meth:`StartupSignals.restore`.
 
 Imports only the standard library: it runs before anything heavy is imported.
 """
@@ -22,12 +25,13 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 from types import FrameType
 from typing import Any
 
 _Handler = Any  # what signal.signal returns: a callable, SIG_DFL, SIG_IGN or None
 
-REDELIVER_S = 0.05  # a stop that was swallowed is raised again after this (s)
+REDELIVER_S = 0.05  # a stop that was swallowed is raised again after this long
 
 
 class StartupSignals:
@@ -35,31 +39,44 @@ class StartupSignals:
         self.hup_pending = False
         self.stop_pending = False  # a SIGTERM/SIGINT came since install (its SystemExit may have been lost)
         self._old: dict[int, _Handler] = {}
+        # while a stop is redelivered: the caller's SIGALRM handler, its ITIMER_REAL, since when (monotonic)
+        self._alarm: tuple[_Handler, tuple[float, float], float] | None = None
+        self._restoring = False  # restore() runs: a stop is only remembered
 
     def install(self) -> StartupSignals:
-        """Take over SIGTERM, SIGINT, SIGHUP and (for the redelivery) SIGALRM (main thread only; elsewhere a
-        no-op)."""
+        """Take over SIGTERM, SIGINT and SIGHUP (main thread only; elsewhere a no-op)."""
         if threading.current_thread() is threading.main_thread() and not self._old:
             self.hup_pending = self.stop_pending = False
             for sig, handler in ((signal.SIGTERM, self._on_stop), (signal.SIGINT, self._on_stop),
-                                 (signal.SIGHUP, self._on_hup), (signal.SIGALRM, self._on_redeliver)):
+                                 (signal.SIGHUP, self._on_hup)):
                 self._old[sig] = signal.signal(sig, handler)
         return self
 
-    def restore(self) -> None:
-        """Give the handlers that were there before :meth:`install` back (a pending redelivery is
-        cancelled; ``stop_pending`` stays for the caller to see)."""
-        old, self._old = self._old, {}
-        if old:
-            signal.setitimer(signal.ITIMER_REAL, 0.0)
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+    def restore(self) -> bool:
+        """Give the handlers that were there before :meth:`install` back, and SIGALRM with its timer if a
+        stop took them. Returns whether a stop came (and forgets it, and a SIGHUP): the caller's to act on.
+        A signal while it runs is only remembered; a second call finishes what a first one left."""
+        self._restoring = True
+        try:
+            self._give_alarm_back()
+            for sig in list(self._old):
+                signal.signal(sig, self._old[sig])
+                del self._old[sig]
+        finally:
+            self._restoring = False
+        stop, self.stop_pending, self.hup_pending = self.stop_pending, False, False
+        return stop
 
     def hand_over(self) -> tuple[bool, bool]:
         """For the service, once its own handlers are in: ``(stop, hup)`` that came during the start-up (and
-        forget them); no stop is redelivered any more."""
-        if self._old:
-            signal.setitimer(signal.ITIMER_REAL, 0.0)
+        forget them); a stop is not redelivered any more. ``(False, False)`` when not installed."""
+        if not self._old:
+            return False, False
+        self._restoring = True
+        try:
+            self._give_alarm_back()
+        finally:
+            self._restoring = False
         stop, self.stop_pending = self.stop_pending, False
         return stop, self.take_hup()
 
@@ -70,15 +87,39 @@ class StartupSignals:
 
     def _on_stop(self, signum: int, frame: FrameType | None) -> None:
         self.stop_pending = True
-        signal.setitimer(signal.ITIMER_REAL, REDELIVER_S)  # again, should this SystemExit be swallowed
-        raise SystemExit(0)
+        if self._restoring:
+            return
+        if self._alarm is None:  # SIGALRM and its timer are ours until restore()/hand_over()
+            handler = signal.signal(signal.SIGALRM, self._on_redeliver)
+            self._alarm = (handler, signal.setitimer(signal.ITIMER_REAL, REDELIVER_S), time.monotonic())
+        else:
+            signal.setitimer(signal.ITIMER_REAL, REDELIVER_S)
+        raise SystemExit(0)  # again after REDELIVER_S, should it be swallowed
 
     def _on_redeliver(self, signum: int, frame: FrameType | None) -> None:
-        if self.stop_pending:
+        if self.stop_pending and not self._restoring:
             self._on_stop(signum, frame)
 
     def _on_hup(self, signum: int, frame: FrameType | None) -> None:
         self.hup_pending = True
 
+    def _give_alarm_back(self) -> None:
+        """The caller's SIGALRM handler and timer, if a stop took them (call with ``_restoring`` set)."""
+        if self._alarm is None:
+            return
+        handler, (delay_s, interval_s), since = self._alarm
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        _run_pending_handlers()  # a redelivery already under way: ours, a no-op while restoring
+        signal.signal(signal.SIGALRM, handler)
+        self._alarm = None
+        if delay_s > 0.0:  # the caller's timer went on meanwhile
+            left = delay_s - (time.monotonic() - since)
+            signal.setitimer(signal.ITIMER_REAL, left if left > 0.0 else 1e-6, interval_s)
 
-STARTUP = StartupSignals()  # the process's one: ``main`` installs it, the service takes its SIGHUP over
+
+def _run_pending_handlers() -> None:
+    """Nothing: Python runs the handlers of the signals that came meanwhile when a Python function is
+    entered, i.e. here."""
+
+
+STARTUP = StartupSignals()  # the process's one: ``main`` installs it, the service takes a stop or SIGHUP over

@@ -39,9 +39,11 @@ mean slope, which one-way data cannot see, so its sigma is at least the road's R
 ``accel_offset_sigma_mps2``, which the ``default`` estimator adds to its published sigma.
 
 Written. The fitted ``[calibration]`` and ``[filter] speed_delay_s`` = the lag (``--keep-speed-delay``
-keeps the config's), within the key's range (:data:`~slope_daemon.config.SPEED_DELAY_MIN_S` ..
-``SPEED_DELAY_MAX_S``). A negative lag is a speed that leads: the accelerometer is the later signal
-(filtered in its ECU), and the estimator's speed row ``v(t - delay) ~ v - delay * a`` models that as well.
+keeps the config's), searched in :data:`.solver.DELAY_RANGE_S` (an accelerometer 50 ms late .. a speed
+150 ms late; a fit near either end says so; by hand the key takes -0.1 .. 0.5 s). A negative lag is a speed
+that leads: the accelerometer is the
+later signal (filtered in its ECU), and the estimator's speed row ``v(t - delay) ~ v - delay * a`` models
+that as well.
 Real drives decide: replayed with their fitted 7-13 ms the calibrated KITTI drives do better than with 0
 (README "Calibration"), and so does the RAV4 with its -45 ms, although on the simulator the ``default``
 estimator, tuned with 0, does worse with the simulated cars' 25 ms on four of five scenarios.
@@ -83,7 +85,7 @@ from slope_daemon.calibration.inputs import (
 )
 from slope_daemon.calibration.result import FLAT_LIMIT_MPS2
 from slope_daemon.calibration.write import config_toml
-from slope_daemon.config import SPEED_DELAY_MAX_S, SPEED_DELAY_MIN_S, CalibrationConfig, Config, load_config
+from slope_daemon.config import CalibrationConfig, Config, load_config
 from slope_daemon.errors import CalibrationError, ConfigError, LogError
 from slope_daemon.outputs import atomic_output, check_outputs
 from slope_daemon.tools.progress import Progress
@@ -108,24 +110,12 @@ def require_grade_overlap(grade: Grade, samples: Samples, path: Path, log_path: 
         require_overlap(log_t, grade.t_s[np.isfinite(grade.slope_rad)], str(log_path), str(path))
 
 
-def written_delay_s(lag_s: float) -> float:
-    """The fitted lag as ``[filter] speed_delay_s``: to 0.1 ms, within the key's range."""
-    return min(max(round(lag_s, 4), SPEED_DELAY_MIN_S), SPEED_DELAY_MAX_S)
-
-
-def _delay_meaning(delay_s: float, lag_s: float) -> str:
-    what = "the speed lags the accelerometer" if delay_s >= 0.0 else "the accelerometer lags the speed"
-    clipped = delay_s != round(lag_s, 4)
-    return f"{what}; the fit's {1000 * lag_s:+.0f} ms clipped to the key's range" if clipped else what
-
-
 def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | None = None,
                   inputs: Iterable[Path] = (), reference: Path | None = None,
                   write_delay: bool = True) -> str:
     """``slope-daemon calibrate LOG --out CALIBRATED.toml [--reference REF.csv] [--keep-speed-delay]``: fit,
     check, write; the report text. The fitted speed lag is written as ``[filter] speed_delay_s`` (negative:
-    the accelerometer is the later signal; clipped to the key's range) unless ``write_delay`` is false (the
-    config's stays).
+    the accelerometer is the later signal) unless ``write_delay`` is false (the config's stays).
 
     Raises OutputError (before reading anything) when ``out_path`` is the log or one of ``inputs`` or
     cannot be written, LogError when the log has no readable frame or the reference cannot be read or
@@ -149,8 +139,9 @@ def run_calibrate(cfg: Config, log_path: Path, out_path: Path, channel: str | No
     if result.problems:
         raise CalibrationError(f"{log_path}: cannot calibrate: {'; '.join(result.problems)}")
     cal = result.calibration()  # relative to the decoded samples, which is what the estimator corrects
-    delay_s = written_delay_s(result.speed_delay_s) if write_delay else cfg.filter.speed_delay_s
-    meaning = _delay_meaning(delay_s, result.speed_delay_s)
+    # to 0.1 ms (+ 0.0: never -0.0); the searched range is inside the key's (solver.DELAY_RANGE_S)
+    delay_s = round(result.speed_delay_s, 4) + 0.0 if write_delay else cfg.filter.speed_delay_s
+    meaning = "the speed lags the accelerometer" if delay_s >= 0.0 else "the accelerometer lags the speed"
     delay_note = (f"[filter] speed_delay_s = {delay_s} written ({meaning})" if write_delay else
                   f"[filter] speed_delay_s kept at {delay_s} (--keep-speed-delay)")
     written = dataclasses.replace(

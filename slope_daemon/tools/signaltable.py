@@ -22,7 +22,8 @@ inside the drive and the car moves at ``>= min_speed_mps`` at every sample of it
 A row with ``posmode`` and ``velmode`` both -1 (no GPS solution in that packet) was filled in by the
 recording, not measured: on the development drives every field of such a row is the straight line
 between its measured neighbours (to the float's precision), and 2011_09_30_drive_0028 starts with 1.4 s
-of them, a speed rising at exactly 0.554 m/s^2 beside an ``ax`` ramping from -0.2 to +0.4. A bus would have
+of them on a straight line into its first measured packet, a speed rising at exactly 0.554 m/s^2 beside
+an ``ax`` ramping from -0.2 to +0.4. A bus would have
 carried no frame for a packet that never came, so none is encoded (:attr:`SignalTable.measured`): the
 daemon sees the gap and its input timeouts, not the straight line. The reference is unknown at such a row;
 a window around a measured row may hold some, whose ``vu`` is the straight line between two measured
@@ -139,6 +140,8 @@ def read_kitti_oxts(path: str | Path) -> Recorded:
         filled = (np.asarray(cols["posmode"], dtype=np.float64) == FILLED_MODE) & (
             np.asarray(cols["velmode"], dtype=np.float64) == FILLED_MODE)
         measured = ~filled
+        if int(measured.sum()) < 2:
+            raise LogError(f"{path}: fewer than 2 measured rows (posmode and velmode are -1 in the others)")
     table = SignalTable(t, speed, np.asarray(cols["ax"], dtype=np.float64), measured)
     grade = path_grade_deg(t, vn, ve, vu)
     if measured is not None:

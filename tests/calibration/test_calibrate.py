@@ -21,9 +21,10 @@ from slope_daemon.calibration.fit import OFFSET_SIGMA_FLOOR_MPS2, fit
 from slope_daemon.calibration.inputs import GRID_DT_S, MIN_FIT_S, Grade, decode_frames, prepare
 from slope_daemon.calibration.result import FLAT_LIMIT_MPS2, USELESS_OFFSET_SIGMA_MPS2
 from slope_daemon.calibration.signal import gaussian, pitch_mode
+from slope_daemon.calibration.solver import DELAY_RANGE_S
 from slope_daemon.calibration.write import config_toml
 from slope_daemon.cli import main
-from slope_daemon.config import SPEED_DELAY_MAX_S, SPEED_DELAY_MIN_S, CalibrationConfig, Config, load_config
+from slope_daemon.config import CalibrationConfig, Config, load_config
 from slope_daemon.errors import CalibrationError, LogError
 from slope_daemon.estimation.prefilter import PitchModel
 from slope_daemon.sim import draw_car, messages, scenarios, simulate, write_candump, write_truth
@@ -31,7 +32,7 @@ from slope_daemon.sim import road as rd
 from slope_daemon.sim import vehicle as vh
 from slope_daemon.sim.params import SensorParams
 from slope_daemon.sim.scenarios import Plan
-from slope_daemon.tools.calibrate import run_calibrate, sim_calibrator, written_delay_s
+from slope_daemon.tools.calibrate import run_calibrate, sim_calibrator
 from slope_daemon.tools.evaluate import evaluate, load_estimates, load_truth
 from slope_daemon.units import G_MPS2
 
@@ -373,21 +374,31 @@ def test_calibrate_against_a_reference_writes_the_fit_and_the_speed_lag(
     assert load_config(kept).filter.speed_delay_s == 0.0  # ... unless the config's is kept
 
 
+def _late_accelerometer(folder: Path, lag_s: float) -> str:
+    """urban-bumps seed 2 with the accelerometer ``lag_s`` later than the speed, calibrated against its
+    truth: the report."""
+    sim = simulate("urban-bumps", 2, sensor_params=replace(SensorParams(), speed_delay_s=-lag_s))
+    write_candump(sim.frames, folder / "late.log", "can0")
+    write_truth(sim.truth, folder / "late.csv")
+    return run_calibrate(load_config(), folder / "late.log", folder / "cal.toml", None,
+                         reference=folder / "late.csv")
+
+
 def test_an_accelerometer_later_than_the_speed_is_written_as_a_negative_lag(tmp_path: Path) -> None:
     """The RAV4's accelerometer comes 45 ms after its speed (README "Calibration"): a lag below 0 is
     written as it is (it was clipped to 0), and the estimator's speed row models it."""
-    sim = simulate("urban-bumps", 2, sensor_params=replace(SensorParams(), speed_delay_s=-0.04))
-    write_candump(sim.frames, tmp_path / "late.log", "can0")
-    write_truth(sim.truth, tmp_path / "late.csv")
-    report = run_calibrate(load_config(), tmp_path / "late.log", tmp_path / "cal.toml", None,
-                           reference=tmp_path / "late.csv")
-    assert "written (the accelerometer lags the speed)" in report
-    assert -0.045 <= load_config(tmp_path / "cal.toml").filter.speed_delay_s <= -0.025  # + sampling, latency
+    report = _late_accelerometer(tmp_path, 0.03)
+    assert "written (the accelerometer lags the speed)" in report and "the speed ahead" in report
+    assert -0.04 <= load_config(tmp_path / "cal.toml").filter.speed_delay_s <= -0.015  # + sampling, latency
+    assert "the lag may be beyond" not in report
 
 
-def test_a_lag_beyond_the_key_is_clipped() -> None:
-    assert written_delay_s(-0.51234) == SPEED_DELAY_MIN_S and written_delay_s(0.9) == SPEED_DELAY_MAX_S
-    assert written_delay_s(-0.045123) == -0.0451
+def test_a_lag_beyond_the_search_says_so(tmp_path: Path) -> None:
+    """A true 90 ms fits as about -48 ms: the search stops short of its end, so the report says so."""
+    report = _late_accelerometer(tmp_path, 0.09)
+    assert "ms of the end of the searched -50 .. +150 ms: the lag may be beyond" in report
+    written = load_config(tmp_path / "cal.toml").filter.speed_delay_s
+    assert DELAY_RANGE_S[0] <= written < DELAY_RANGE_S[0] + 0.01
 
 
 @pytest.mark.parametrize(("content", "message"), [
@@ -425,8 +436,9 @@ def test_real_rav4_against_its_ins_grade(data_dir: Path, dbc_dir: Path, tmp_path
     """The real Toyota RAV4 drive (README "Calibration" has these numbers): the configured scale -1 already
     turns ACCEL_X forward, so the fitted sign is +1; the offset is -0.44 deg of slope with the road gain
     +0.02 applied (beyond the body's pitch under the climb's load transfer, g K = 0.065); the speed reads
-    45 ms *ahead* of the accelerometer, written as no lag. Without the
-    reference its 2 deg hills leave the offset no better known than an uncalibrated car's: refused."""
+    45 ms *ahead* of the accelerometer, written as it is (it was written as 0 before 2026-12-22), near the
+    searched end, which the report says. Without the reference its 2 deg hills leave the offset no better
+    known than an uncalibrated car's: refused."""
     cfg, log, ref = _rav4(data_dir, dbc_dir, tmp_path)
     out = tmp_path / "cal.toml"
     report = run_calibrate(cfg, log, out, "can0", reference=ref)
@@ -437,8 +449,8 @@ def test_real_rav4_against_its_ins_grade(data_dir: Path, dbc_dir: Path, tmp_path
     assert cal.calibration.accel_offset_sigma_mps2 < 0.01
     assert math.degrees(cal.calibration.pitch_gain_rad_per_mps2) == pytest.approx(0.37, abs=0.1)
     assert cal.calibration.pitch_freq_hz == 0.0  # the data do not determine a pitch mode
-    assert cal.filter.speed_delay_s == 0.0
-    assert "speed lag           -45 +- 0 ms" in report
+    assert cal.filter.speed_delay_s == pytest.approx(-0.045, abs=0.002)
+    assert "speed lag           -45 +- 0 ms (the speed ahead" in report and "the lag may be beyond" in report
     assert cal.accel.scale == pytest.approx(-1.0 / 1.021, abs=0.005)  # the road gain, applied
     assert cal.calibration.speed_scale == pytest.approx(-cal.accel.scale, abs=1e-5)
     with pytest.raises(CalibrationError, match="not flat enough"):
@@ -448,4 +460,4 @@ def test_real_rav4_against_its_ins_grade(data_dir: Path, dbc_dir: Path, tmp_path
     assert main(["replay", str(log), "--config", str(out), "--channel", "can0", "--smooth",
                  "--out", str(est)]) == 0
     metrics = evaluate(load_estimates(est), load_truth(ref))
-    assert abs(metrics.bias_deg) < 0.1 and metrics.rmse_deg < 0.3  # measured -0.02 and 0.22
+    assert abs(metrics.bias_deg) < 0.1 and metrics.rmse_deg < 0.25  # measured -0.02 and 0.21 (0.24 with 0 ms)

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from slope_daemon import cli
+from slope_daemon.service import signals
 from slope_daemon.service.daemon import signals_stop
 from slope_daemon.service.signals import STARTUP
 
@@ -88,11 +89,17 @@ def test_a_signal_during_start_up(slow_dbc: Path, sig: signal.Signals, delay_s: 
 @pytest.mark.parametrize("argv", [["evaluate", "/nonexistent/a.csv", "/nonexistent/b.csv"],
                                   ["run", "--config", "/nonexistent/slope.toml"], ["--version"]])
 def test_main_gives_the_handlers_back(argv: list[str]) -> None:
-    """In process: whatever the command and however it ends, the handlers are the caller's afterwards."""
-    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
-    with pytest.raises(SystemExit) if argv == ["--version"] else contextlib.nullcontext():
-        assert cli.main(argv) != 0
-    assert {s: signal.getsignal(s) for s in before} == before
+    """In process: whatever the command and however it ends, the handlers are the caller's afterwards, and
+    so is an alarm the caller set (tests/test_cli_hostile.py guards its cases with one)."""
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGALRM)}
+    signal.setitimer(signal.ITIMER_REAL, 600.0)
+    try:
+        with pytest.raises(SystemExit) if argv == ["--version"] else contextlib.nullcontext():
+            assert cli.main(argv) != 0
+        assert {s: signal.getsignal(s) for s in before} == before
+        assert 590.0 < signal.getitimer(signal.ITIMER_REAL)[0] <= 600.0
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
 
 
 def test_startup_remembers_a_sighup_for_the_service() -> None:
@@ -123,8 +130,11 @@ def test_a_swallowed_stop_is_raised_again(monkeypatch: pytest.MonkeyPatch, sig: 
     weakref callback, was printed as "Exception ignored" and the daemon ran on. It is delivered again."""
     lost: list[object] = []
     monkeypatch.setattr(sys, "unraisablehook", lost.append)
+    monkeypatch.setattr(signals, "REDELIVER_S", 0.5)  # the asserts below must not be cut short by a stall
+    alarm = signal.getsignal(signal.SIGALRM)
     STARTUP.install()
     try:
+        assert signal.getsignal(signal.SIGALRM) is alarm  # taken only when a stop comes
         obj = _Swallows(sig)
         del obj
         assert len(lost) == 1 and isinstance(lost[0].exc_value, SystemExit)  # type: ignore[attr-defined]
@@ -133,8 +143,9 @@ def test_a_swallowed_stop_is_raised_again(monkeypatch: pytest.MonkeyPatch, sig: 
             time.sleep(30)  # cut short by the redelivery (REDELIVER_S), which raises in the main thread
         assert stopped.value.code == 0
     finally:
-        STARTUP.restore()
-    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # nothing left armed
+        assert STARTUP.restore()  # the stop, for the caller
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # nothing left armed ...
+    assert signal.getsignal(signal.SIGALRM) is alarm and not STARTUP.stop_pending  # ... or taken
 
 
 def test_the_service_takes_a_swallowed_stop_over(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -151,6 +162,7 @@ def test_the_service_takes_a_swallowed_stop_over(monkeypatch: pytest.MonkeyPatch
             self.reloaded += 1
 
     monkeypatch.setattr(sys, "unraisablehook", lambda _u: None)
+    monkeypatch.setattr(signals, "REDELIVER_S", 30.0)  # not before signals_stop takes the stop over
     svc = Svc()
     STARTUP.install()
     try:
@@ -162,13 +174,15 @@ def test_the_service_takes_a_swallowed_stop_over(monkeypatch: pytest.MonkeyPatch
             assert (svc.stopped, svc.reloaded) == (1, 0)  # the stop wins over the SIGHUP
             assert not STARTUP.stop_pending and not STARTUP.take_hup()
     finally:
-        STARTUP.restore()
+        assert not STARTUP.restore()  # taken over: nothing left for the caller
+    assert STARTUP.hand_over() == (False, False)  # not installed: nothing
 
 
 def test_an_offline_command_exits_0_on_a_swallowed_stop(monkeypatch: pytest.MonkeyPatch) -> None:
     """A stop lost while the command line was parsed: the offline command does not start."""
     ran: list[object] = []
     monkeypatch.setattr(sys, "unraisablehook", lambda _u: None)
+    monkeypatch.setattr(signals, "REDELIVER_S", 30.0)  # the restore comes first, however slow the parse
     real_parser = cli.build_parser
 
     def parser_then_lost_stop() -> object:
@@ -177,11 +191,26 @@ def test_an_offline_command_exits_0_on_a_swallowed_stop(monkeypatch: pytest.Monk
         return real_parser()
 
     monkeypatch.setattr(cli, "build_parser", parser_then_lost_stop)
-    monkeypatch.setattr(cli, "_cmd_evaluate", ran.append, raising=False)
-    code: int | str | None
-    try:
-        code = cli.main(["evaluate", "/nonexistent/a.csv", "/nonexistent/b.csv"])
-    except SystemExit as exc:  # the redelivery came first (a slow parse)
-        code = exc.code
-    assert (code, ran) == (0, [])
+    monkeypatch.setattr(cli, "_cmd_evaluate", ran.append)
+    assert cli.main(["evaluate", "/nonexistent/a.csv", "/nonexistent/b.csv"]) == 0
+    assert ran == [] and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0) and not STARTUP.stop_pending
+
+
+def test_a_stop_while_the_handlers_are_given_back_is_only_remembered(monkeypatch: pytest.MonkeyPatch) -> None:
+    """restore() itself can be interrupted: the stop is remembered and returned, nothing raises, and every
+    handler is the caller's afterwards."""
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGALRM)}
+    STARTUP.install()
+    real_signal = signal.signal
+
+    def signal_then_stop(sig: int, handler: object) -> object:
+        old = real_signal(sig, handler)  # type: ignore[arg-type]
+        if sig == signal.SIGTERM:  # the first handler is back, the others are still ours
+            STARTUP._on_stop(signal.SIGINT, None)
+        return old
+
+    monkeypatch.setattr(signal, "signal", signal_then_stop)
+    assert STARTUP.restore()
+    monkeypatch.undo()
+    assert {s: signal.getsignal(s) for s in before} == before
     assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)

@@ -15,6 +15,7 @@ from slope_daemon.canio.dbc import load_vehicle
 from slope_daemon.canio.decode import build_decoder
 from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import Config, load_config
+from slope_daemon.errors import LogError
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Kind, Status
 from slope_daemon.tools import signaltable as st
@@ -134,6 +135,12 @@ def test_a_filled_in_packet_is_no_frame(tmp_path: Path, write_oxts: WriteOxts) -
     assert not stamps & {round(float(rec.signals.t_s[i]), 6) for i in filled}
     decoded = _decoded(frames)
     assert len(decoded[Kind.SPEED]) == len(decoded[Kind.ACCEL]) == 120 - len(filled)
+
+
+def test_a_table_with_almost_nothing_measured_is_a_log_error(tmp_path: Path, write_oxts: WriteOxts) -> None:
+    write_oxts(tmp_path / "d_oxts.csv", n=10, filled=set(range(1, 10)))
+    with pytest.raises(LogError, match=r"d_oxts\.csv: fewer than 2 measured rows"):
+        st.read_kitti_oxts(tmp_path / "d_oxts.csv")
 
 
 def test_a_real_drive_starts_where_its_packets_do(data_dir: Path) -> None:
