@@ -41,14 +41,12 @@ mean slope, which one-way data cannot see, so its sigma is at least the road's R
 Written. The fitted ``[calibration]`` and ``[filter] speed_delay_s`` = the lag (``--keep-speed-delay``
 keeps the config's), searched in :data:`.solver.DELAY_RANGE_S` (an accelerometer 50 ms late .. a speed
 150 ms late; a fit near either end says so; by hand the key takes -0.1 .. 0.5 s). A negative lag is a speed
-that leads: the accelerometer is the
-later signal (filtered in its ECU), and the estimator's speed row ``v(t - delay) ~ v - delay * a`` models
-that as well.
-Real drives decide: replayed with their fitted 7-13 ms the calibrated KITTI drives do better than with 0
-(README "Calibration"), and so does the RAV4 with its -45 ms, although on the simulator the ``default``
-estimator, tuned with 0, does worse with the simulated cars' 25 ms on four of five scenarios.
-A reference's road gain, when determined and within a body's pitch, is written by
-dividing ``[accel] scale``, ``speed_scale`` and the offset by ``1 + gamma``
+that leads: the accelerometer is the later signal (filtered in its ECU), and the estimator's speed row
+``v(t - delay) ~ v - delay * a`` models that as well. Real drives decide: replayed with their fitted
+7-13 ms the calibrated KITTI drives do better than with 0 (README "Calibration"), and so does the RAV4 with
+its -45 ms, although on the simulator the ``default`` estimator, tuned with 0, does worse with the
+simulated cars' 25 ms on four of five scenarios. A reference's road gain, when determined and within a
+body's pitch, is written by dividing ``[accel] scale``, ``speed_scale`` and the offset by ``1 + gamma``
 (:attr:`.result.CalibrationFit.accel_scale_factor`), which keeps the estimator's model exact.
 
 There and back. A drive out and back over the same road, turning (with a stop) at half the distance, sees

@@ -23,9 +23,9 @@ A row with ``posmode`` and ``velmode`` both -1 (no GPS solution in that packet) 
 recording, not measured: on the development drives every field of such a row is the straight line
 between its measured neighbours (to the float's precision), and 2011_09_30_drive_0028 starts with 1.4 s
 of them on a straight line into its first measured packet, a speed rising at exactly 0.554 m/s^2 beside
-an ``ax`` ramping from -0.2 to +0.4. A bus would have
-carried no frame for a packet that never came, so none is encoded (:attr:`SignalTable.measured`): the
-daemon sees the gap and its input timeouts, not the straight line. The reference is unknown at such a row;
+an ``ax`` ramping from -0.2 to +0.4. A bus would have carried no frame for a packet that never came, so
+none is encoded (:attr:`SignalTable.measured`): the daemon sees the gap and its input timeouts, not the
+straight line. The reference is unknown at such a row;
 a window around a measured row may hold some, whose ``vu`` is the straight line between two measured
 packets (leaving out every such window too gave KITTI pooled 0.349 instead of 0.348, with 3 % fewer
 samples).
