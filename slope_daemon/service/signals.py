@@ -16,7 +16,10 @@ it after ``TimeoutStopSec``). So a stop is also remembered (``stop_pending``) an
 and stops before its first turn. The redelivery is a ``SIGALRM`` timer (a system call, safe inside a
 signal handler, where starting a thread or setting an Event could wait for a lock the interrupted code
 holds); SIGALRM and ``ITIMER_REAL`` are taken over only when a stop comes, and the caller's handler and
-timer (less the time it was held) are given back by :meth:`StartupSignals.restore`.
+timer (less the time it was held) are given back by :meth:`StartupSignals.restore`. Python reports a
+swallowed exception on stderr ("Exception ignored in ... Traceback ... SystemExit: 0", which the journal
+would keep as if something had failed): while installed, :data:`sys.unraisablehook` drops the report of a
+swallowed stop of ours (the redelivery follows) and passes every other one on.
 
 Imports only the standard library: it runs before anything heavy is imported.
 """
@@ -24,6 +27,7 @@ Imports only the standard library: it runs before anything heavy is imported.
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 import time
 from types import FrameType
@@ -42,11 +46,13 @@ class StartupSignals:
         # while a stop is redelivered: the caller's SIGALRM handler, its ITIMER_REAL, since when (monotonic)
         self._alarm: tuple[_Handler, tuple[float, float], float] | None = None
         self._restoring = False  # restore() runs: a stop is only remembered
+        self._unraisable: Any = None  # the caller's sys.unraisablehook while installed
 
     def install(self) -> StartupSignals:
         """Take over SIGTERM, SIGINT and SIGHUP (main thread only; elsewhere a no-op)."""
         if threading.current_thread() is threading.main_thread() and not self._old:
             self.hup_pending = self.stop_pending = False
+            self._unraisable, sys.unraisablehook = sys.unraisablehook, self._on_unraisable
             for sig, handler in ((signal.SIGTERM, self._on_stop), (signal.SIGINT, self._on_stop),
                                  (signal.SIGHUP, self._on_hup)):
                 self._old[sig] = signal.signal(sig, handler)
@@ -62,6 +68,8 @@ class StartupSignals:
             for sig in list(self._old):
                 signal.signal(sig, self._old[sig])
                 del self._old[sig]
+            if self._unraisable is not None:
+                sys.unraisablehook, self._unraisable = self._unraisable, None
         finally:
             self._restoring = False
         stop, self.stop_pending, self.hup_pending = self.stop_pending, False, False
@@ -95,6 +103,11 @@ class StartupSignals:
         else:
             signal.setitimer(signal.ITIMER_REAL, REDELIVER_S)
         raise SystemExit(0)  # again after REDELIVER_S, should it be swallowed
+
+    def _on_unraisable(self, unraisable: Any) -> None:
+        """``sys.unraisablehook``: not a word about a stop of ours that Python swallowed (it comes again)."""
+        if not (isinstance(unraisable.exc_value, SystemExit) and self.stop_pending):
+            (self._unraisable or sys.__unraisablehook__)(unraisable)
 
     def _on_redeliver(self, signum: int, frame: FrameType | None) -> None:
         if self.stop_pending and not self._restoring:

@@ -124,6 +124,11 @@ class _Swallows:
         signal.raise_signal(self.sig)  # the handler runs here, and its SystemExit is lost
 
 
+class _Raises:
+    def __del__(self) -> None:
+        raise ValueError("not a stop")
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
 def test_a_swallowed_stop_is_raised_again(monkeypatch: pytest.MonkeyPatch, sig: signal.Signals) -> None:
     """The flaky start-up case, made deterministic: the stop's SystemExit landed in importlib's module-lock
@@ -136,16 +141,19 @@ def test_a_swallowed_stop_is_raised_again(monkeypatch: pytest.MonkeyPatch, sig: 
     try:
         assert signal.getsignal(signal.SIGALRM) is alarm  # taken only when a stop comes
         obj = _Swallows(sig)
-        del obj
-        assert len(lost) == 1 and isinstance(lost[0].exc_value, SystemExit)  # type: ignore[attr-defined]
-        assert STARTUP.stop_pending
+        del obj  # swallowed, and not reported: no "Exception ignored ... Traceback" on stderr
+        assert lost == [] and STARTUP.stop_pending
+        other = _Raises()
+        del other  # any other swallowed exception is reported as before
+        assert len(lost) == 1 and isinstance(lost[0].exc_value, ValueError)  # type: ignore[attr-defined]
         with pytest.raises(SystemExit) as stopped:
             time.sleep(30)  # cut short by the redelivery (REDELIVER_S), which raises in the main thread
         assert stopped.value.code == 0
     finally:
         assert STARTUP.restore()  # the stop, for the caller
     assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # nothing left armed ...
-    assert signal.getsignal(signal.SIGALRM) is alarm and not STARTUP.stop_pending  # ... or taken
+    assert signal.getsignal(signal.SIGALRM) is alarm and sys.unraisablehook == lost.append  # ... or taken
+    assert not STARTUP.restore()  # the stop was handed out once
 
 
 def test_the_service_takes_a_swallowed_stop_over(monkeypatch: pytest.MonkeyPatch) -> None:
