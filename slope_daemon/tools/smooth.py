@@ -67,8 +67,8 @@ from slope_daemon.estimation.base import SIGMA_LIMIT_RAD, SLOPE_LIMIT_SIN
 from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
 from slope_daemon.pipeline.core import build_pipeline
-from slope_daemon.records import CSV_COLUMNS, Estimate, Status, csv_row
-from slope_daemon.tools.replay import segmented_estimates
+from slope_daemon.records import Estimate, Status
+from slope_daemon.tools.replay import segmented_estimates, write_csv
 from slope_daemon.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
@@ -282,7 +282,5 @@ def run_smooth(cfg: Config, log_path: Path, out: TextIO, channel: str | None = N
     frames = list(read_log(log_path, read, channel))
     require_frames(read, log_path, channel)
     rows = smoothed_estimates(cfg, frames)
-    out.write(",".join(CSV_COLUMNS) + "\n")
-    for e in rows:
-        out.write(csv_row(e) + "\n")
+    write_csv(out, rows)
     return f"replay --smooth: {read.summary()}; {len(rows)} smoothed estimates (RTS, no delay)"

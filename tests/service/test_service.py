@@ -39,11 +39,13 @@ from slope_daemon.canio.encode import FrameChecker, SlopeFrame, shipped_dbc_path
 from slope_daemon.config import Config, load_config
 from slope_daemon.errors import ConfigError, IdCollisionError
 from slope_daemon.records import Status
+from slope_daemon.service import signals
 from slope_daemon.service.daemon import build_runtime, serve
 from slope_daemon.service.frameclock import FrameClock
 from slope_daemon.service.loop import MAX_WAIT_S, Service
 from slope_daemon.service.reload import Runtime
 from slope_daemon.service.sdnotify import SdNotifier
+from slope_daemon.service.signals import STARTUP
 from slope_daemon.service.status import FOREIGN_REPORT_S
 
 SLOPE_DEG = 3.0
@@ -718,6 +720,36 @@ def test_bug_in_the_loop_ends_non_zero(channel: str, caplog: pytest.LogCaptureFi
     rt.pipeline.on_timer = boom  # type: ignore[method-assign]
     assert serve(Service(lambda: rt)) == 1
     assert any("internal error" in r.getMessage() and "boom" in r.getMessage() for r in caplog.records)
+
+
+class _SwallowedStop:
+    def __del__(self) -> None:
+        signal.raise_signal(signal.SIGTERM)  # its SystemExit is swallowed here, as in importlib's callback
+
+
+def test_serve_stops_before_running_on_a_stop_from_start_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SIGTERM during start-up whose SystemExit Python swallowed: serve exits 0 without building the
+    runtime or opening the bus (and no redelivery is left armed)."""
+    calls: list[str] = []
+
+    def build() -> Runtime:
+        calls.append("build")
+        raise AssertionError("built")
+
+    def factory(opts: BusOptions) -> can.BusABC:
+        calls.append("bus")
+        raise AssertionError("opened")
+
+    monkeypatch.setattr(signals, "REDELIVER_S", 30.0)  # serve takes it over first, however slow
+    STARTUP.install()
+    try:
+        obj = _SwallowedStop()
+        del obj
+        assert STARTUP.stop_pending
+        assert serve(Service(build, bus_factory=factory)) == 0
+        assert calls == [] and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+    finally:
+        STARTUP.restore()
 
 
 # -- sd_notify on a real socket -------------------------------------------------------------------------
