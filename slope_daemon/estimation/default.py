@@ -33,14 +33,14 @@ arrived:
   next 1.5 s (the body's ringing) the kick's variance, decaying over ``ring_tau_s``, is added to R, so the
   slope leans on the prediction and the speed while its covariance grows honestly (status DEGRADED "accel
   rejected"); a long burst of outliers (judged by the sensor's own noise, also while de-weighted) re-opens
-  the gate;
+  the gate (:class:`.adaptive.BumpRinging`);
 * the speed's noise variance is the model's plus the signal's quantisation, ``step^2 / 12`` with the step
   measured on line (:class:`.prefilter.Resolution`): a coarse speed signal (a cluster's 0.5 km/h) is not
   read as a run of jumps and grade changes;
 * a speed reading of 0 is "below the wheel-speed sensors' threshold" (about 2 km/h), not a measurement of 0:
   it only bounds the speed to ``[0, dropout]``; with a quiet accelerometer it is a standstill, where zero
   speed, acceleration and slope rate are pseudo-measurements and the slope is the averaged gravity
-  component;
+  component (:class:`.standstill.Standstill`);
 * every feature above can be switched off (``FilterConfig.pitch_compensation`` ... ``vibration_noise``, for
   the ablation benchmark :mod:`.ablation`): the switch is applied once in ``__init__`` by choosing
   constants (an infinite gate or threshold, a zero gain or variance), so the per-sample code is the same;
@@ -63,7 +63,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from slope_daemon.estimation.adaptive import ManeuverDetector, VibrationNoise
+from slope_daemon.estimation.adaptive import BumpRinging, ManeuverDetector, VibrationNoise
 from slope_daemon.estimation.base import (
     ACCEL_LIMIT_MPS2,
     SIGMA_LIMIT_RAD,
@@ -74,13 +74,8 @@ from slope_daemon.estimation.base import (
 )
 from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
-from slope_daemon.estimation.prefilter import (
-    FramePeriod,
-    PitchModel,
-    Resolution,
-    RollingVariance,
-    SamplePeriod,
-)
+from slope_daemon.estimation.prefilter import FramePeriod, PitchModel, Resolution, SamplePeriod, samples_in
+from slope_daemon.estimation.standstill import Standstill
 from slope_daemon.records import Estimate, Kind, Status
 from slope_daemon.units import G_MPS2
 
@@ -88,7 +83,6 @@ if TYPE_CHECKING:
     from slope_daemon.config import CalibrationConfig, FilterConfig
 
 BACK_RESET_S = 0.5  # time going back more than this is a new time base: reset
-A_STILL_MPS2 = 0.05  # standstill needs the estimated acceleration below this (a car pulling away: not)
 SPEED_STALE_S = 0.1  # no good speed for this long: DEGRADED "speed missing" (or 2.5 of its own periods)
 ACCEL_STALE_S = 0.05  # ... accelerometer (or 1.5 of its periods: a 10 Hz input is 0.1 s old at each frame)
 SPEED_STALE_PERIODS = 2.5
@@ -109,12 +103,6 @@ Z_V, Z_A = 0, 1  # the filter's measurement slots (its y[j], S[j]): speed, accel
 _PSS = S * DIM_X + S  # P[S, S] in the filter's flat P (KalmanFilter.Pm)
 
 
-def _samples(window_s: float, period_s: float) -> int:
-    """A window in seconds as a count of samples of the period ``period_s`` (at least 1)."""
-    n = int(window_s / period_s + 0.5)
-    return n if n > 1 else 1
-
-
 class DefaultEstimator(Estimator):
     """Our estimator; see the module docstring. The model's constants are in :attr:`model`
     (:class:`.model.DefaultModel`), the estimator's own tuning constants are class attributes."""
@@ -126,12 +114,7 @@ class DefaultEstimator(Estimator):
     init_accel_var = 1.0  # vehicle acceleration variance at start-up (and after a gap), m^2/s^4
     gate_speed = 64.0  # chi-square gate of a speed sample, 1 dof (8 sigma)
     bump_hold_s = 1.5  # after a rejected accelerometer sample the body rings at most this long, s ...
-    # ... with a variance that starts at the kick's (its squared innovation) and decays with this time
-    # constant, added to R meanwhile: a strong speed bump is ignored for a while, a mild kick less and less.
-    # Measured: the simulator's speed bumps need >= 1 s (urban-bumps max error 1.77 deg at 0.15 s, 1.35 at
-    # 1 s, 0.98 ignored for the whole 1.5 s); the real RAV4's three mild kicks move its RMSE by +-0.02 deg
-    # whichever; a fixed 1e4x de-weighting for 1.5 s (before) froze the slope after every real kick
-    ring_tau_s = 1.0
+    ring_tau_s = 1.0  # ... its variance decaying with this time constant, s (see adaptive.BumpRinging)
     reject_reopen_s = 0.3  # rejected accelerometer samples in a row for longer than this re-open the gate, s
     reject_degraded_s = 0.03  # ... and for this long make the status DEGRADED "accel rejected", s
     lag_s = 0.2  # the estimate lags a grade change by about this: sigma^2 += (lag * slope rate)^2, s
@@ -162,7 +145,7 @@ class DefaultEstimator(Estimator):
         # switches as constants: the hot path below is the same whichever are on
         self.gate_a = model.gate if cfg.bump_rejection else math.inf  # accel gate: inf = never reject
         # -inf: no variance is below it, never standstill
-        self.quiet_var = model.quiet_std_mps2**2 if cfg.standstill_mode else -math.inf
+        quiet_var = model.quiet_std_mps2**2 if cfg.standstill_mode else -math.inf
         if not cfg.slope_rate_state:  # the rate state stays at c = 0 with zero variance for ever
             model = dataclasses.replace(model, q_curv=0.0, init_rate_var=0.0)
             self.step_rate_var = 0.0
@@ -174,7 +157,6 @@ class DefaultEstimator(Estimator):
         self.h_v = model.h_v(float(cfg.speed_delay_s))
         self.h_a = model.h_a(self.pitch.gain)  # the static pitch: a gain on a + g s
         self.noise_a = VibrationNoise(self.r_accel0, 0.0, self.vib_scale, model.r_accel_floor)
-        self.quiet = RollingVariance(1)
         self.speed_res = Resolution()  # the speed signal's, kept through resets (a property of the input)
         threshold = self.cusum_threshold if cfg.grade_change_detector else math.inf  # inf: never trips
         self.cusum = ManeuverDetector(self.cusum_drift, threshold)
@@ -188,6 +170,9 @@ class DefaultEstimator(Estimator):
         nominal_v = speed_period_s if speed_period_s is not None and speed_period_s > 0.0 else nominal_s
         self.frames_v = FramePeriod(SamplePeriod(nominal_v, model.gap_s, PERIOD_MEMORY), SPEED_PERIOD_BLOCK)
         self.speed_period = self.frames_v.period
+        self.still = Standstill(model.quiet_window_s, quiet_var, model.standstill_s, nominal_s)
+        self.bumps = BumpRinging(self.bump_hold_s, self.ring_tau_s, self.reject_reopen_s,
+                                 self.reject_degraded_s, nominal_s)
         self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * nominal_v)
         self.accel_gain = self.h_a.item(A)  # what the accelerometer reads per m/s^2 of a + g s (1 + g K)
         self.reset()
@@ -196,10 +181,9 @@ class DefaultEstimator(Estimator):
         """Turn the windows in seconds into sample counts for the accelerometer period ``period_s``."""
         self._p_lo = period_s * (1.0 - PERIOD_BAND)
         self._p_hi = period_s * (1.0 + PERIOD_BAND)
-        self.quiet.resize(_samples(self.model.quiet_window_s, period_s))
-        self.noise_a.beta = 1.0 / _samples(self.vib_tau_s, period_s) if self.vib_on else 0.0
-        self.max_rejects = _samples(self.reject_reopen_s, period_s)
-        self.rejects_degraded = _samples(self.reject_degraded_s, period_s)
+        self.still.resize(period_s)
+        self.noise_a.beta = 1.0 / samples_in(self.vib_tau_s, period_s) if self.vib_on else 0.0
+        self.bumps.resize(period_s)
         self.accel_stale_s = max(ACCEL_STALE_S, ACCEL_STALE_PERIODS * period_s)
 
     def reset(self) -> None:
@@ -211,7 +195,8 @@ class DefaultEstimator(Estimator):
         self.pitch.reset()
         self.pitch_f = 0.0  # the specific force a + g s that drove the pitch model last, m/s^2
         self.noise_a.reset()
-        self.quiet.reset()
+        self.still.reset()
+        self.bumps.reset()
         self.cusum.reset()
         self.frames_a.reset()
         self._set_period(self.period.period_s)
@@ -219,19 +204,14 @@ class DefaultEstimator(Estimator):
         self.t_start = math.nan
         self.t_speed = -math.inf  # last good speed / accelerometer sample
         self.t_accel = -math.inf
-        self.t_zero = math.nan  # since when the speed reads 0 (NaN: it does not)
         self.missing = {Kind.SPEED: -math.inf, Kind.ACCEL: -math.inf}
         self.v_in = math.nan
         self.a_in = math.nan
         self.have_speed = False
         self.have_accel = False
-        self.rejects = 0
         self.s_prev = 0.0
         self.s_rate = 0.0  # recent slope rate of the estimate, 1/s
-        self.t_bump = -math.inf  # last rejected accelerometer sample (a bump kick) ...
-        self.kick_var = 0.0  # ... and the variance of its ringing then, m^2/s^4
         self.valid_once = False  # the convergence latch (set by the accelerometer updates)
-        self.standstill = False
 
     # -- time -------------------------------------------------------------------------------------------
     def _advance(self, t: float) -> bool:
@@ -296,8 +276,7 @@ class DefaultEstimator(Estimator):
         kf = self.kf
         model = self.model
         if v < model.v_zero_mps:  # reads 0: the speed is somewhere in [0, dropout]
-            if self.t_zero != self.t_zero:
-                self.t_zero = t_s
+            self.still.reads_zero(t_s)
             if self.dropout_handling:
                 xv = kf.xm[V]
                 dropout = model.dropout_mps
@@ -311,9 +290,8 @@ class DefaultEstimator(Estimator):
                 self.have_speed = True
                 return
             # dropout handling off: the 0 is a speed measurement like any other (below)
-        elif self.t_zero == self.t_zero:  # moving again: the next stop starts a new quiet window
-            self.quiet.reset()
-            self.t_zero = math.nan
+        else:
+            self.still.moving()
         if not self.have_speed:
             kf.x[V] = v
             kf.P[V, V] = r_v
@@ -350,39 +328,29 @@ class DefaultEstimator(Estimator):
         g_cos = G_MPS2 * math.sqrt(c2) if c2 > 0.0 else 0.0
         pitch = self.pitch
         z = self.accel_sign * accel_mps2 - self.offset - g_cos * (pitch.theta - pitch.gain * self.pitch_f)
-        zero = self.t_zero
-        if zero == zero:  # speed reads 0: standing or creeping? (the quiet window runs only meanwhile)
-            var = self.quiet.push(z)
-            self.standstill = (t_s - zero >= model.standstill_s and var < self.quiet_var
-                               and abs(x[A]) < A_STILL_MPS2)
-        else:
-            self.standstill = False
+        standing = self.still.push(t_s, z, x[A])  # the speed reads 0: standing or creeping?
         if not self.have_accel:  # first sample: a + g*s = z is known, the split is not
             self._init_accel(z)
             self._latch(t_s)
             return True
-        if self.standstill:
+        if standing:
             kf.update_state(V, 0.0, model.r_zupt_v)  # standing: v = 0 ...
             kf.update_state(A, 0.0, model.r_zupt_a)  # ... and a = 0 ...
             # ... and the slope rate 0: the road stands still under the car, but c is a rate in time that F
             # (s += c dt) would carry through the stop and ramp the slope with (as the smoother does)
             kf.update_state(C, 0.0, model.r_zupt_c)
-        hold = t_s - self.t_bump < self.bump_hold_s
+        bumps = self.bumps
+        hold = bumps.holding(t_s)
         r = self.noise_a.push(z, hold)  # R from the vibration level
         # the body still rings after a bump: its decaying variance on top of R (lean on the speed)
-        ring = self.kick_var * math.exp((self.t_bump - t_s) / self.ring_tau_s) if hold else 0.0
+        ring = bumps.ring(t_s) if hold else 0.0
         r_used = r + ring
         accepted = kf.update_row(self.h_a, z, r_used, Z_A, self.gate_a)
         if accepted:
-            # judged by the sensor's own noise, a sample that passed only because the ringing inflated R is
-            # still an outlier and counts towards re-opening the gate. Before, every sample of a hold passed
-            # and reset the count, and a disagreement that lasts (the slope wrong, not a bump) never
-            # re-opened the gate: the slope stayed wrong and DEGRADED for as long as it lasted (12 s for a
-            # 12 deg error in the tests). y and S are the update's own (S - ring: the innovation variance
-            # with the sensor's R)
+            # judged by the sensor's own noise (S - ring: the innovation variance with the sensor's R), a
+            # sample that passed only because the ringing inflated R is still an outlier
             y = kf.ym[Z_A]
-            outlier = hold and not y * y <= self.gate_a * (kf.Sm[Z_A] - ring)
-            self.rejects = self.rejects + 1 if outlier else 0
+            bumps.passed(hold and not y * y <= self.gate_a * (kf.Sm[Z_A] - ring))
             s_new = x[S]
             # an average in time, not per sample: frames stamped in pairs (USB adapters)
             if 0.0 < dt_a < RATE_MAX_DT_S:
@@ -391,17 +359,13 @@ class DefaultEstimator(Estimator):
                 self.s_rate += w * ((s_new - self.s_prev) / dt_a - self.s_rate)
             self.s_prev = s_new
         else:
-            self.rejects += 1
-            kick = kf.ym[Z_A] ** 2
-            self.kick_var = kick if kick > ring else ring  # a new kick, or the ringing of the last one
-            self.t_bump = t_s
-        if self.rejects > self.max_rejects:  # not a bump any more: the model is off, re-open the gate
+            bumps.kicked(t_s, kf.ym[Z_A] ** 2, ring)
+        if bumps.reopen():  # not a bump any more: the model is off, re-open the gate
             kf.P[A, A] += kf.ym[Z_A] ** 2
             if not accepted:
                 kf.update_row(self.h_a, z, r, Z_A)  # with the sensor's own noise, also within a hold
             elif ring > 0.0:  # used already with the hold's r_used: only the rest of its information, as
                 kf.update_row(self.h_a, z, r * r_used / ring, Z_A)  # 1/r = 1/r_used + 1/r_rest
-            self.rejects = 0
         p_ss = kf.Pm[_PSS]
         if not (abs(x[S]) < LOST_SIN and abs(x[V]) < LOST_SPEED_MPS and 0.0 < p_ss < math.inf):
             # numerically lost: a slope variance that is not positive (rounding in a nearly singular P,
@@ -464,6 +428,6 @@ class DefaultEstimator(Estimator):
                 status, reason = Status.DEGRADED, "speed missing"
             elif t_s - self.t_accel > self.accel_stale_s or self.t_accel < self.missing[Kind.ACCEL] <= t_s:
                 status, reason = Status.DEGRADED, "accel missing"
-            elif self.rejects >= self.rejects_degraded or t_s - self.t_bump < self.bump_hold_s:
+            elif self.bumps.degraded(t_s):
                 status, reason = Status.DEGRADED, "accel rejected"
         return Estimate(t_s, slope, sigma, status, self.v_in, self.a_in, reason)

@@ -51,6 +51,12 @@ class LowPass:
         self._started = False
 
 
+def samples_in(window_s: float, period_s: float) -> int:
+    """A window in seconds as a count of samples of the period ``period_s`` (at least 1)."""
+    n = int(window_s / period_s + 0.5)
+    return n if n > 1 else 1
+
+
 class RollingVariance:
     """Population variance of the last ``n`` samples (all samples while fewer than ``n``), O(1) per sample.
 

@@ -1,4 +1,5 @@
-"""adaptive: the paper's R(k) rule (eq. 8-9), the vibration-level R and the CUSUM manoeuvre detector."""
+"""adaptive: the paper's R(k) rule (eq. 8-9), the vibration-level R, the CUSUM manoeuvre detector and the
+bump ringing."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from slope_daemon.estimation.adaptive import ManeuverDetector, PaperAdaptiveR, VibrationNoise
+from slope_daemon.estimation.adaptive import BumpRinging, ManeuverDetector, PaperAdaptiveR, VibrationNoise
 
 
 def test_paper_rule_is_windowed_variance_times_gain() -> None:
@@ -60,3 +61,41 @@ def test_cusum_trips_on_biased_innovations_only() -> None:
     biased = [det.push(float(e) - 1.5) for e in rng.standard_normal(50)]
     assert any(biased[:15])  # a 1.5-sigma bias trips within a few samples
     assert not det.push(math.nan)
+
+
+def test_bump_ringing_decays_from_the_kick_and_holds_for_its_time() -> None:
+    bumps = BumpRinging(hold_s=1.5, tau_s=1.0, reopen_s=0.3, degraded_s=0.03, period_s=0.01)
+    assert not bumps.holding(0.0) and not bumps.degraded(0.0)
+    bumps.kicked(10.0, kick_var=4.0, ring=0.0)
+    assert bumps.holding(10.0) and bumps.holding(11.49) and not bumps.holding(11.5)
+    assert bumps.ring(10.0) == 4.0
+    assert bumps.ring(11.0) == pytest.approx(4.0 * math.exp(-1.0))
+    bumps.passed(outlier=False)  # the next sample fits: the count restarts, the hold goes on
+    assert bumps.rejects == 0 and bumps.degraded(11.0) and not bumps.degraded(11.6)
+    # a smaller kick within the ringing keeps the ringing's variance, and the hold restarts from it
+    bumps.kicked(11.0, kick_var=0.5, ring=bumps.ring(11.0))
+    assert bumps.kick_var == pytest.approx(4.0 * math.exp(-1.0)) and bumps.t_bump == 11.0
+    bumps.kicked(11.01, kick_var=9.0, ring=bumps.ring(11.01))  # a bigger one: a new kick
+    assert bumps.kick_var == 9.0
+
+
+@pytest.mark.parametrize(("period_s", "max_rejects", "degraded"), [(0.01, 30, 3), (0.1, 3, 1), (0.02, 15, 2)])
+def test_bump_ringing_re_opens_after_its_time_in_samples_of_the_period(period_s: float, max_rejects: int,
+                                                                       degraded: int) -> None:
+    """Rejections or outliers in a row for longer than reopen_s re-open the gate once, whatever the rate."""
+    bumps = BumpRinging(hold_s=1.5, tau_s=1.0, reopen_s=0.3, degraded_s=0.03, period_s=period_s)
+    assert (bumps.max_rejects, bumps.rejects_degraded) == (max_rejects, degraded)
+    t, opened = 0.0, []
+    for k in range(2 * max_rejects + 2):
+        t = k * period_s
+        if k % 2:
+            bumps.kicked(t, 1.0, bumps.ring(t) if bumps.holding(t) else 0.0)
+        else:
+            bumps.passed(outlier=True)  # passed only thanks to the ringing: still an outlier
+        if k + 1 >= degraded:
+            assert bumps.degraded(t)
+        if bumps.reopen():
+            opened.append(k)
+    assert opened == [max_rejects, 2 * max_rejects + 1]
+    bumps.reset()
+    assert (bumps.rejects, bumps.t_bump, bumps.kick_var) == (0, -math.inf, 0.0) and not bumps.degraded(t)

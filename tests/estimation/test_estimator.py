@@ -271,7 +271,7 @@ def test_default_slope_rate_does_not_ramp_the_slope_at_a_standstill() -> None:
     e = make_estimator(FilterConfig(profile="default", slope_rate_state=True),
                        CalibrationConfig(pitch_gain_rad_per_mps2=0.0))
     drive(e, 25.0, speed, slope, seed=5)
-    assert isinstance(e, DefaultEstimator) and e.standstill
+    assert isinstance(e, DefaultEstimator) and e.still.standing
     for k in range(250):  # standing on, the speed reading 0, the accelerometer not available
         e.on_speed(25.0 + 0.02 * k, 0.0)
         e.on_accel(25.005 + 0.02 * k, math.nan)
@@ -427,8 +427,9 @@ def test_frames_stamped_in_pairs_do_not_inflate_sigma() -> None:
 
 def state(e: DefaultEstimator) -> tuple[object, ...]:
     """What the default estimator's later outputs depend on."""
-    return (e.kf.x.tobytes(), e.kf.P.tobytes(), e.valid_once, e.rejects, e.s_rate, e.t, e.noise_a.var,
-            e.period.period_s, e.quiet.count, e.pitch.theta)
+    return (e.kf.x.tobytes(), e.kf.P.tobytes(), e.valid_once, e.s_rate, e.t, e.noise_a.var,
+            e.period.period_s, e.pitch.theta, e.bumps.rejects, e.bumps.t_bump, e.bumps.kick_var,
+            e.still.quiet.count, e.still.t_zero, e.still.standing)
 
 
 def test_default_estimate_is_a_pure_read() -> None:
@@ -486,11 +487,12 @@ def test_default_windows_are_seconds_of_the_measured_accelerometer_period(period
     drive_at(e, period_s, 60 * period_s, flag_every)  # flagged frames are frames of the stream too
     assert e.period.period_s == pytest.approx(period_s, rel=0.02)
     n = round(0.01 / period_s * 100)  # samples per second
-    assert e.quiet.n == round(n * e.model.quiet_window_s)
+    assert e.still.quiet.n == round(n * e.model.quiet_window_s)
     assert e.noise_a.beta == 1.0 / round(n * e.vib_tau_s)
-    assert e.max_rejects == max(1, round(n * e.reject_reopen_s))
+    assert e.bumps.max_rejects == max(1, round(n * e.reject_reopen_s))
     if period_s == 0.01:  # at 100 Hz the counts of the sample-counting code before (byte-identical)
-        assert (e.quiet.n, e.noise_a.beta, e.max_rejects, e.rejects_degraded) == (50, 0.01, 30, 3)
+        counts = (e.still.quiet.n, e.noise_a.beta, e.bumps.max_rejects, e.bumps.rejects_degraded)
+        assert counts == (50, 0.01, 30, 3)
 
 
 def test_the_slope_clamp_is_one_constant_and_its_degrees_are_right() -> None:
@@ -528,7 +530,7 @@ def test_a_duplicated_accelerometer_stream_keeps_its_period() -> None:
         for _ in (0, 1):
             e.on_accel(t + 0.005, 0.3)
     assert e.period.period_s == pytest.approx(0.01)
-    assert e.max_rejects == 30
+    assert e.bumps.max_rejects == 30
 
 
 def test_a_slow_speed_signal_beside_a_fast_accelerometer_is_not_missing() -> None:

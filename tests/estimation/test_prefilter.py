@@ -15,6 +15,7 @@ from slope_daemon.estimation.prefilter import (
     Resolution,
     RollingVariance,
     SamplePeriod,
+    samples_in,
 )
 
 
@@ -202,3 +203,11 @@ def test_frame_period_counts_each_frame_once_per_block() -> None:
     for k in range(40):  # flagged frames (no value) count: they are frames of the stream
         fp.frame(0.01 * k)
     assert fp.period.period_s == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize(("window_s", "period_s", "n"),
+                         [(0.5, 0.01, 50), (0.5, 0.1, 5), (0.3, 0.02, 15), (0.03, 0.1, 1), (0.0, 0.01, 1),
+                          (0.025, 0.01, 3), (0.015, 0.01, 2)])
+def test_a_window_in_seconds_is_a_count_of_samples_rounded_half_up(window_s: float, period_s: float,
+                                                                   n: int) -> None:
+    assert samples_in(window_s, period_s) == n
