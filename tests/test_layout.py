@@ -30,7 +30,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("calibration",),
     ("tools",),
     ("bench",),
-    ("cli", "cliargs"),
+    ("commands", "cliargs"),
+    ("cli",),
 )
 RANK = {name: i for i, row in enumerate(LAYERS) for name in row}
 # What a package may not import although it sits below it: the estimator is pure, the simulator is the

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from slope_daemon import cli
+from slope_daemon import cli, commands
 from slope_daemon.service import signals
 from slope_daemon.service.daemon import signals_stop
 from slope_daemon.service.signals import STARTUP
@@ -199,7 +199,7 @@ def test_an_offline_command_exits_0_on_a_swallowed_stop(monkeypatch: pytest.Monk
         return real_parser()
 
     monkeypatch.setattr(cli, "build_parser", parser_then_lost_stop)
-    monkeypatch.setattr(cli, "_cmd_evaluate", ran.append)
+    monkeypatch.setattr(commands, "evaluate", ran.append)
     assert cli.main(["evaluate", "/nonexistent/a.csv", "/nonexistent/b.csv"]) == 0
     assert ran == [] and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0) and not STARTUP.stop_pending
 
