@@ -249,7 +249,7 @@ COMMANDS = {
     "replay": Command((*REPLAY, "--out", "{out.csv}"), INPUTS, ("out.csv",),
                       ("slope_daemon.tools.replay", "csv_row")),
     "replay --smooth": Command((*REPLAY, "--smooth", "--out", "{out.csv}"), INPUTS, ("out.csv",),
-                               ("slope_daemon.tools.smooth", "csv_row")),
+                               ("slope_daemon.tools.replay", "csv_row")),
     "replay --truth": Command((*REPLAY, "--truth", "{truth.csv}", "--out", "{out.csv}"),
                               (*INPUTS, "truth.csv"), ("out.csv",),
                               ("slope_daemon.tools.evaluate", "run_evaluate")),
