@@ -46,6 +46,11 @@ def test_a_command_reads_its_log_config_dbc_references_and_preset(write_config: 
                                              *cfg.dbc_files, resources.preset_dir() / "toyota.toml"]
 
 
+def test_the_preset_of_the_command_line_is_an_input() -> None:
+    args = parse("replay", "x.log", "--preset", "example", "--out", "o.csv")
+    assert resources.preset_dir() / "example.toml" in commands.inputs_of(args, commands.load(args))
+
+
 def test_an_unknown_name_is_a_usage_error_naming_the_option_and_the_known_ones() -> None:
     with pytest.raises(commands.UsageError, match=r"--profiles: unknown profile 'nope' \(known: a, b\)"):
         commands._known("--profiles", "profile", ["a", "nope"], ["a", "b"])

@@ -393,12 +393,6 @@ def test_the_installed_command_never_loses_a_file(kind: str, tmp_path: Path, dri
         assert {n for n in before if before[n] != after[n]} == {"out.csv"} and set(after) == set(before)
 
 
-def test_the_preset_is_an_input() -> None:
-    from slope_daemon.cli import build_parser, inputs_of, load
-
-    args = build_parser().parse_args(["replay", "x.log", "--preset", "example", "--out", "o.csv"])
-    assert resources.preset_dir() / "example.toml" in inputs_of(args, load(args))
-
 
 @contextlib.contextmanager
 def _drained(fifo: Path) -> Iterator[list[bytes]]:
