@@ -394,7 +394,8 @@ def test_the_installed_command_never_loses_a_file(kind: str, tmp_path: Path, dri
 
 
 def test_the_preset_is_an_input() -> None:
-    from slope_daemon.cli import build_parser, inputs_of, load
+    from slope_daemon.cli import build_parser
+    from slope_daemon.commands import inputs_of, load
 
     args = build_parser().parse_args(["replay", "x.log", "--preset", "example", "--out", "o.csv"])
     assert resources.preset_dir() / "example.toml" in inputs_of(args, load(args))

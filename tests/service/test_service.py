@@ -736,7 +736,7 @@ def test_serve_stops_before_running_on_a_stop_from_start_up(monkeypatch: pytest.
         calls.append("build")
         raise AssertionError("built")
 
-    def factory(opts: BusOptions) -> can.BusABC:
+    def factory(opts: BusOptions, filters: Filters) -> can.BusABC:
         calls.append("bus")
         raise AssertionError("opened")
 
