@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from slope_daemon import cli, commands, resources
+from slope_daemon.errors import UsageError
 
 WriteConfig = Callable[..., Path]
 
@@ -47,5 +48,5 @@ def test_a_command_reads_its_log_config_dbc_references_and_preset(write_config: 
 
 
 def test_an_unknown_name_is_a_usage_error_naming_the_option_and_the_known_ones() -> None:
-    with pytest.raises(commands.UsageError, match=r"--profiles: unknown profile 'nope' \(known: a, b\)"):
+    with pytest.raises(UsageError, match=r"--profiles: unknown profile 'nope' \(known: a, b\)"):
         commands._known("--profiles", "profile", ["a", "nope"], ["a", "b"])

@@ -6,7 +6,7 @@ import dataclasses
 import math
 import sys
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -155,7 +155,7 @@ def test_a_new_message_drops_the_lower_signal_choice(write_config: WriteConfig) 
 @pytest.mark.parametrize("layer", ["file", "cli"])
 def test_signal_in_a_higher_layer_replaces_signals_below(write_config: WriteConfig, layer: str) -> None:
     # the preset averages four wheels; a user picking one wheel must get one wheel, not the preset's four
-    table = {"speed": {"signal": "WHL_SPD_RL"}, **CAR_DBC}
+    table: Mapping[str, Mapping[str, object]] = {"speed": {"signal": "WHL_SPD_RL"}, **CAR_DBC}
     if layer == "file":
         path = write_config('[speed]\nsignal = "WHL_SPD_RL"\n')
         cfg = load_config(path, preset="hyundai", overrides=CAR_DBC)
@@ -310,7 +310,13 @@ def _edges(r: Range, integer: bool) -> list[float]:
     if integer:
         lo, hi = int(r.lo), int(r.hi)
         return [lo - 1, lo, lo + 1, hi - 1, hi, hi + 1]
-    up, down = (lambda x: math.nextafter(x, math.inf)), (lambda x: math.nextafter(x, -math.inf))
+
+    def up(x: float) -> float:
+        return math.nextafter(x, math.inf)
+
+    def down(x: float) -> float:
+        return math.nextafter(x, -math.inf)
+
     if r.magnitude:
         near = [r.lo, down(r.lo), up(r.lo), r.hi, down(r.hi), up(r.hi)]
         return [*near, *(-x for x in near), 0.0, -0.0, math.nan, math.inf, -math.inf]

@@ -20,6 +20,7 @@ import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, Any
 
 import pytest
 
@@ -63,8 +64,11 @@ def test_a_failing_block_leaves_the_target_and_the_directory_as_they_were(
     before = snapshot(tmp_path)
     kind = ENDINGS[ending]
     expected: type[BaseException] = OutputError if kind is OSError else kind
-    with pytest.raises(expected), atomic_output(target, binary=binary) as out:
-        out.write(b"half" if binary else "half")  # type: ignore[arg-type]
+    # IO[Any]: the stream's kind follows binary, which mypy cannot see through the overloads
+    block: contextlib.AbstractContextManager[IO[Any]] = (
+        atomic_output(target, binary=True) if binary else atomic_output(target))
+    with pytest.raises(expected), block as out:
+        out.write(b"half" if binary else "half")
         out.flush()
         raise kind(28, "No space left on device") if kind is OSError else kind()
     assert snapshot(tmp_path) == before

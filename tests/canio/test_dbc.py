@@ -311,8 +311,9 @@ def test_a_nonsense_cycle_time_is_warned_once_and_the_period_learned(
     lines = "".join(f'BA_ "GenMsgCycleTime" BO_ {fid} {ms};\n' for fid in (420, 304))
     nonsense = _with_cycle_times(tmp_path / "nonsense.dbc", example, lines, "INT -2000000000 2000000000")
     learned = _with_cycle_times(tmp_path / "learned.dbc", example, "")
-    shared = {"speed": {"message": "Accelerometer", "signal": "LongAccel", "unit": "m/s", "min": -50.0},
-              "accel": {"message": "Accelerometer", "signal": "LongAccel"}}
+    shared: dict[str, dict[str, object]] = {
+        "speed": {"message": "Accelerometer", "signal": "LongAccel", "unit": "m/s", "min": -50.0},
+        "accel": {"message": "Accelerometer", "signal": "LongAccel"}}
     cfg = load_config(None, overrides={"dbc": {"files": [str(nonsense)]}, **shared})
     with caplog.at_level(logging.WARNING, logger="slope_daemon.canio.dbc"):
         decoder = build_decoder(cfg, dbc.load_vehicle(cfg.dbc_files, ["Accelerometer"]))

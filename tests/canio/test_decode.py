@@ -22,6 +22,7 @@ import cantools
 import pytest
 from cantools.database.can import Database, Message, Signal
 from cantools.database.conversion import BaseConversion
+from cantools.typechecking import ByteOrder, DecodeResultType
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -91,6 +92,7 @@ def test_reference_decoder_on_hand_made_bits() -> None:
 
 def test_every_small_dbc_signal_matches_reference_and_cantools(small_dbc: Path) -> None:
     db = cantools.database.load_file(str(small_dbc), strict=False)
+    assert isinstance(db, Database)
     rng = random.Random(1234)
     for msg in db.messages:
         for sig in msg.signals:
@@ -109,12 +111,23 @@ def physical(field: BitField, raw: int) -> float:
     return raw * field.scale + field.offset
 
 
-def cantools_value(msg: Any, data: bytes, name: str) -> float:
-    return float(msg.decode(data, decode_choices=False, scaling=True, allow_truncated=False)[name])
+def numbers(signals: DecodeResultType) -> dict[str, int | float]:
+    """A plain message's signals decoded with decode_choices=False: numbers only."""
+    assert isinstance(signals, dict)  # not a container
+    values = {}
+    for name, value in signals.items():
+        assert isinstance(value, int | float)  # no choice names (decode_choices=False)
+        values[name] = value
+    return values
+
+
+def cantools_value(msg: Message, data: bytes, name: str) -> float:
+    return float(numbers(msg.decode(data, decode_choices=False, scaling=True, allow_truncated=False))[name])
 
 
 def test_min_bytes_and_too_short_field(small_dbc: Path) -> None:
     db = cantools.database.load_file(str(small_dbc), strict=False)
+    assert isinstance(db, Database)
     speedo = db.get_message_by_name("Speedo")
     assert BitField.from_signal(speedo.get_signal_by_name("SpeedKph"), 8).min_bytes == 2
     assert BitField.from_signal(speedo.get_signal_by_name("WheelB"), 8).min_bytes == 7
@@ -132,6 +145,7 @@ def test_preset_signals_match_reference_decoder(preset: str, dbc_dir: Path,
     cfg = load_config(None, preset=preset, overrides={"dbc": {"files": [str(path)]}})
     dec = _decoder(cfg)
     whole = cantools.database.load_file(str(path), strict=False) if preset in CANTOOLS_LOADS else None
+    assert whole is None or isinstance(whole, Database)
     rng = random.Random(zlib.crc32(preset.encode()))
     for inp, inp_cfg in zip(dec.inputs, (cfg.speed, cfg.accel), strict=True):
         defs = text_signals(path, inp.message.name)
@@ -625,7 +639,7 @@ def _mux_dbc(path: Path, big_endian: bool, values: list[int], cycle_ms: int) -> 
     """A DBC built with cantools: message MuxData (0x310) whose 8-bit multiplexer ``Mux`` (byte 0) selects,
     for each of ``values``, a speed (bytes 1-2), an accel (bytes 3-4, signed) and a flag (byte 5); a counter
     (byte 7) is in every frame."""
-    order = "big_endian" if big_endian else "little_endian"
+    order: ByteOrder = "big_endian" if big_endian else "little_endian"
 
     def at(byte: int, length: int) -> int:  # the DBC start bit of a field from ``byte`` on
         return byte * 8 + 7 if big_endian else byte * 8
@@ -650,7 +664,9 @@ def test_multiplexed_inputs_come_only_from_the_frames_of_their_value(tmp_path: P
     values = rng.sample(range(256), rng.randint(2, 5))
     big_endian = rng.random() < 0.5
     path = _mux_dbc(tmp_path / "mux.dbc", big_endian, values, 10)
-    msg = cantools.database.load_file(str(path), strict=False).get_message_by_name("MuxData")
+    db = cantools.database.load_file(str(path), strict=False)
+    assert isinstance(db, Database)
+    msg = db.get_message_by_name("MuxData")
     a, b = rng.choice(values), rng.choice(values)  # speed and accel under one value, or two
     speed: dict[str, Any] = {"message": "MuxData", "signal": f"Speed{a}", **_ANY_VALUE}
     if rng.random() < 0.5:
@@ -669,7 +685,7 @@ def test_multiplexed_inputs_come_only_from_the_frames_of_their_value(tmp_path: P
         if rng.random() < 0.2:
             data[0] = rng.choice(others)  # a multiplexer value the DBC does not define: none of ours
         mux = data[0]
-        decoded = msg.decode(bytes(data), decode_choices=False) if mux in values else {}
+        decoded = numbers(msg.decode(bytes(data), decode_choices=False)) if mux in values else {}
         if mux == a and (speed.get("valid") is None or decoded[f"Flag{a}"] == 1):
             want[Kind.SPEED].append((n, decoded[f"Speed{a}"] * _KPH))
         if mux == b:
@@ -696,7 +712,9 @@ def test_nested_multiplexers_select_through_every_level(tmp_path: Path) -> None:
                       unit="m/s^2")]
     path = tmp_path / "nested.dbc"
     path.write_text(Database(messages=[Message(0x311, "Nested", 8, signals)]).as_dbc_string())
-    msg = cantools.database.load_file(str(path), strict=False).get_message_by_name("Nested")
+    db = cantools.database.load_file(str(path), strict=False)
+    assert isinstance(db, Database)
+    msg = db.get_message_by_name("Nested")
     dec = _decoder(_config(path, {"message": "Nested", "signal": "Speed", **_ANY_VALUE},
                            {"message": "Nested", "signal": "Accel", **_ANY_VALUE}))
     rng = random.Random(7)

@@ -7,6 +7,7 @@ import random
 
 import cantools
 import pytest
+from cantools.database.can import Database
 
 from slope_daemon.canio.encode import (
     DEFAULT_FRAME_ID,
@@ -28,14 +29,17 @@ def est(slope_deg: float = 2.0, sigma_deg: float = 0.1, status: Status = Status.
 
 def test_dbc_loads_strict_with_the_contract_values() -> None:
     db = cantools.database.load_file(str(shipped_dbc_path()), strict=True)
+    assert isinstance(db, Database)
     msg = db.get_message_by_name(OUTPUT_MESSAGE)
     assert msg.frame_id == DEFAULT_FRAME_ID == 0x3F0
     assert msg.length == 8
     assert msg.cycle_time == 10
     assert msg.senders == ["SLOPE_GW"]
     choices = msg.get_signal_by_name("SlopeStatus").choices
+    assert choices is not None
     assert {int(k): str(v) for k, v in choices.items()} == {s.value: s.word for s in Status}
-    assert "0x1D" in msg.get_signal_by_name("SlopeCrc").comment
+    comment = msg.get_signal_by_name("SlopeCrc").comment
+    assert comment is not None and "0x1D" in comment
 
 
 def test_crc8_j1850_check_value() -> None:
@@ -54,6 +58,7 @@ def test_struct_packing_matches_cantools() -> None:
         status = Status(rng.randrange(5))
         data = enc.pack(est(slope, sigma, status))
         d = msg.decode(data, decode_choices=False)
+        assert isinstance(d, dict)  # a plain message, not a container
         assert d["SlopeAngle"] == pytest.approx(slope, abs=0.005 + 1e-9)
         assert d["RoadGrade"] == pytest.approx(100 * math.tan(math.radians(slope)), abs=0.005 + 1e-9)
         assert d["SlopeSigma"] == pytest.approx(sigma, abs=0.01 + 1e-9)
@@ -128,6 +133,7 @@ def test_frame_id_override_and_extended() -> None:
 def test_layout_is_checked() -> None:
     db = cantools.database.load_string(
         'BO_ 1008 ROAD_SLOPE: 8 X\n SG_ SlopeAngle : 0|8@1- (0.01,0) [0|1] "" X\n', database_format="dbc")
+    assert isinstance(db, Database)
     with pytest.raises(DbcError, match="ROAD_SLOPE"):
         Encoder(db)
     with pytest.raises(DbcError, match="NOPE"):

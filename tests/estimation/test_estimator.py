@@ -16,6 +16,7 @@ from slope_daemon.estimation.factory import make_estimator
 from slope_daemon.estimation.kalman import paper_F, paper_H
 from slope_daemon.estimation.model import C, DefaultModel, S
 from slope_daemon.estimation.paper import PaperEstimator
+from slope_daemon.estimation.plain import PlainKalmanEstimator
 from slope_daemon.estimation.prefilter import LowPass
 from slope_daemon.records import Estimate, Kind, Status
 from slope_daemon.units import G_MPS2
@@ -504,6 +505,7 @@ def test_the_slope_clamp_is_one_constant_and_its_degrees_are_right() -> None:
         if isinstance(e, DefaultEstimator):
             e.kf.x[S] = 0.85  # state beyond the clamp (below the "numerically lost" reset)
         else:
+            assert isinstance(e, PaperEstimator | PlainKalmanEstimator)  # the 3-state filters
             e.kf.x[2] = 0.9
         assert abs(e.estimate(1.0).slope_rad) == pytest.approx(SLOPE_LIMIT_RAD, abs=1e-12)
 

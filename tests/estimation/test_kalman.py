@@ -179,10 +179,10 @@ def test_optimised_steps_match_a_plain_reference_over_thousands_of_gated_steps()
                 assert_close(kf.K, K)
         elif op == 3:
             H = rng.normal(size=(2, n))
-            r = rng.uniform(0.01, 3.0, 2)
-            R = np.diag(r)
+            r2 = rng.uniform(0.01, 3.0, 2)  # both rows' (r above is one row's float)
+            R = np.diag(r2)
             kf.H[:] = H
-            kf.R[:] = r
+            kf.R[:] = r2
             kf.R[1] = R[1, 1] = 0.5  # in place, as the paper estimator writes R(k)
             z2 = H @ x + rng.normal(size=2)
             kf.update(z2)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -20,6 +21,9 @@ from slope_daemon.tools.benchmark import columns
 from slope_daemon.tools.evaluate import Metrics, evaluate
 from slope_daemon.tools.replay import estimates
 from slope_daemon.units import G_MPS2
+
+if TYPE_CHECKING:
+    from slope_daemon.sim import SimResult
 
 sim = pytest.importorskip("slope_daemon.sim")
 
@@ -180,7 +184,7 @@ def test_flagged_frames_count_for_the_period() -> None:
     assert e.step_s == 0.01 and e.period.period_s == pytest.approx(0.01)
 
 
-def _decimated(result: object, accel_every: int, speed_every: int) -> list[tuple[float, int, bytes]]:
+def _decimated(result: SimResult, accel_every: int, speed_every: int) -> list[tuple[float, int, bytes]]:
     """The simulated drive's frames with only every ``n``-th frame of each message kept: a slower ECU."""
     db = sim.example_db()
     accel_id = db.get_message_by_name("Accelerometer").frame_id
@@ -188,7 +192,7 @@ def _decimated(result: object, accel_every: int, speed_every: int) -> list[tuple
     count = {accel_id: 0, speed_id: 0}
     every = {accel_id: accel_every, speed_id: speed_every}
     out = []
-    for t, fid, data in result.frames:  # type: ignore[attr-defined]
+    for t, fid, data in result.frames:
         if fid in count:
             count[fid] += 1
             if count[fid] % every[fid]:

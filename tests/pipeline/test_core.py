@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TypedDict
 
 import can
 import cantools
 import pytest
+from cantools.database.can import Database
 
 from slope_daemon import resources
 from slope_daemon.config import load_config
@@ -58,13 +60,23 @@ class FakeEstimator(Estimator):
         pass
 
 
-@pytest.fixture
-def db() -> cantools.database.can.Database:
-    return cantools.database.load_file(str(resources.dbc_path(resources.EXAMPLE_DBC)))
+Pipe = tuple[Pipeline, FakeEstimator]  # the pipe fixture
+
+
+class Std(TypedDict):
+    arbitration_id: int
+    is_extended_id: bool
 
 
 @pytest.fixture
-def pipe() -> tuple[Pipeline, FakeEstimator]:
+def db() -> Database:
+    db = cantools.database.load_file(str(resources.dbc_path(resources.EXAMPLE_DBC)))
+    assert isinstance(db, Database)
+    return db
+
+
+@pytest.fixture
+def pipe() -> Pipe:
     real = build_pipeline(load_config())
     fake = FakeEstimator()
     p = Pipeline(real.decoder, fake, P)
@@ -80,7 +92,7 @@ def accel_frame(db: cantools.database.can.Database, t: float, a: float, valid: i
 
 def speed_frame(db: cantools.database.can.Database, t: float, kmh: float) -> can.Message:
     m = db.get_message_by_name("WheelSpeeds")
-    sig = {s.name: 0 for s in m.signals}
+    sig: dict[str, float] = {s.name: 0 for s in m.signals}
     sig["VehicleSpeed"] = kmh
     return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False,
                        data=m.encode(sig, strict=False))
@@ -91,19 +103,22 @@ def test_input_keys_are_exactly_the_input_messages(pipe: tuple[Pipeline, FakeEst
     assert sorted(p.input_keys) == [(0x130, False), (0x1A4, False)]
 
 
-def test_samples_reach_the_estimator_in_si(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def test_samples_reach_the_estimator_in_si(pipe: Pipe, db: Database) -> None:
     p, fake = pipe
     p.on_message(speed_frame(db, 1.0, 36.0))
     p.on_message(accel_frame(db, 1.005, 0.5))
-    assert fake.speed == [(1.0, pytest.approx(10.0))]
-    assert fake.accel == [(1.005, pytest.approx(0.5))]
+    # object: to mypy a pytest.approx(...) is no float, though it compares equal to one
+    want_speed: list[tuple[float, object]] = [(1.0, pytest.approx(10.0))]
+    want_accel: list[tuple[float, object]] = [(1.005, pytest.approx(0.5))]
+    assert fake.speed == want_speed
+    assert fake.accel == want_accel
 
 
-def test_bad_frames_are_dropped_counted_and_reported_missing(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def test_bad_frames_are_dropped_counted_and_reported_missing(pipe: Pipe, db: Database) -> None:
     p, fake = pipe
     good = accel_frame(db, 1.0, 0.5)
     p.on_message(accel_frame(db, 1.0, 0.5, valid=0))
-    std = {"arbitration_id": 0x130, "is_extended_id": False}
+    std: Std = {"arbitration_id": 0x130, "is_extended_id": False}
     p.on_message(can.Message(timestamp=1.01, data=good.data[:5], **std))
     p.on_message(can.Message(timestamp=1.02, is_remote_frame=True, dlc=8, **std))
     p.on_message(can.Message(timestamp=1.03, arbitration_id=0x130, is_extended_id=True, data=good.data))
@@ -111,10 +126,11 @@ def test_bad_frames_are_dropped_counted_and_reported_missing(pipe, db) -> None: 
     assert p.decoder.drops == {"flagged invalid": 1, "wrong dlc": 1, "remote frame": 1}
     assert fake.missing.count(Kind.ACCEL) == 3  # the extended alias is simply not ours
     p.on_message(can.Message(timestamp=1.04, is_fd=True, data=good.data, **std))  # the same layout: a sample
-    assert fake.accel == [(1.04, pytest.approx(0.5))]
+    want: list[tuple[float, object]] = [(1.04, pytest.approx(0.5))]  # object: an approx is no float to mypy
+    assert fake.accel == want
 
 
-def test_status_init_then_valid_then_timeout_then_back(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def test_status_init_then_valid_then_timeout_then_back(pipe: Pipe, db: Database) -> None:
     p, _ = pipe
     t = 100.0
     assert p.on_timer(t).estimate is not None  # first slot starts the grid
@@ -141,7 +157,13 @@ def test_status_init_then_valid_then_timeout_then_back(pipe, db) -> None:  # typ
     assert back is not None and back.status is Status.VALID
 
 
-def test_bus_off_is_a_fault_until_restarted(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def fault_of(p: Pipeline) -> Fault | None:
+    """``p.fault``, read by a call: mypy would keep an earlier ``assert p.fault is Fault.BUS_OFF``'s
+    narrowing across ``p.on_bus_event()``, and take what follows ``p.fault is None`` for unreachable."""
+    return p.fault
+
+
+def test_bus_off_is_a_fault_until_restarted(pipe: Pipe, db: Database) -> None:
     p, _ = pipe
     p.on_bus_event(BusEvent(bus_off=True))
     assert p.fault is Fault.BUS_OFF
@@ -150,11 +172,11 @@ def test_bus_off_is_a_fault_until_restarted(pipe, db) -> None:  # type: ignore[n
     p.on_bus_event(BusEvent())  # another error: the bus-off stays
     assert p.fault is Fault.BUS_OFF
     p.on_bus_event(BusEvent(restarted=True))
-    assert p.fault is None and p.current(1.1).status is not Status.FAULT
+    assert fault_of(p) is None and p.current(1.1).status is not Status.FAULT
     assert (p.stats.error_frames, p.stats.bus_off, p.stats.restarts, p.stats.frames_in) == (3, 1, 1, 3)
 
 
-def test_the_pipeline_reads_no_error_frame_encoding(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def test_the_pipeline_reads_no_error_frame_encoding(pipe: Pipe, db: Database) -> None:
     """An error frame offered as a data frame carries no sample and is no bus event: the adapter decides."""
     p, fake = pipe
     for err_class in (0x040, 0x130):
@@ -163,7 +185,7 @@ def test_the_pipeline_reads_no_error_frame_encoding(pipe, db) -> None:  # type: 
     assert p.fault is None and p.stats.error_frames == 0 and not fake.missing and not p.decoder.drops
 
 
-def test_backlog_after_a_stall_is_processed_but_not_published(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def test_backlog_after_a_stall_is_processed_but_not_published(pipe: Pipe, db: Database) -> None:
     p, fake = pipe
     published = [p.on_message(accel_frame(db, 10.0 + k * P, 0.1), now_s=10.2).estimate for k in range(20)]
     assert len(fake.accel) == 20
@@ -171,7 +193,7 @@ def test_backlog_after_a_stall_is_processed_but_not_published(pipe, db) -> None:
     assert p.stats.stale_unpublished == 19
 
 
-def test_clock_jumping_back_keeps_ages_and_is_reported_by_its_step(pipe, db) -> None:  # type: ignore[no-untyped-def]
+def test_clock_jumping_back_keeps_ages_and_is_reported_by_its_step(pipe: Pipe, db: Database) -> None:
     p, _ = pipe
     steps = [p.on_message(speed_frame(db, 5000.0, 30.0)), p.on_message(accel_frame(db, 5000.001, 0.1)),
              p.on_message(accel_frame(db, 5000.011, 0.1)),
@@ -231,7 +253,7 @@ def _changes(out: list[Estimate]) -> list[tuple[Status, str]]:
     return seq
 
 
-def test_a_converged_slope_whose_sigma_grows_above_the_threshold_is_degraded_uncertain(db) -> None:  # type: ignore[no-untyped-def]
+def test_a_converged_slope_whose_sigma_grows_above_the_threshold_is_degraded_uncertain(db: Database) -> None:
     """Was: VALID whatever the sigma once converged (default, and the paper's profiles at a sigma of 57 deg).
     A sigma of 1.5 deg from 11 to 12 s against the default threshold of 1 deg: DEGRADED "uncertain" at the
     first frame above it, with the estimator's slope and sigma, and VALID again UNCERTAIN_HOLD_S after the
@@ -249,7 +271,7 @@ def test_a_converged_slope_whose_sigma_grows_above_the_threshold_is_degraded_unc
     assert _changes(out) == [(Status.VALID, ""), (Status.DEGRADED, "uncertain"), (Status.VALID, "")]
 
 
-def test_a_sigma_wandering_about_the_threshold_does_not_flip_the_status(db) -> None:  # type: ignore[no-untyped-def]
+def test_a_sigma_wandering_about_the_threshold_does_not_flip_the_status(db: Database) -> None:
     """A sigma 1 % either side of the threshold, changing side every frame (or every 0.2 s) for 3 s: one
     DEGRADED stretch, not a status flipping with it; VALID only once the sigma stayed below for the hold."""
     decoder = build_pipeline(load_config()).decoder
@@ -266,7 +288,7 @@ def test_a_sigma_wandering_about_the_threshold_does_not_flip_the_status(db) -> N
         assert back.t >= 14.0 + UNCERTAIN_HOLD_S - P
 
 
-def test_the_threshold_is_the_configs(db) -> None:  # type: ignore[no-untyped-def]
+def test_the_threshold_is_the_configs(db: Database) -> None:
     """``[output] valid_sigma_deg``: 2 deg lets a sigma of 1.5 deg stay VALID; 60 deg and more (the sigma is
     clamped at 57.3 deg) never applies."""
     for deg in (2.0, 60.0):
@@ -278,7 +300,7 @@ def test_the_threshold_is_the_configs(db) -> None:  # type: ignore[no-untyped-de
     assert build_pipeline(load_config()).valid_sigma_rad == pytest.approx(DEG)  # the default: 1 deg
 
 
-def test_the_other_reasons_win_over_uncertain(db) -> None:  # type: ignore[no-untyped-def]
+def test_the_other_reasons_win_over_uncertain(db: Database) -> None:
     """Precedence: the estimator's own DEGRADED reason (a missing input) and INIT, an input timeout and a
     fault all win over "uncertain"; after INIT (a reset) its convergence decides again, no hold."""
     decoder = build_pipeline(load_config()).decoder
@@ -301,12 +323,13 @@ def test_the_other_reasons_win_over_uncertain(db) -> None:  # type: ignore[no-un
     while (d := p.next_deadline()) < last + 0.2:
         e = p.on_timer(d).estimate
         assert e is not None
+    assert e is not None  # the loop ran (mypy joins e with its unbound state before the loop)
     assert (e.status, e.reason) == (Status.INPUT_TIMEOUT, "no accel")
     p.on_bus_event(BusEvent(bus_off=True))
     assert (p.current(last + 0.2).status, p.current(last + 0.2).reason) == (Status.FAULT, "bus off")
 
 
-def test_the_hold_runs_in_frame_time_across_a_clock_step_and_reads_change_it_not(db) -> None:  # type: ignore[no-untyped-def]
+def test_the_hold_runs_in_frame_time_across_a_clock_step_and_reads_change_it_not(db: Database) -> None:
     """The hold is measured on the frames' clock and carried across a step back of an hour; ``current()``
     asked in between changes nothing of it."""
     decoder = build_pipeline(load_config()).decoder

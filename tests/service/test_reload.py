@@ -258,7 +258,11 @@ def test_hostile_reload_keeps_the_running_config(name: str, channel: str, tmp_pa
         dbc.write_bytes(resources.dbc_path(resources.EXAMPLE_DBC).read_bytes())
         toml.write_text(good, encoding="utf-8")
 
-    clock.at(T0 + 0.4, lambda: (running.append(svc.runtime), named.append(make_hostile(toml, dbc))))
+    def spoil() -> None:
+        running.append(svc.runtime)
+        named.append(make_hostile(toml, dbc))
+
+    clock.at(T0 + 0.4, spoil)
     clock.at(T0 + 0.5, svc.request_reload)
     clock.at(T0 + 2.0, lambda: after.append(svc.runtime))
     clock.at(T0 + 2.5, repair)

@@ -27,11 +27,12 @@ import uuid
 from collections.abc import Callable, Sequence
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import can
 import cantools
 import pytest
+from cantools.database.can import Database
 
 from slope_daemon import resources
 from slope_daemon.canio.bus import BusOptions, Filters, open_bus
@@ -120,6 +121,7 @@ Traffic = list[tuple[float, can.Message]]  # (monotonic arrival, frame stamped w
 @cache
 def _payloads(n: int) -> tuple[bytes, bytes]:
     db = cantools.database.load_file(str(resources.dbc_path(resources.EXAMPLE_DBC)))
+    assert isinstance(db, Database)
     a = G * math.sin(math.radians(SLOPE_DEG))
     acc = db.get_message_by_name("Accelerometer").encode(
         {"LongAccel": a, "LatAccel": 0, "YawRate": 0, "LongAccelValid": 1, "LatAccelValid": 1,
@@ -275,8 +277,10 @@ def test_frames_counter_crc_cadence_and_status_cycle(channel: str) -> None:
     assert seq[-1] == Status.VALID and Status.FAULT not in seq
     # every frame decodes with the shipped DBC; CRC right, counter in sequence
     db = cantools.database.load_file(str(shipped_dbc_path()), strict=True)
+    assert isinstance(db, Database)
     for _t, data, f in frames:
         d = db.decode_message(0x3F0, data, decode_choices=False)
+        assert isinstance(d, dict)  # a plain message, not a container
         assert d["SlopeCounter"] == f.counter and d["SlopeStatus"] == f.status
     assert checker.crc_errors == 0 and checker.lost_frames == 0 and checker.repeated == 0
     fed = [f for t, _d, f in frames if T0 + 1.0 <= t < T0 + 3.0]
@@ -558,6 +562,10 @@ class StatefulBus(FakeBus):
         off = self.off_from <= self.clock.t < self.off_until
         return can.BusState.ERROR if off else can.BusState.ACTIVE
 
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:  # BusABC's own setter (the base property has one)
+        raise NotImplementedError("Property is not implemented.")
+
 
 @pytest.mark.parametrize("interface", ["pcan", "ixxat", "kvaser"])
 def test_bus_off_from_the_controller_state_where_error_frames_are_not_socketcans(
@@ -714,7 +722,7 @@ def test_bug_in_the_loop_ends_non_zero(channel: str, caplog: pytest.LogCaptureFi
     cfg = virtual_cfg(channel)
     rt = build_runtime(cfg)
 
-    def boom(t_s: float) -> None:
+    def boom(t_s: float) -> NoReturn:
         raise ZeroDivisionError("boom")
 
     rt.pipeline.on_timer = boom  # type: ignore[method-assign]

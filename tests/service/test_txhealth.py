@@ -51,6 +51,12 @@ def messages(caplog: pytest.LogCaptureFixture, level: str, text: str) -> list[st
 # -- the tracker ----------------------------------------------------------------------------------------
 
 
+def failing(tx: TxHealth) -> bool:
+    """``tx.failing``, read by a call: mypy would keep an earlier ``assert tx.failing``'s narrowing (to
+    True) across ``tx.sent()``, and take what follows ``not tx.failing`` for unreachable."""
+    return tx.failing
+
+
 def test_declared_once_after_the_limit_reopens_on_the_retry_interval_and_ends_at_a_send(
         caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO)
@@ -79,7 +85,7 @@ def test_declared_once_after_the_limit_reopens_on_the_retry_interval_and_ends_at
     state = tx.state(t)
     assert state is not None
     assert state.startswith("OUTPUT FAILING: no frame sent for 125 s (CanOperationError")
-    assert tx.sent(t + 0.01) and not tx.failing and tx.state(t) is None
+    assert tx.sent(t + 0.01) and not failing(tx) and tx.state(t) is None
     back = messages(caplog, "WARNING", "output back")
     assert len(back) == 1 and f"after 125.0 s without one ({n} not sent)" in back[0], back
     assert not tx.sent(t + 0.02) and len(messages(caplog, "WARNING", "output back")) == 1

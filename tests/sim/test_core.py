@@ -9,6 +9,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from cantools.typechecking import DecodeResultType
 
 from slope_daemon.errors import ConfigError
 from slope_daemon.sim import SCENARIOS, SimResult, available, example_db, run_simulate, simulate
@@ -20,9 +21,19 @@ SPEED_ID = 0x1A4
 Arrays = tuple[np.ndarray, dict[str, np.ndarray]]
 
 
+def _numbers(signals: DecodeResultType) -> dict[str, int | float]:
+    """A plain message's signals decoded with decode_choices=False: numbers only."""
+    assert isinstance(signals, dict)  # not a container
+    numbers = {}
+    for name, value in signals.items():
+        assert isinstance(value, int | float)  # no choice names (decode_choices=False)
+        numbers[name] = value
+    return numbers
+
+
 def _decode(frames: list[tuple[float, int, bytes]], frame_id: int) -> Arrays:
     db = example_db()
-    rows = [(t, db.decode_message(fid, data, decode_choices=False))
+    rows = [(t, _numbers(db.decode_message(fid, data, decode_choices=False)))
             for t, fid, data in frames if fid == frame_id]
     t = np.array([r[0] for r in rows])
     names = rows[0][1].keys()

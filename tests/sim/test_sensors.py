@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 from slope_daemon.sim import vehicle as vh
-from slope_daemon.sim.params import CLEAN_SENSORS, CarParams, SensorParams
+from slope_daemon.sim.params import CLEAN_SENSORS, G_MPS2, CarParams, SensorParams
 from slope_daemon.sim.road import Bump
 from slope_daemon.sim.sensors import (
-    G_MPS2,
     accelerometer,
     axle_hits,
     bump_kicks,

@@ -9,6 +9,7 @@ import can
 import cantools
 import numpy as np
 import pytest
+from cantools.database.can import Database
 
 from slope_daemon.resources import EXAMPLE_DBC, dbc_path
 from slope_daemon.sim import simulate
@@ -27,6 +28,7 @@ from slope_daemon.sim.writer import (
 
 def test_example_dbc_loads_strictly_and_looks_like_a_car() -> None:
     db = cantools.database.load_file(str(dbc_path(EXAMPLE_DBC)), strict=True)
+    assert isinstance(db, Database)
     speed, accel = db.get_message_by_name("WheelSpeeds"), db.get_message_by_name("Accelerometer")
     assert (speed.cycle_time, accel.cycle_time) == (20, 10)
     assert 0x3F0 not in {speed.frame_id, accel.frame_id} and max(speed.frame_id, accel.frame_id) < 0x800
@@ -41,15 +43,19 @@ def test_pack_matches_cantools(message: str) -> None:
     rng = np.random.default_rng(4)
     msg = example_db().get_message_by_name(message)
     n = 400
-    values = {s.name: rng.uniform(s.minimum, s.maximum, n) for s in msg.signals}
+    values = {}
+    for s in msg.signals:
+        assert s.minimum is not None and s.maximum is not None  # the example DBC gives each signal a range
+        values[s.name] = rng.uniform(s.minimum, s.maximum, n)
     sna = {s.name: rng.random(n) < 0.1
            for s in msg.signals if s.choices and "SNA" in map(str, s.choices.values())}
-    data = pack(Frames(message, np.arange(n) * 0.01, values, sna))
+    data = pack(Frames(message, np.arange(n, dtype=np.float64) * 0.01, values, sna))
     assert data.shape == (n, msg.length)
     for i in range(n):
         raw = {}
         for s in msg.signals:
             if s.name in sna and sna[s.name][i]:
+                assert s.choices is not None  # in sna: it has an SNA choice
                 raw[s.name] = next(k for k, v in s.choices.items() if str(v) == "SNA")
             else:
                 raw[s.name] = round((values[s.name][i] - s.offset) / s.scale)
@@ -60,8 +66,11 @@ def test_pack_quantises_and_clips() -> None:
     msg = example_db().get_message_by_name("Accelerometer")
     values = {s.name: np.zeros(3) for s in msg.signals}
     values["LongAccel"] = np.array([0.0149, -99.0, 99.0])
-    decoded = [msg.decode(row.tobytes(), decode_choices=False)["LongAccel"]
-               for row in pack(Frames("Accelerometer", np.zeros(3), values, {}))]
+    decoded = []
+    for row in pack(Frames("Accelerometer", np.zeros(3), values, {})):
+        signals = msg.decode(row.tobytes(), decode_choices=False)
+        assert isinstance(signals, dict)  # a plain message, not a container
+        decoded.append(signals["LongAccel"])
     assert decoded == pytest.approx([0.01, -20.47, 20.47])  # -20.48 (raw -2048) is reserved for SNA
 
 

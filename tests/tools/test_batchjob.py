@@ -104,7 +104,7 @@ def test_a_stored_result_that_is_not_ours_is_run_again(drive: DriveSpec, tmp_pat
 
     json_path.write_text(json.dumps({**doc, "key": job_key(drive, drive.load_config(None))}))  # a good key
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(batchjob.json, "dump", half_written)
+        mp.setattr(json, "dump", half_written)  # the json module, batchjob's too
         with pytest.raises(KeyboardInterrupt):
             run_job(BatchJob(dataclasses.replace(drive, masks=((1.0, 2.0),)), tmp_path / "out"))
     assert not json_path.exists()  # the old key went before the CSV changed: never paired with it

@@ -10,6 +10,7 @@ same car's ``flat-calibration`` drive.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
@@ -19,12 +20,13 @@ from slope_daemon.tools.benchmark import SUITE, Case, run_benchmark, run_suite
 from slope_daemon.tools.evaluate import Metrics
 
 SimCalibration = Callable[[int], CalibrationConfig]  # the fixture of conftest.py
+Results = dict[tuple[str, str, int], Metrics]  # the results fixture: (scenario, profile, seed) -> metrics
 SEEDS = (1, 2)
 SCENARIOS = tuple(s for s in SUITE if s != "tsdc-trip")  # tsdc-trip needs ../shared/data; see below
 
 
 @pytest.fixture(scope="module")
-def results(sim_calibration: SimCalibration) -> dict[tuple[str, str, int], Metrics]:
+def results(sim_calibration: SimCalibration) -> Results:
     cases = [Case(s, seed, p, cal) for s in SCENARIOS for seed in SEEDS
              for p, cal in (("paper", False), ("default", False), ("default", True))]
     out = run_suite(cases, sim_calibration, jobs=2)
@@ -32,22 +34,22 @@ def results(sim_calibration: SimCalibration) -> dict[tuple[str, str, int], Metri
             for c, m in zip(cases, out, strict=True)}
 
 
-def _mean(results: dict[tuple[str, str, int], Metrics], scenario: str, profile: str, field: str) -> float:
+def _mean(results: Results, scenario: str, profile: str, field: str) -> float:
     return sum(getattr(results[(scenario, profile, s)], field) for s in SEEDS) / len(SEEDS)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_default_beats_paper_in_every_scenario(results, scenario: str) -> None:  # type: ignore[no-untyped-def]
+def test_default_beats_paper_in_every_scenario(results: Results, scenario: str) -> None:
     paper = _mean(results, scenario, "paper", "rmse_deg")
     assert _mean(results, scenario, "default", "rmse_deg") < paper
     assert _mean(results, scenario, "default+cal", "rmse_deg") < paper / 2  # issue 6: at least 2x lower
 
 
-def test_highway_hills_rmse(results) -> None:  # type: ignore[no-untyped-def]
+def test_highway_hills_rmse(results: Results) -> None:
     assert _mean(results, "highway-hills", "default+cal", "rmse_deg") <= 0.25  # issue 2
 
 
-def test_grade_step_t90_and_overshoot(results) -> None:  # type: ignore[no-untyped-def]
+def test_grade_step_t90_and_overshoot(results: Results) -> None:
     # issue 2, uncalibrated: t90 <= 0.5 s. Since the retune (no CUSUM) met on seed 1 only; seed 2's
     # uncalibrated car takes 3.2 s (not analysed further; calibrated it is 0.57 s)
     t90s = sorted(results[("grade-step", "default", seed)].t90_s for seed in SEEDS)
@@ -59,28 +61,28 @@ def test_grade_step_t90_and_overshoot(results) -> None:  # type: ignore[no-untyp
         assert m.t90_s <= 0.65 and m.overshoot_pct <= 10.0
 
 
-def test_garage_ramp_with_stops_and_starts(results) -> None:  # type: ignore[no-untyped-def]
+def test_garage_ramp_with_stops_and_starts(results: Results) -> None:
     assert _mean(results, "garage-ramp", "default+cal", "rmse_deg") <= 0.4
     assert max(results[("garage-ramp", "default+cal", s)].max_abs_deg for s in SEEDS) <= 1.5
 
 
-def test_urban_bumps_max_error(results) -> None:  # type: ignore[no-untyped-def]
+def test_urban_bumps_max_error(results: Results) -> None:
     assert max(results[("urban-bumps", "default+cal", s)].max_abs_deg for s in SEEDS) <= 1.5
 
 
-def test_standstill_error(results) -> None:  # type: ignore[no-untyped-def]
+def test_standstill_error(results: Results) -> None:
     for scenario in ("standstill-slope", "garage-ramp", "urban-bumps"):
         for seed in SEEDS:
             assert abs(results[(scenario, "default+cal", seed)].standstill_err_deg) <= 0.05
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_sigma_is_honest(results, scenario: str) -> None:  # type: ignore[no-untyped-def]
+def test_sigma_is_honest(results: Results, scenario: str) -> None:
     for seed in SEEDS:
         assert results[(scenario, "default+cal", seed)].sigma2_fraction >= 0.90
 
 
-def test_real_grade_trip(data_dir, sim_calibration: SimCalibration) -> None:  # type: ignore[no-untyped-def]
+def test_real_grade_trip(data_dir: Path, sim_calibration: SimCalibration) -> None:
     """The TSDC trip: a real GPS-logged speed profile with its measured grade (needs ../shared/data)."""
     cases = [Case("tsdc-trip", 1, "paper"), Case("tsdc-trip", 1, "default", True)]
     paper, default = run_suite(cases, sim_calibration, jobs=2)

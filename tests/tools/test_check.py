@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -14,6 +15,9 @@ from slope_daemon.canio.logs import ReadStats, read_log
 from slope_daemon.config import load_config
 from slope_daemon.errors import DbcError, LogError
 from slope_daemon.tools.check import run_check
+
+if TYPE_CHECKING:
+    from slope_daemon.sim import SimResult
 
 sim = pytest.importorskip("slope_daemon.sim")
 
@@ -36,8 +40,9 @@ def _rewrite_accel(frames: list[Frame], value: object) -> list[Frame]:
 
 
 @pytest.fixture(scope="module")
-def uphill() -> object:
-    return sim.simulate("uphill", 5)
+def uphill() -> SimResult:
+    result: SimResult = sim.simulate("uphill", 5)  # sim: a module from importorskip, untyped to mypy
+    return result
 
 
 def _log(tmp_path: Path, frames: list[Frame], name: str) -> Path:
@@ -50,8 +55,8 @@ def _warnings(report: str) -> list[str]:
     return [line for line in report.splitlines() if line.startswith("WARNING ")]
 
 
-def test_normal_log_has_no_warnings(tmp_path: Path, uphill: object) -> None:
-    report = run_check(load_config(), _log(tmp_path, uphill.frames, "normal"), "can0")  # type: ignore[attr-defined]
+def test_normal_log_has_no_warnings(tmp_path: Path, uphill: SimResult) -> None:
+    report = run_check(load_config(), _log(tmp_path, uphill.frames, "normal"), "can0")
     assert _warnings(report) == [], report
     assert "sign: OK" in report and report.endswith("no problems found")
     assert "[speed] WheelSpeeds (0x1A4) VehicleSpeed: DBC unit 'km/h'" in report
@@ -61,8 +66,8 @@ def test_normal_log_has_no_warnings(tmp_path: Path, uphill: object) -> None:
     assert "estimate (default profile)" in report
 
 
-def test_reversed_accelerometer_is_reported(tmp_path: Path, uphill: object) -> None:
-    path = _log(tmp_path, _rewrite_accel(uphill.frames, lambda t, a: -a), "reversed")  # type: ignore[attr-defined]
+def test_reversed_accelerometer_is_reported(tmp_path: Path, uphill: SimResult) -> None:
+    path = _log(tmp_path, _rewrite_accel(uphill.frames, lambda t, a: -a), "reversed")
     report = run_check(load_config(), path, "can0")
     (warning,) = _warnings(report)
     assert warning.startswith("WARNING SIGN REVERSED") and "scale = -1" in warning
@@ -72,21 +77,21 @@ def test_reversed_accelerometer_is_reported(tmp_path: Path, uphill: object) -> N
     assert _warnings(fixed) == [] and "sign: OK" in fixed and "(scale -1)" in fixed
 
 
-def test_dvdt_without_gravity_is_reported(tmp_path: Path, uphill: object) -> None:
-    truth = uphill.truth  # type: ignore[attr-defined]
+def test_dvdt_without_gravity_is_reported(tmp_path: Path, uphill: SimResult) -> None:
+    truth = uphill.truth
 
     def dvdt(t: float, _a: float) -> float:
         return float(np.interp(t, truth["t"], truth["accel_mps2"]))
 
-    path = _log(tmp_path, _rewrite_accel(uphill.frames, dvdt), "nograv")  # type: ignore[attr-defined]
+    path = _log(tmp_path, _rewrite_accel(uphill.frames, dvdt), "nograv")
     report = run_check(load_config(), path, "can0")
     (warning,) = _warnings(report)
     assert warning.startswith("WARNING NO GRAVITY") and "probably" in warning
     assert "sign: OK" in report  # the sign of dv/dt is right; it is just not an accelerometer
 
 
-def test_stuck_accelerometer_is_reported(tmp_path: Path, uphill: object) -> None:
-    truth = uphill.truth  # type: ignore[attr-defined]
+def test_stuck_accelerometer_is_reported(tmp_path: Path, uphill: SimResult) -> None:
+    truth = uphill.truth
     t, v = truth["t"], truth["speed_mps"]
     dv6 = np.interp(t + 6.0, t, v) - v
     k = int(np.argmax((v > 2.0) & (np.abs(dv6) > 1.5)))  # 6 s while the car changes speed
@@ -97,7 +102,7 @@ def test_stuck_accelerometer_is_reported(tmp_path: Path, uphill: object) -> None
     def frozen(t: float, a: float) -> float:
         return 0.37 if t0 <= t <= t1 else a
 
-    path = _log(tmp_path, _rewrite_accel(uphill.frames, frozen), "stuck")  # type: ignore[attr-defined]
+    path = _log(tmp_path, _rewrite_accel(uphill.frames, frozen), "stuck")
     report = run_check(load_config(), path, "can0")
     stuck = [w for w in _warnings(report) if w.startswith("WARNING STUCK: [accel]")]
     assert len(stuck) == 1 and "0.370 m/s^2" in stuck[0]
@@ -188,9 +193,9 @@ def test_wrong_channel_and_wrong_validity_rule(dbc_dir: Path, logs_dir: Path) ->
     assert any(w.startswith("WARNING NO SAMPLES: [accel]") for w in _warnings(report)), report
 
 
-def test_rate_mismatch(tmp_path: Path, uphill: object) -> None:
+def test_rate_mismatch(tmp_path: Path, uphill: SimResult) -> None:
     cfg = load_config(None, overrides={"accel": {"period_ms": 50}})
-    report = run_check(cfg, _log(tmp_path, uphill.frames, "rate"), "can0")  # type: ignore[attr-defined]
+    report = run_check(cfg, _log(tmp_path, uphill.frames, "rate"), "can0")
     assert any(w.startswith("WARNING RATE: [accel]") and "expected 20.0 Hz" in w for w in _warnings(report))
 
 
@@ -202,8 +207,8 @@ def test_errors_are_slope_errors(tmp_path: Path) -> None:
                   tmp_path / "nope.log", None)
 
 
-def test_hostile_log_gives_a_report(tmp_path: Path, uphill: object) -> None:
-    frames = list(uphill.frames)  # type: ignore[attr-defined]
+def test_hostile_log_gives_a_report(tmp_path: Path, uphill: SimResult) -> None:
+    frames = list(uphill.frames)
     half = len(frames) // 2
     jumped = frames[:half] + [(t - 3600.0, fid, data) for t, fid, data in frames[half:]]  # clock back 1 h
     path = _log(tmp_path, jumped, "hostile")
@@ -239,15 +244,15 @@ def test_a_dropped_frame_counts_once_for_each_input_of_its_message(small_dbc: Pa
 
 
 @pytest.mark.parametrize("share", [0.0, 0.2, 0.45, 0.55, 0.8, 0.95])
-def test_the_verdict_follows_the_findings(tmp_path: Path, uphill: object, share: float) -> None:
+def test_the_verdict_follows_the_findings(tmp_path: Path, uphill: SimResult, share: float) -> None:
     """Was: "no problems found" with 90 % of the frames implausible or the estimate never valid. The
     plausibility limit ``[accel] max`` is put at the quantile that drops ``share`` of the accelerometer
     frames: more than half dropped is a DROPPED warning, and the last line says "no problems found" only
     when there is no warning at all."""
     from slope_daemon.calibration.inputs import decode_frames
 
-    path = _log(tmp_path, uphill.frames, "share")  # type: ignore[attr-defined]
-    accel = decode_frames(load_config(), sim.messages(uphill.frames)).accel_mps2  # type: ignore[attr-defined]
+    path = _log(tmp_path, uphill.frames, "share")
+    accel = decode_frames(load_config(), sim.messages(uphill.frames)).accel_mps2
     cfg = load_config(None, overrides={"accel": {"max": float(np.quantile(accel, 1.0 - share)) if share
                                                  else 20.0}})
     report = run_check(cfg, path, "can0")
@@ -262,8 +267,8 @@ def test_the_verdict_follows_the_findings(tmp_path: Path, uphill: object, share:
         assert "NEVER VALID" in last
 
 
-def test_a_log_never_valid_is_a_problem(tmp_path: Path, uphill: object) -> None:
-    frames = [(uphill.frames[0][0], fid, data) for _, fid, data in uphill.frames]  # type: ignore[attr-defined]
+def test_a_log_never_valid_is_a_problem(tmp_path: Path, uphill: SimResult) -> None:
+    frames = [(uphill.frames[0][0], fid, data) for _, fid, data in uphill.frames]
     report = run_check(load_config(), _log(tmp_path, frames, "frozen"), "can0")  # all timestamps equal
     assert "never valid" in report and report.splitlines()[-1].startswith("1 problem found: NEVER VALID")
 
@@ -279,19 +284,20 @@ def _every(frames: list[Frame], n: int) -> list[Frame]:
     return out
 
 
-def test_the_paper_profiles_period_against_their_T(tmp_path: Path, uphill: object) -> None:
+def test_the_paper_profiles_period_against_their_T(tmp_path: Path, uphill: SimResult) -> None:
     """A paper profile reports the period its filter ran at: the paper's T at 100 Hz (no warning), a PERIOD
     warning (and the verdict naming it) at 10 Hz; ``default`` does not use T: no PERIOD warning."""
-    fast = _log(tmp_path, uphill.frames, "100hz")  # type: ignore[attr-defined]
+    fast = _log(tmp_path, uphill.frames, "100hz")
     report = run_check(load_config(None, overrides={"filter": {"profile": "paper-fixed"}}), fast, "can0")
     # the paper's sigma (57 deg) is above [output] valid_sigma_deg: DEGRADED "uncertain", never VALID
     assert [w.split(":")[0] for w in _warnings(report)] == ["WARNING NEVER VALID"], report
-    paper = {"filter": {"profile": "paper-fixed"}, "output": {"valid_sigma_deg": 90.0}}  # the check off
+    paper: dict[str, dict[str, object]] = {"filter": {"profile": "paper-fixed"},
+                                           "output": {"valid_sigma_deg": 90.0}}  # the check off
     report = run_check(load_config(None, overrides=paper), fast, "can0")
     assert _warnings(report) == [] and report.endswith("no problems found"), report
     assert "step: the paper's T = 10 ms ([filter] period_s), the accelerometer's measured period 10.0" \
         in report
-    slow = _log(tmp_path, _every(uphill.frames, 10), "10hz")  # type: ignore[attr-defined]
+    slow = _log(tmp_path, _every(uphill.frames, 10), "10hz")
     periods = {"accel": {"period_ms": 100}, "speed": {"period_ms": 200}}  # what the DBC of such a car says
     report = run_check(load_config(None, overrides={**paper, **periods}), slow, "can0")
     (warning,) = _warnings(report)

@@ -15,6 +15,7 @@ import pytest
 
 from slope_daemon.cli import main
 from slope_daemon.tools import realbench as rb
+from slope_daemon.tools.drives import reference_of
 from slope_daemon.tools.manifest import load_manifest
 from slope_daemon.tools.reference import Table
 
@@ -38,7 +39,8 @@ def _est(t: np.ndarray, slope: np.ndarray, sigma: float, init_s: float = 0.0) ->
 def test_offset_noise_and_two_sigma_on_the_reference_grid() -> None:
     truth = _truth()
     noise = np.random.default_rng(3).normal(0.0, 0.2, len(truth["t"]))
-    run = rb.score("d", "p", _est(truth["t"], truth["slope_deg"] + 0.5 + noise, 0.25), truth)
+    slope = np.asarray(truth["slope_deg"], dtype=np.float64)  # a Table's column is an NDArray[np.generic]
+    run = rb.score("d", "p", _est(truth["t"], slope + 0.5 + noise, 0.25), truth)
     s = rb.stats([run])
     e = 0.5 + noise  # every sample counts: rows at the reference's own times, VALID from the first
     assert s["n"] == len(e)
@@ -131,8 +133,8 @@ def test_a_synthetic_manifest_end_to_end(tmp_path: Path, write_oxts: WriteOxts,
         assert ("down (not pooled)", profile) in rows
     plain = rows[("up", "plain-kf")]
     assert abs(float(plain["bias deg"])) < 0.3 and float(plain["RMSE-bias deg"]) < 0.3
-    masked = rb.reference_of(load_manifest(manifest).drives[0])
-    t = np.asarray(masked["t"])
+    masked = reference_of(load_manifest(manifest).drives[0])
+    t = np.asarray(masked["t"], dtype=np.float64)
     assert np.isnan(np.asarray(masked["slope_deg"])[(t >= 10.0) & (t <= 15.0)]).all()
     assert 200 < int(plain["n"]) <= 300 - 10 - 51  # the window's edges and the mask are not counted
     assert "- down: kept aside" in out and "- up: masked 10-15 s" in out

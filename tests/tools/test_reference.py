@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -102,9 +103,10 @@ def _expected(est: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict[
     base = ((tt >= settle) & known).sum()
     out = {"n": float(e.size), "coverage": ok.sum() / base if base else math.nan,
            "settle_time_s": settle - float(tt[0])}
-    stats = {"err_min_deg": np.min, "err_max_deg": np.max, "err_var_deg2": np.var, "bias_deg": np.mean,
-             "rmse_deg": lambda x: np.sqrt(np.mean(x**2)), "p95_deg": lambda x: np.percentile(np.abs(x), 95),
-             "max_abs_deg": lambda x: np.max(np.abs(x))}
+    stats: dict[str, Callable[[np.ndarray], float]] = {
+        "err_min_deg": np.min, "err_max_deg": np.max, "err_var_deg2": np.var, "bias_deg": np.mean,
+        "rmse_deg": lambda x: np.sqrt(np.mean(x**2)), "p95_deg": lambda x: np.percentile(np.abs(x), 95),
+        "max_abs_deg": lambda x: np.max(np.abs(x))}
     out.update({k: float(f(e)) if e.size else math.nan for k, f in stats.items()})
     out["sigma2_fraction"] = float(np.mean(np.abs(e) <= 2 * sig[ok])) if e.size else math.nan
     rows = np.flatnonzero(np.isfinite(speed))  # standstills on the rows whose speed is known

@@ -79,7 +79,7 @@ def test_a_config_with_another_unit_and_scale_is_inverted() -> None:
 
 
 def test_path_grade_window_by_hand() -> None:
-    t = np.arange(12) * 0.1
+    t = np.arange(12, dtype=np.float64) * 0.1
     vn = np.full(12, 4.0)
     ve = np.full(12, 3.0)  # horizontal 5 m/s
     vu = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1])
@@ -93,7 +93,7 @@ def test_path_grade_window_by_hand() -> None:
 
 
 def test_path_grade_needs_speed_in_the_whole_window() -> None:
-    t = np.arange(30) * 0.1
+    t = np.arange(30, dtype=np.float64) * 0.1
     vn = np.full(30, 5.0)
     vn[20] = 2.9  # one slow sample
     got = st.path_grade_deg(t, vn, np.zeros(30), np.full(30, 0.5))

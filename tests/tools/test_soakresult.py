@@ -78,9 +78,12 @@ def judged(clocks: Clocks, **kw: object) -> SoakResult:
 def test_a_step_of_the_wall_clock_is_not_taken_for_a_gap_of_the_service() -> None:
     clocks = Clocks()
     res = judged(clocks, steps=((clocks.mono + 50.0, 0.4),))
-    assert res.wall_steps == [(pytest.approx(50.0, abs=0.011), pytest.approx(0.4))]
-    assert res.gaps == [] and res.stepped == [(pytest.approx(50.0, abs=0.02), pytest.approx(0.41),
-                                               pytest.approx(0.4))]
+    # object: to mypy a pytest.approx(...) is no float, though it compares equal to one
+    steps: list[tuple[object, object]] = [(pytest.approx(50.0, abs=0.011), pytest.approx(0.4))]
+    stepped: list[tuple[object, object, object]] = [(pytest.approx(50.0, abs=0.02), pytest.approx(0.41),
+                                                     pytest.approx(0.4))]
+    assert res.wall_steps == steps
+    assert res.gaps == [] and res.stepped == stepped
     assert res.max_gap_s == pytest.approx(0.01, abs=1e-6)  # stamps near 1.7e9 s: 0.2 us resolution
     assert res.problems(2048) == []
     report = res.report()

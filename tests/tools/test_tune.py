@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from slope_daemon.calibration.inputs import Samples, decode_frames
 from slope_daemon.canio.dbc import load_vehicle
@@ -48,7 +49,8 @@ def test_papers_tradeoff_on_a_simulated_uphill_run() -> None:
     samples = decode_frames(cfg, frames, vehicle)
     raw = raw_slope(samples)
     grid = {s.label: s for s in settings(cfg.filter)}
-    out = {k: replay_setting(cfg, vehicle, frames, grid[k], sim.truth, raw)
+    truth: dict[str, NDArray[np.generic]] = dict(sim.truth)  # the parameter's type (a dict is invariant)
+    out = {k: replay_setting(cfg, vehicle, frames, grid[k], truth, raw)
            for k in ("paper-fixed R=1*R1 Q=I", "paper-fixed R=10000*R1 Q=I", "paper-fixed R=1e+06*R1 Q=I")}
     r1, r3, r4 = out.values()
     assert r1.metrics and r3.metrics and r4.metrics
