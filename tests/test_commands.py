@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from slope_daemon import cli, commands, resources
+from slope_daemon.errors import UsageError
 
 WriteConfig = Callable[..., Path]
 
@@ -52,5 +53,5 @@ def test_the_preset_of_the_command_line_is_an_input() -> None:
 
 
 def test_an_unknown_name_is_a_usage_error_naming_the_option_and_the_known_ones() -> None:
-    with pytest.raises(commands.UsageError, match=r"--profiles: unknown profile 'nope' \(known: a, b\)"):
+    with pytest.raises(UsageError, match=r"--profiles: unknown profile 'nope' \(known: a, b\)"):
         commands._known("--profiles", "profile", ["a", "nope"], ["a", "b"])
