@@ -62,9 +62,12 @@ class DefaultModel:
     q_slope_per_s: float = 5e-4
     v_slope_mps: float = 5.0  # ... below this speed it shrinks with the speed (per metre: 1e-4 1/m) ...
     slope_speed_power: float = 2.0  # ... above it, it falls as (v_slope_mps / |v|) ** this
-    # ... in the RTS smoother: 10x smaller. Two-sided, it sees the grade change coming; with the causal value
-    # it followed the accelerometer's noise (simulated garage-ramp max error 1.39 deg against the causal 1.08)
-    q_slope_per_s_smoother: float = 5e-5
+    # ... in the RTS smoother: 3.3x smaller. Measured 2026-12-22 (see smooth): 5e-5, chosen on the simulator,
+    # lost to the causal filter on the real drives (KITTI 0.377 against 0.348 deg offset-removed, RAV4 0.228);
+    # 1.5e-4 gives 0.346 and 0.202; 5e-4 (the causal value) 0.334 and 0.202, but it follows the body's pitch
+    # over long bumps (simulated urban-bumps max 1.4-1.6 deg, against 1.2-1.3 with 1.5e-4; KITTI 0028's 5 deg
+    # pitch swing at 3.5 m/s: 3.3 against 2.8 deg)
+    q_slope_per_s_smoother: float = 1.5e-4
     q_curv: float = 1e-10  # slope curvature (d2 sin(slope)/dx2) white noise density, 1/m^3 (rate state only)
     q_slope_floor: float = 1e-9  # slope random-walk density per second (also at standstill), 1/s
     init_rate_var: float = 1e-6  # initial slope-rate variance, 1/s^2

@@ -9,9 +9,8 @@ Model: the ``default`` profile's, the same object (:class:`.model.DefaultModel`:
 says so below. Measurements, each sample on its own time stamp:
 
 * speed: ``z = speed_scale * v_CAN`` with the model's row ``h_v`` (the configured speed delay); a reading of 0
-  means "below the wheel-speed sensors' threshold": ``v`` uniform in ``[0, dropout]`` (its mean and variance
-  as a measurement through ``h_v``, where the causal filter only clamps ``v``), and after ``standstill_s`` of
-  0 with a quiet accelerometer a standstill: ``v = 0`` and ``a = 0``;
+  means "below the wheel-speed sensors' threshold": it only bounds ``v`` to ``[0, dropout]``, as in the causal
+  filter (its mean ``dropout / 2`` as a measurement, before, said the speed had dropped to it at once);
 * accelerometer: ``z = sign * a_CAN - offset - g K (H f - f) = (1 + g K) (a + g s)`` (``h_a``, the body's
   static pitch under the load transfer of the specific force ``f = a + g s``: see
   :meth:`.model.DefaultModel.h_a`) with the calibration's sign and offset; with a pitch mode ``H`` (the
@@ -20,18 +19,24 @@ says so below. Measurements, each sample on its own time stamp:
   to leave a rest in a 1-2 Hz mode).
   Its noise variance is the smoother's own (the causal filter measures it on line, the smoother can look
   ahead): the local variance of the accelerometer's high-pass residual (vibration grows with speed); samples
-  beyond the model's gate (4 sigma) of the prediction (bumps) are not used.
-* standstill: besides ``v = 0`` and ``a = 0``, the slope rate is 0 (``DefaultModel.r_zupt_c_smoother``,
-  firmer than the causal filter's): the rate state is a time derivative the model holds constant through
-  a stop, and the two-sided pass would otherwise extrapolate the rate of the drive before (or after) the
-  stop into a ramp over it.
+  beyond the model's gate (4 sigma) of the prediction (bumps) are not used;
+* standstill: the causal filter's rule (:class:`~slope_daemon.estimation.standstill.Standstill`): the speed
+  has read 0 for ``standstill_s``, the accelerometer is quiet *and* the estimated acceleration is small;
+  then ``v = 0``, ``a = 0`` and the slope rate 0 at each accelerometer sample. A quiet accelerometer alone
+  (before) put ``a = 0`` on a car that still braked smoothly below the wheel-speed threshold, and the
+  braking went into the slope (simulated tsdc-trip max error 0.76 deg, garage-ramp 0.57; now 0.22-0.26).
+  The slope rate's pseudo-measurement is firmer than the causal filter's (``DefaultModel.r_zupt_c_smoother``):
+  the rate state is a time derivative the model holds constant through a stop, and the two-sided pass would
+  otherwise extrapolate the rate of the drive before (or after) the stop into a ramp over it.
 
 Three parameters differ, on purpose, and the model says so (:meth:`DefaultModel.for_smoother`). The sigma
 floor is 0.1 deg, not 0.05: the two-sided ``P`` is much smaller than the causal one, so the model errors it
-leaves out dominate (with 0.05 deg, 78 % of ``garage-ramp``'s errors were within 2 sigma, 87 % with 0.1). The
-slope's random walk (per second while moving, :mod:`slope_daemon.estimation.model`) is 10x smaller than the
-causal filter's: two-sided, the smoother sees a grade change coming from both ends, and with the causal value
-it followed the accelerometer's noise (simulated garage-ramp max error 1.39 deg against the causal 1.08).
+leaves out weigh more (with 0.05 deg, 78 % of ``garage-ramp``'s errors were within 2 sigma, 87 % with 0.1;
+that was before the standstill rule above, and since then both give 97-100 % on the simulator). The
+slope's random walk (per second while moving, :mod:`slope_daemon.estimation.model`) is 3.3x smaller than the
+causal filter's: with the causal value it follows the body's pitch over long bumps (simulated urban-bumps);
+10x smaller (before, chosen on the simulator) it lost to the causal filter on the real drives (README
+"Calibration", the smoother).
 The smoother keeps the slope-rate state (the model's ``q_curv``), which the causal filter has off by
 default. The standstill's slope-rate pseudo-measurement is firm (1e-4 1/s per sample) where the causal
 filter's is soft (3e-3: see ``DefaultModel.r_zupt_c``).
@@ -66,6 +71,7 @@ from slope_daemon.errors import LogError
 from slope_daemon.estimation.base import SIGMA_LIMIT_RAD, SLOPE_LIMIT_SIN
 from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
+from slope_daemon.estimation.standstill import Standstill
 from slope_daemon.pipeline.core import build_pipeline
 from slope_daemon.records import Estimate, Status
 from slope_daemon.tools.replay import segmented_estimates, write_csv
@@ -144,18 +150,8 @@ def _smooth_segment(samples: Samples, cal: CalibrationConfig, speed_delay_s: flo
     rs = np.concatenate((np.full(len(samples.t_speed_s), model.r_speed), r_a))
     order = np.argsort(ts, kind="stable")
     ts, kinds, zs, rs = ts[order], kinds[order], zs[order], rs[order]
-    a_raw = np.concatenate((np.zeros(len(samples.t_speed_s)), z_a))[order]
-    is_a = kinds == 1
-    quiet = np.zeros(len(ts), dtype=bool)
-    if is_a.any():  # accelerometer std over the model's quiet window (before each row), held to every row
-        za = a_raw[is_a]
-        period_s = float(np.median(np.diff(samples.t_accel_s))) if len(za) > 1 else GRID_DT_S
-        n_quiet = max(1, round(model.quiet_window_s / period_s)) if period_s > 0.0 else 1
-        m1, _ = moving_mean(za, np.ones(len(za), dtype=bool), n_quiet)
-        m2, _ = moving_mean(za * za, np.ones(len(za), dtype=bool), n_quiet)
-        q = np.sqrt(np.maximum(m2 - m1 * m1, 0.0)) < model.quiet_std_mps2
-        idx = np.clip(np.cumsum(is_a) - 1, 0, len(za) - 1)
-        quiet = q[idx]
+    period = np.diff(samples.t_accel_s)
+    period_s = float(np.median(period)) if len(period) and np.median(period) > 0.0 else GRID_DT_S
     n = len(ts)
     x_out = np.zeros((n, DIM_X))
     var_out = np.full(n, VAR_UNKNOWN)
@@ -166,7 +162,7 @@ def _smooth_segment(samples: Samples, cal: CalibrationConfig, speed_delay_s: flo
     for end in [*(np.flatnonzero(np.diff(ts) > model.gap_s) + 1).tolist(), n]:
         if end > start:
             xs, ps, u_, r_ = _interval(model, h_v, h_a, ts[start:end], kinds[start:end], zs[start:end],
-                                       rs[start:end], quiet[start:end])
+                                       rs[start:end], period_s)
             x_out[start:end] = xs
             var_out[start:end] = ps
             used += u_
@@ -176,16 +172,17 @@ def _smooth_segment(samples: Samples, cal: CalibrationConfig, speed_delay_s: flo
 
 
 def _interval(model: DefaultModel, h_v: FloatArray, h_a: FloatArray, ts: FloatArray, kinds: NDArray[np.int8],
-              zs: FloatArray, rs: FloatArray,
-              quiet: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, int, int]:
+              zs: FloatArray, rs: FloatArray, period_s: float) -> tuple[FloatArray, FloatArray, int, int]:
     n = len(ts)
     xp = np.zeros((n, DIM_X))  # predicted x_k|k-1
     Pp = np.zeros((n, DIM_X, DIM_X))
     xf = np.zeros((n, DIM_X))  # filtered x_k|k
     Pf = np.zeros((n, DIM_X, DIM_X))
     Fs = np.zeros((n, DIM_X, DIM_X))
-    h_still_a = np.eye(DIM_X)[A]  # standstill: a = 0 ...
+    h_still_v = np.eye(DIM_X)[V]  # a reading of 0 bounds v itself; standstill: v = 0 ...
+    h_still_a = np.eye(DIM_X)[A]  # ... a = 0 ...
     h_still_c = np.eye(DIM_X)[C]  # ... and c = 0
+    still = Standstill(model.quiet_window_s, model.quiet_std_mps2**2, model.standstill_s, period_s)
     first_a = next((k for k in range(n) if kinds[k] == 1), None)
     first_v = next((k for k in range(n) if kinds[k] == 0), None)
     kf = KalmanFilter(DIM_X, 1)  # the filter the causal estimator runs, here storing every step for RTS
@@ -194,7 +191,6 @@ def _interval(model: DefaultModel, h_v: FloatArray, h_a: FloatArray, ts: FloatAr
     kf.P = model.p0()
     kf.Q[:] = 0.0  # the model writes its two blocks, the rest stays 0 (F: identity but its dt entries)
     t_prev = ts[0]
-    t_zero = math.nan
     dropout = model.dropout_mps
     used = rejected = 0
     for k in range(n):
@@ -205,17 +201,20 @@ def _interval(model: DefaultModel, h_v: FloatArray, h_a: FloatArray, ts: FloatAr
         Fs[k], xp[k], Pp[k] = kf.F, kf.x, kf.P
         rows: list[tuple[FloatArray, float, float, float]] = []  # (h, z, r, gate)
         if kinds[k] == 0:
-            if zs[k] < model.v_zero_mps:  # below the wheel-speed threshold
-                t_zero = t_zero if t_zero == t_zero else float(ts[k])
-                if ts[k] - t_zero >= model.standstill_s and quiet[k]:
-                    rows += [(h_v, 0.0, model.r_zupt_v, math.inf), (h_still_a, 0.0, model.r_zupt_a, math.inf),
-                             (h_still_c, 0.0, model.r_zupt_c, math.inf)]
-                else:
-                    rows.append((h_v, 0.5 * dropout, dropout**2 / 12.0, math.inf))
+            if zs[k] < model.v_zero_mps:  # below the wheel-speed threshold: v is somewhere in [0, dropout]
+                still.reads_zero(float(ts[k]))
+                if kf.xm[V] > dropout:
+                    rows.append((h_still_v, dropout, model.r_speed, math.inf))
+                elif kf.xm[V] < 0.0:
+                    rows.append((h_still_v, 0.0, model.r_speed, math.inf))
             else:
-                t_zero = math.nan
+                still.moving()
                 rows.append((h_v, float(zs[k]), float(rs[k]), math.inf))
         else:
+            if still.push(float(ts[k]), float(zs[k]), kf.xm[A]):  # the causal filter's standstill rule
+                rows += [(h_still_v, 0.0, model.r_zupt_v, math.inf),
+                         (h_still_a, 0.0, model.r_zupt_a, math.inf),
+                         (h_still_c, 0.0, model.r_zupt_c, math.inf)]
             rows.append((h_a, float(zs[k]), float(rs[k]), model.gate))
         for h, z, r, gate in rows:
             if kf.update_row(h, z, r, 0, gate):  # y = z - H x, S = H P H^T + R, K = P H^T / S, gated

@@ -36,7 +36,9 @@ def test_smoother_beats_the_causal_default_without_delay(scenario: str, seed: in
     causal = evaluate(columns(list(estimates(build_pipeline(cfg), iter(frames)))), sim.truth)
     assert smooth.rmse_deg < causal.rmse_deg
     assert smooth.rmse_deg < 0.2
-    assert smooth.max_abs_deg < causal.max_abs_deg + 0.05  # garage-ramp: 0.97 against 0.96 since the retune
+    # urban-bumps seed 3: 1.20 against 1.13 deg since the slope noise was chosen on the real drives (the
+    # smoother follows the body over a long bump a little more); garage-ramp 0.24 against 0.96
+    assert smooth.max_abs_deg < causal.max_abs_deg + 0.1
     assert smooth.delay_s <= 0.05
     assert smooth.sigma2_fraction > 0.85
 
@@ -95,3 +97,24 @@ def test_run_smooth_writes_replay_rows(tmp_path: Path) -> None:
     m = evaluate(est, sim.truth)
     assert m.delay_s <= 0.05
     assert m.rmse_deg < 1.0  # uncalibrated: the car's 0.1 m/s^2 offset is a 0.56 deg bias
+
+
+def test_a_car_braking_below_the_wheel_speed_threshold_is_not_standing_yet() -> None:
+    """Braking at 0.7 m/s^2 to a stop on a level road: the speed reads 0 for the last 0.8 s of the stop
+    while the car still decelerates, smoothly (a quiet accelerometer). It stands only once the estimated
+    acceleration is small too (the causal filter's rule, :class:`.standstill.Standstill`); a quiet
+    accelerometer alone had put a = 0 on the moving car, and the braking went into the slope (2.7 deg in
+    the simulator's tsdc-trip)."""
+    decel, v0, t_brake = 0.7, 5.0, 2.0
+    t_stop = t_brake + v0 / decel
+    rng = np.random.default_rng(8)
+    t_v = np.arange(0.0, t_stop + 5.0, 0.02)
+    t_a = np.arange(0.005, t_stop + 5.0, 0.01)
+    v = np.clip(v0 - decel * np.clip(t_v - t_brake, 0.0, None), 0.0, None)
+    v_read = np.where(v < DefaultModel().dropout_mps, 0.0, v)  # a wheel-speed sensor's threshold
+    braking = (t_a > t_brake) & (t_a < t_stop)
+    a = np.where(braking, -decel, 0.0) + 0.005 * rng.standard_normal(len(t_a))
+    sm = smooth_samples(Samples(t_v, v_read, t_a, a, 0, Counter()),
+                        CalibrationConfig(pitch_gain_rad_per_mps2=0.0))  # a body that does not pitch
+    slope_deg = np.degrees(np.arcsin(sm.x[:, S]))
+    assert np.max(np.abs(slope_deg[sm.t_s > 0.5])) < 0.1  # 0.007; 1.37 deg with a quiet accelerometer alone
