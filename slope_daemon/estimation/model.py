@@ -90,7 +90,8 @@ class DefaultModel:
     gap_s: float = 1.0  # a hole longer than this: speed, acceleration and the road are unknown again, s
     sigma_floor_rad: float = math.radians(0.05)  # model error not in P, added in quadrature to the sigma
     # ... in the smoother, whose two-sided P is far smaller, so the errors it omits (pitch model, dropout)
-    # dominate: with 0.05 deg only 78 % of garage-ramp's errors were within 2 sigma (see smooth)
+    # weigh more: with 0.05 deg only 78 % of garage-ramp's errors were within 2 sigma, before the smoother
+    # had the causal filter's standstill rule (since then 97-100 % with either: see smooth)
     sigma_floor_smoother_rad: float = math.radians(0.1)
 
     def for_smoother(self) -> DefaultModel:

@@ -150,8 +150,8 @@ def _smooth_segment(samples: Samples, cal: CalibrationConfig, speed_delay_s: flo
     rs = np.concatenate((np.full(len(samples.t_speed_s), model.r_speed), r_a))
     order = np.argsort(ts, kind="stable")
     ts, kinds, zs, rs = ts[order], kinds[order], zs[order], rs[order]
-    period = np.diff(samples.t_accel_s)
-    period_s = float(np.median(period)) if len(period) and np.median(period) > 0.0 else GRID_DT_S
+    t_a = samples.t_accel_s  # the accelerometer's mean period (frames stamped in pairs have a median of 0)
+    period_s = float(t_a[-1] - t_a[0]) / (len(t_a) - 1) if len(t_a) > 1 and t_a[-1] > t_a[0] else GRID_DT_S
     n = len(ts)
     x_out = np.zeros((n, DIM_X))
     var_out = np.full(n, VAR_UNKNOWN)
@@ -189,9 +189,12 @@ def _interval(model: DefaultModel, h_v: FloatArray, h_a: FloatArray, ts: FloatAr
     kf.x[S] = (zs[first_a] / h_a.item(S)) if first_a is not None else 0.0
     kf.x[V] = zs[first_v] if first_v is not None else 0.0
     kf.P = model.p0()
+    dropout = model.dropout_mps
+    if first_v is not None and zs[first_v] < model.v_zero_mps:  # reads 0: uniform in [0, dropout]
+        kf.x[V] = 0.5 * dropout
+        kf.P[V, V] = dropout**2 / 12.0
     kf.Q[:] = 0.0  # the model writes its two blocks, the rest stays 0 (F: identity but its dt entries)
     t_prev = ts[0]
-    dropout = model.dropout_mps
     used = rejected = 0
     for k in range(n):
         dt = max(float(ts[k] - t_prev), 0.0)
@@ -199,26 +202,26 @@ def _interval(model: DefaultModel, h_v: FloatArray, h_a: FloatArray, ts: FloatAr
         model.fill(kf.Fm, kf.Qm, dt, kf.xm[V])  # the model's F and Q for dt at the speed v
         kf.predict()  # x = F x, P = F P F^T + Q
         Fs[k], xp[k], Pp[k] = kf.F, kf.x, kf.P
-        rows: list[tuple[FloatArray, float, float, float]] = []  # (h, z, r, gate)
+        rows: list[tuple[FloatArray, float, float]] = []  # (h, z, r) of this step's speed or pseudo-rows
         if kinds[k] == 0:
             if zs[k] < model.v_zero_mps:  # below the wheel-speed threshold: v is somewhere in [0, dropout]
                 still.reads_zero(float(ts[k]))
                 if kf.xm[V] > dropout:
-                    rows.append((h_still_v, dropout, model.r_speed, math.inf))
+                    rows.append((h_still_v, dropout, model.r_speed))
                 elif kf.xm[V] < 0.0:
-                    rows.append((h_still_v, 0.0, model.r_speed, math.inf))
+                    rows.append((h_still_v, 0.0, model.r_speed))
             else:
                 still.moving()
-                rows.append((h_v, float(zs[k]), float(rs[k]), math.inf))
+                rows.append((h_v, float(zs[k]), float(rs[k])))
         else:
             if still.push(float(ts[k]), float(zs[k]), kf.xm[A]):  # the causal filter's standstill rule
-                rows += [(h_still_v, 0.0, model.r_zupt_v, math.inf),
-                         (h_still_a, 0.0, model.r_zupt_a, math.inf),
-                         (h_still_c, 0.0, model.r_zupt_c, math.inf)]
-            rows.append((h_a, float(zs[k]), float(rs[k]), model.gate))
-        for h, z, r, gate in rows:
-            if kf.update_row(h, z, r, 0, gate):  # y = z - H x, S = H P H^T + R, K = P H^T / S, gated
-                used += kinds[k] == 1
+                rows += [(h_still_v, 0.0, model.r_zupt_v), (h_still_a, 0.0, model.r_zupt_a),
+                         (h_still_c, 0.0, model.r_zupt_c)]
+        for h, z, r in rows:
+            kf.update_row(h, z, r)  # y = z - H x, S = H P H^T + R, K = P H^T / S, x += K y, P -= K S K^T
+        if kinds[k] == 1:  # the accelerometer sample itself, gated
+            if kf.update_row(h_a, float(zs[k]), float(rs[k]), 0, model.gate):
+                used += 1
             else:
                 rejected += 1
         xf[k], Pf[k] = kf.x, kf.P

@@ -99,3 +99,16 @@ def test_bump_ringing_re_opens_after_its_time_in_samples_of_the_period(period_s:
     assert opened == [max_rejects, 2 * max_rejects + 1]
     bumps.reset()
     assert (bumps.rejects, bumps.t_bump, bumps.kick_var) == (0, -math.inf, 0.0) and not bumps.degraded(t)
+
+
+def test_outliers_alone_make_it_degraded_from_their_count_on() -> None:
+    """Outliers in a row (no kick, so no hold) are DEGRADED "accel rejected" from rejects_degraded on."""
+    bumps = BumpRinging(hold_s=1.5, tau_s=1.0, reopen_s=0.3, degraded_s=0.03, period_s=0.01)
+    assert bumps.rejects_degraded == 3
+    states = []
+    for _ in range(4):
+        bumps.passed(outlier=True)
+        states.append(bumps.degraded(0.0))
+    assert states == [False, False, True, True]
+    bumps.passed(outlier=False)
+    assert not bumps.degraded(0.0)

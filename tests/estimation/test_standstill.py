@@ -25,6 +25,8 @@ def test_standing_needs_the_zero_reading_for_its_time_and_a_quiet_accelerometer(
     got = feed(still, 1.0, 100, rng.normal(0.5, 0.005, 100))
     assert got.index(True) == 30 and all(got[30:])  # 0.3 s after the speed first read 0
     assert not still.push(2.0, 0.5, A_STILL_MPS2 * 1.01)  # the car pulls away: the estimate accelerates
+    assert not still.push(2.0, 0.5, -A_STILL_MPS2 * 1.01)  # ... or it still brakes, smoothly
+    assert still.push(2.0, 0.5, -A_STILL_MPS2 * 0.99)
     still.moving()
     assert math.isnan(still.t_zero) and still.quiet.count == 0 and not still.push(2.01, 0.5, 0.0)
 
@@ -47,5 +49,12 @@ def test_off_is_never_standing() -> None:
     still = Standstill(window_s=0.5, quiet_var=-math.inf, min_s=0.3, period_s=0.01)
     still.reads_zero(0.0)
     assert not any(feed(still, 0.0, 200, 0.5))
+
+
+def test_reset_forgets_the_stop() -> None:
+    still = Standstill(window_s=0.5, quiet_var=0.02**2, min_s=0.3, period_s=0.01)
+    still.reads_zero(0.0)
+    assert feed(still, 0.0, 100, 0.5)[-1]  # standing
     still.reset()
-    assert math.isnan(still.t_zero) and not still.standing
+    assert math.isnan(still.t_zero) and not still.standing and still.quiet.count == 0
+    assert not still.push(1.01, 0.5, 0.0)  # the speed has not read 0 since

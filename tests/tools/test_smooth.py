@@ -103,8 +103,8 @@ def test_a_car_braking_below_the_wheel_speed_threshold_is_not_standing_yet() -> 
     """Braking at 0.7 m/s^2 to a stop on a level road: the speed reads 0 for the last 0.8 s of the stop
     while the car still decelerates, smoothly (a quiet accelerometer). It stands only once the estimated
     acceleration is small too (the causal filter's rule, :class:`.standstill.Standstill`); a quiet
-    accelerometer alone had put a = 0 on the moving car, and the braking went into the slope (2.7 deg in
-    the simulator's tsdc-trip)."""
+    accelerometer alone had put a = 0 on the moving car, and the braking went into the slope (the
+    simulator's tsdc-trip: 0.76 deg at the slope noise of then, 2.7 at the causal filter's)."""
     decel, v0, t_brake = 0.7, 5.0, 2.0
     t_stop = t_brake + v0 / decel
     rng = np.random.default_rng(8)
@@ -117,4 +117,5 @@ def test_a_car_braking_below_the_wheel_speed_threshold_is_not_standing_yet() -> 
     sm = smooth_samples(Samples(t_v, v_read, t_a, a, 0, Counter()),
                         CalibrationConfig(pitch_gain_rad_per_mps2=0.0))  # a body that does not pitch
     slope_deg = np.degrees(np.arcsin(sm.x[:, S]))
-    assert np.max(np.abs(slope_deg[sm.t_s > 0.5])) < 0.1  # 0.007; 1.37 deg with a quiet accelerometer alone
+    assert np.max(np.abs(slope_deg[sm.t_s > 0.5])) < 0.1  # 0.010; 2.3 deg with a quiet accelerometer alone
+    assert sm.used + sm.rejected == len(t_a)  # each accelerometer sample once, pseudo-measurements apart
