@@ -47,7 +47,9 @@ arrived:
 * windows are in seconds (``quiet_window_s``, ``vib_tau_s``, ``reject_reopen_s``, ...) and become sample
   counts with the accelerometer's *measured* frame period (:class:`.prefilter.SamplePeriod` over blocks of
   20 frames, flagged frames included; the nominal 10 ms until measured, re-counted when the period moves
-  more than 5 %), so a 10 Hz input keeps the time constants and 100 Hz gives the former counts;
+  more than 5 %), so a 10 Hz input keeps the time constants and 100 Hz gives the former counts; each input
+  is stale (DEGRADED "speed missing" / "accel missing") after 2.5 (speed) or 1.5 (accelerometer) of its
+  own measured periods (:class:`.freshness.InputClock`);
 * the convergence latch (INIT "converging" until the sigma is below ``sigma_valid_rad``) is set by the
   accelerometer updates, after which the pipeline publishes; :meth:`DefaultEstimator.estimate` is a pure read;
 * time going back more than ``BACK_RESET_S`` or jumping forward more than the model's ``gap_s`` resets the
@@ -72,9 +74,10 @@ from slope_daemon.estimation.base import (
     Estimator,
     finite_or,
 )
+from slope_daemon.estimation.freshness import InputClock
 from slope_daemon.estimation.kalman import KalmanFilter
 from slope_daemon.estimation.model import DIM_X, A, C, DefaultModel, S, V
-from slope_daemon.estimation.prefilter import FramePeriod, PitchModel, Resolution, SamplePeriod, samples_in
+from slope_daemon.estimation.prefilter import PitchModel, Resolution, samples_in
 from slope_daemon.estimation.standstill import Standstill
 from slope_daemon.records import Estimate, Kind, Status
 from slope_daemon.units import G_MPS2
@@ -163,17 +166,18 @@ class DefaultEstimator(Estimator):
         # the expected period (configured or the DBC's) until measured; without one the example vehicle's
         known = accel_period_s is not None and accel_period_s > 0.0
         nominal_s = accel_period_s if accel_period_s is not None and known else NOMINAL_PERIOD_S
-        self.frames_a = FramePeriod(SamplePeriod(nominal_s, model.gap_s, PERIOD_MEMORY), PERIOD_BLOCK)
-        self.period = self.frames_a.period  # the accelerometer's measured period
+        self.accel_in = InputClock(nominal_s, model.gap_s, PERIOD_MEMORY, PERIOD_BLOCK, ACCEL_STALE_S,
+                                   ACCEL_STALE_PERIODS)
+        self.period = self.accel_in.period  # the accelerometer's measured period
         # the speed's: a property of the input, kept through resets (until measured, the expected one, else
         # the accelerometer's)
         nominal_v = speed_period_s if speed_period_s is not None and speed_period_s > 0.0 else nominal_s
-        self.frames_v = FramePeriod(SamplePeriod(nominal_v, model.gap_s, PERIOD_MEMORY), SPEED_PERIOD_BLOCK)
-        self.speed_period = self.frames_v.period
+        self.speed_in = InputClock(nominal_v, model.gap_s, PERIOD_MEMORY, SPEED_PERIOD_BLOCK, SPEED_STALE_S,
+                                   SPEED_STALE_PERIODS)
+        self.speed_period = self.speed_in.period
         self.still = Standstill(model.quiet_window_s, quiet_var, model.standstill_s, nominal_s)
         self.bumps = BumpRinging(self.bump_hold_s, self.ring_tau_s, self.reject_reopen_s,
                                  self.reject_degraded_s, nominal_s)
-        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * nominal_v)
         self.accel_gain = self.h_a.item(A)  # what the accelerometer reads per m/s^2 of a + g s (1 + g K)
         self.reset()
 
@@ -184,7 +188,7 @@ class DefaultEstimator(Estimator):
         self.still.resize(period_s)
         self.noise_a.beta = 1.0 / samples_in(self.vib_tau_s, period_s) if self.vib_on else 0.0
         self.bumps.resize(period_s)
-        self.accel_stale_s = max(ACCEL_STALE_S, ACCEL_STALE_PERIODS * period_s)
+        self.accel_in.restale(period_s)
 
     def reset(self) -> None:
         kf = self.kf
@@ -198,13 +202,12 @@ class DefaultEstimator(Estimator):
         self.still.reset()
         self.bumps.reset()
         self.cusum.reset()
-        self.frames_a.reset()
+        self.accel_in.frames.reset()
         self._set_period(self.period.period_s)
         self.t = math.nan  # time of the state, s
         self.t_start = math.nan
-        self.t_speed = -math.inf  # last good speed / accelerometer sample
-        self.t_accel = -math.inf
-        self.missing = {Kind.SPEED: -math.inf, Kind.ACCEL: -math.inf}
+        self.speed_in.forget()  # the last good and missing samples (the speed's period is kept)
+        self.accel_in.forget()
         self.v_in = math.nan
         self.a_in = math.nan
         self.have_speed = False
@@ -242,12 +245,14 @@ class DefaultEstimator(Estimator):
 
     # -- inputs -----------------------------------------------------------------------------------------
     def on_missing(self, t_s: float, kind: Kind) -> None:
-        self.missing[kind] = t_s
         if kind is Kind.ACCEL:  # a frame of the accelerometer's stream all the same
-            if self.frames_a.frame(t_s):
+            self.accel_in.t_missing = t_s
+            if self.accel_in.frames.frame(t_s):
                 self._accel_period()
-        elif self.frames_v.frame(t_s):
-            self._speed_period()
+        else:
+            self.speed_in.t_missing = t_s
+            if self.speed_in.frames.frame(t_s):
+                self._speed_period()
 
     def _accel_period(self) -> None:
         """A block of accelerometer frames measured: re-count the windows if the period moved."""
@@ -257,13 +262,13 @@ class DefaultEstimator(Estimator):
 
     def _speed_period(self) -> None:
         """A block of speed frames measured: the speed is stale after 2.5 of its own periods."""
-        self.speed_stale_s = max(SPEED_STALE_S, SPEED_STALE_PERIODS * self.speed_period.period_s)
+        self.speed_in.restale(self.speed_period.period_s)
 
     def on_speed(self, t_s: float, speed_mps: float) -> None:
-        if self.frames_v.frame(t_s, speed_mps):
+        if self.speed_in.frames.frame(t_s, speed_mps):
             self._speed_period()
         if not (math.isfinite(speed_mps) and abs(speed_mps) <= SPEED_LIMIT_MPS and math.isfinite(t_s)):
-            self.missing[Kind.SPEED] = t_s
+            self.speed_in.t_missing = t_s
             return
         v = speed_mps * self.speed_scale
         self.v_in = speed_mps
@@ -272,7 +277,7 @@ class DefaultEstimator(Estimator):
         r_v = self.model.r_speed + self.speed_res.push(v)
         if not self._advance(t_s):
             return
-        self.t_speed = t_s
+        self.speed_in.t_good = t_s
         kf = self.kf
         model = self.model
         if v < model.v_zero_mps:  # reads 0: the speed is somewhere in [0, dropout]
@@ -310,16 +315,17 @@ class DefaultEstimator(Estimator):
         self.have_speed = True
 
     def on_accel(self, t_s: float, accel_mps2: float) -> bool:
-        if self.frames_a.frame(t_s, accel_mps2):  # counted per frame, measured per block
+        accel_in = self.accel_in
+        if accel_in.frames.frame(t_s, accel_mps2):  # counted per frame, measured per block
             self._accel_period()
         if not (math.isfinite(accel_mps2) and abs(accel_mps2) <= ACCEL_LIMIT_MPS2 and math.isfinite(t_s)):
-            self.missing[Kind.ACCEL] = t_s
+            accel_in.t_missing = t_s
             return False
         self.a_in = accel_mps2
         if not self.have_speed or not self._advance(t_s):
             return False
-        dt_a = t_s - self.t_accel
-        self.t_accel = t_s
+        dt_a = t_s - accel_in.t_good
+        accel_in.t_good = t_s
         kf = self.kf
         model = self.model
         x = kf.xm  # the state's numbers (a memoryview: x[S] is x_s)
@@ -403,7 +409,7 @@ class DefaultEstimator(Estimator):
     # -- output -----------------------------------------------------------------------------------------
     def _converged(self, sigma: float, t_s: float) -> bool:
         """Data from both inputs, the sigma below ``sigma_valid_rad`` and ``CONVERGE_MIN_S`` since start."""
-        return (self.have_speed and self.t_accel != -math.inf and sigma < self.sigma_valid_rad
+        return (self.have_speed and self.accel_in.t_good != -math.inf and sigma < self.sigma_valid_rad
                 and t_s - self.t_start >= CONVERGE_MIN_S)
 
     def estimate(self, t_s: float) -> Estimate:
@@ -417,16 +423,14 @@ class DefaultEstimator(Estimator):
         var += lag * lag
         sigma = min(math.sqrt(var + self.sigma_sys2), SIGMA_LIMIT_RAD)
         status, reason = Status.VALID, ""
-        if not self.have_speed or self.t_accel == -math.inf:
+        if not self.have_speed or self.accel_in.t_good == -math.inf:
             status, reason = Status.INIT, "no data"
         elif not (self.valid_once or self._converged(sigma, t_s)):
             status, reason = Status.INIT, "converging"
         if status is Status.VALID:
-            # a missing sample counts only if it is newer than the last good one and not in the future
-            # (after a clock step back, a flag stamped in the old base must not hold DEGRADED for an hour)
-            if t_s - self.t_speed > self.speed_stale_s or self.t_speed < self.missing[Kind.SPEED] <= t_s:
+            if self.speed_in.stale(t_s):
                 status, reason = Status.DEGRADED, "speed missing"
-            elif t_s - self.t_accel > self.accel_stale_s or self.t_accel < self.missing[Kind.ACCEL] <= t_s:
+            elif self.accel_in.stale(t_s):
                 status, reason = Status.DEGRADED, "accel missing"
             elif self.bumps.degraded(t_s):
                 status, reason = Status.DEGRADED, "accel rejected"

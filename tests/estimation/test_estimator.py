@@ -552,7 +552,7 @@ def test_a_slow_speed_signal_beside_a_fast_accelerometer_is_not_missing() -> Non
             reasons.append(e.estimate(t + 0.005).reason)
     assert "speed missing" not in reasons
     assert e.speed_period.period_s == pytest.approx(0.1, rel=0.02)
-    assert e.speed_stale_s == pytest.approx(0.25, rel=0.02)
+    assert e.speed_in.stale_s == pytest.approx(0.25, rel=0.02)
     # a speed that really stops is missing within 2.5 of its periods
     for k in range(1000, 1030):
         e.on_accel(0.01 * k + 0.005, G_MPS2 * math.sin(0.02))
@@ -592,4 +592,4 @@ def test_the_expected_speed_period_holds_until_the_speed_is_measured() -> None:
         e.on_accel(t + 0.005, G_MPS2 * math.sin(0.02))
         reasons.append(e.estimate(t + 0.005).reason)
     assert "speed missing" not in reasons
-    assert e.speed_stale_s == pytest.approx(0.5)
+    assert e.speed_in.stale_s == pytest.approx(0.5)
