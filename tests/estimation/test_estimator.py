@@ -430,7 +430,8 @@ def state(e: DefaultEstimator) -> tuple[object, ...]:
     """What the default estimator's later outputs depend on."""
     return (e.kf.x.tobytes(), e.kf.P.tobytes(), e.valid_once, e.s_rate, e.t, e.noise_a.var,
             e.period.period_s, e.pitch.theta, e.bumps.rejects, e.bumps.t_bump, e.bumps.kick_var,
-            e.still.quiet.count, e.still.t_zero, e.still.standing)
+            e.still.quiet.count, e.still.t_zero, e.still.standing, e.speed_in.t_good, e.speed_in.t_missing,
+            e.speed_in.stale_s, e.accel_in.t_good, e.accel_in.t_missing, e.accel_in.stale_s)
 
 
 def test_default_estimate_is_a_pure_read() -> None:
